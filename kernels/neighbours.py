@@ -1,0 +1,178 @@
+"""Cell lists and neighbour selection on a periodic box (Taichi).
+
+The cell list is a counting sort, rebuilt from scratch for each set of
+positions (every RK4 stage): count agents per cell, exclusive prefix sum,
+scatter agent indices, then sort each cell's segment by agent index. The last
+step makes every later sum run in a fixed order, so results do not depend on
+the thread count. There is no per-cell capacity, so no density can overflow it.
+
+Geometry (``grid``) is a plain Python object passed as ``ti.template()``; its
+attributes are compile-time constants:
+
+- ``L`` (3 floats), box lengths; ``n`` (3 ints), cells per axis, ``n_k >= 3``;
+  ``h`` (3 floats), cell sizes ``h_k = L_k / n_k >= r_e``;
+  ``n_cells = n_x n_y n_z``; ``slab = n_y n_z`` cells per x-slab;
+  ``reach`` (3 ints) = ceil(r_a / h_k), cells to search for the attraction shell.
+
+Field shapes: ``positions`` (B, R, N) vec3 (B stage buffers), ``cell_count``
+(R, n_cells) i32, ``cell_start`` (R, n_cells + 1) i32, ``cell_agents`` (R, N)
+i32, ``agent_cell`` (R, N) i32, ``slab_offset`` (R, n_x) i32.
+"""
+import taichi as ti
+
+
+@ti.func
+def minimum_image(d, grid: ti.template()):
+    """Displacement ``d`` (vec3) folded into [-L/2, L/2] per axis.
+
+    Both ends lie within about one box length of [0, L) (stage positions can
+    step slightly outside), so one conditional shift suffices; it is much
+    cheaper than a division and a rounding per axis.
+    """
+    for k in ti.static(range(3)):
+        if d[k] > 0.5 * grid.L[k]:
+            d[k] -= grid.L[k]
+        elif d[k] < -0.5 * grid.L[k]:
+            d[k] += grid.L[k]
+    return d
+
+
+@ti.func
+def cell_coordinates(x, grid: ti.template()):
+    """Integer cell coordinates (ivec3) of position ``x``, periodic in every axis."""
+    c = ti.Vector([0, 0, 0])
+    for k in ti.static(range(3)):
+        ck = ti.cast(ti.floor(x[k] / grid.h[k]), ti.i32) % grid.n[k]
+        # Taichi's % on ints follows C for negative operands.
+        if ck < 0:
+            ck += grid.n[k]
+        c[k] = ck
+    return c
+
+
+@ti.func
+def wrap_cell(c: ti.i32, n: ti.template()) -> ti.i32:
+    """Cell coordinate ``c`` in [-n, 2n) folded into [0, n)."""
+    w = c
+    if w < 0:
+        w += n
+    elif w >= n:
+        w -= n
+    return w
+
+
+@ti.func
+def cell_index(c, grid: ti.template()) -> ti.i32:
+    return (c[0] * grid.n[1] + c[1]) * grid.n[2] + c[2]
+
+
+@ti.func
+def build_cell_list(positions: ti.template(), buffer: ti.i32, grid: ti.template(),
+                    cell_count: ti.template(), cell_start: ti.template(),
+                    cell_agents: ti.template(), agent_cell: ti.template(),
+                    slab_offset: ti.template()):
+    """Counting-sort agents of ``positions[buffer]`` into cells (five parallel passes).
+
+    Must be called at kernel top level so that each pass is its own parallel
+    loop; ``cell_count`` must be all zero on entry and is all zero again on exit
+    (occupancy is ``cell_start[c + 1] - cell_start[c]``).
+    """
+    R = cell_agents.shape[0]
+    N = cell_agents.shape[1]
+    for r, i in cell_agents:
+        c = cell_index(cell_coordinates(positions[buffer, r, i], grid), grid)
+        agent_cell[r, i] = c
+        ti.atomic_add(cell_count[r, c], 1)
+    for r, s in slab_offset:
+        total = 0
+        for q in range(grid.slab):
+            total += cell_count[r, s * grid.slab + q]
+        slab_offset[r, s] = total
+    for r in range(R):
+        running = 0
+        for s in range(grid.n[0]):
+            total = slab_offset[r, s]
+            slab_offset[r, s] = running
+            running += total
+        cell_start[r, grid.n_cells] = N
+    for r, s in slab_offset:
+        running = slab_offset[r, s]
+        for q in range(grid.slab):
+            c = s * grid.slab + q
+            cell_start[r, c] = running
+            running += cell_count[r, c]
+            cell_count[r, c] = 0
+    for r, i in cell_agents:
+        c = agent_cell[r, i]
+        slot = cell_start[r, c] + ti.atomic_add(cell_count[r, c], 1)
+        cell_agents[r, slot] = i
+    for r, c in cell_count:
+        begin = cell_start[r, c]
+        end = cell_start[r, c + 1]
+        # Scatter order depends on thread scheduling; sort each segment by index.
+        for a in range(begin + 1, end):
+            key = cell_agents[r, a]
+            b = a - 1
+            while b >= begin and cell_agents[r, b] > key:
+                cell_agents[r, b + 1] = cell_agents[r, b]
+                b -= 1
+            cell_agents[r, b + 1] = key
+        cell_count[r, c] = 0
+
+
+@ti.func
+def precedes(d2a, ja, d2b, jb) -> ti.i32:
+    """Order of neighbour candidates: by squared distance, ties by smaller index."""
+    return (d2a < d2b) or (d2a == d2b and ja < jb)
+
+
+@ti.func
+def nearest_within(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32,
+                   capacity_used: ti.i32, radius2, grid: ti.template(),
+                   cell_start: ti.template(), cell_agents: ti.template(),
+                   capacity: ti.template()):
+    """The up-to-``capacity_used`` nearest agents j != i with |r_ij|^2 <= ``radius2``.
+
+    Bounded-k insertion sort over the 27 cells around i (radius <= cell size),
+    ordered by squared distance with ties to the smaller index, so the result
+    never depends on scan order. Returns (indices ivec[capacity], squared
+    distances vec[capacity], count); unused slots hold index -1.
+    ``capacity`` (compile-time) >= ``capacity_used``.
+    """
+    best_index = ti.Vector([-1] * capacity)
+    best_d2 = ti.Vector([0.0] * capacity)
+    count = 0
+    xi = positions[buffer, r, i]
+    ci = cell_coordinates(xi, grid)
+    for ox in range(-1, 2):
+        cx = wrap_cell(ci[0] + ox, grid.n[0])
+        for oy in range(-1, 2):
+            cy = wrap_cell(ci[1] + oy, grid.n[1])
+            for oz in range(-1, 2):
+                c = (cx * grid.n[1] + cy) * grid.n[2] + wrap_cell(ci[2] + oz, grid.n[2])
+                for a in range(cell_start[r, c], cell_start[r, c + 1]):
+                    j = cell_agents[r, a]
+                    d = minimum_image(xi - positions[buffer, r, j], grid)
+                    d2 = d.dot(d)
+                    if d2 <= radius2 and j != i:
+                        candidate_d2 = d2
+                        candidate_j = j
+                        # The candidate swaps with every filled slot it precedes,
+                        # carrying the displaced entry on; the entry pushed past
+                        # the last slot is dropped; an empty slot takes it and stops.
+                        for s in ti.static(range(capacity)):
+                            if s < capacity_used and candidate_j >= 0:
+                                if s >= count:
+                                    best_d2[s] = candidate_d2
+                                    best_index[s] = candidate_j
+                                    candidate_j = -1
+                                elif precedes(candidate_d2, candidate_j, best_d2[s], best_index[s]):
+                                    held_d2 = best_d2[s]
+                                    held_j = best_index[s]
+                                    best_d2[s] = candidate_d2
+                                    best_index[s] = candidate_j
+                                    candidate_d2 = held_d2
+                                    candidate_j = held_j
+                        if count < capacity_used:
+                            count += 1
+    return best_index, best_d2, count

@@ -1,0 +1,285 @@
+"""The Python API of the engine: :class:`Simulation`.
+
+    import taichi_school as ts
+    cfg = ts.load_config("configs/quickstart.yaml", overrides={"model.zeta": 0.5})
+    sim = ts.Simulation(cfg)      # initialises Taichi once, from cfg.backend
+    sim.step(100)                 # 100 RK4 steps of dt, all replicas at once
+    st = sim.state()              # numpy arrays, shapes (R, N, 3) / (R, N)
+
+All arrays are NumPy; vectors are (R, N, 3) for R replicas of N agents (an
+(N, 3) array given to :meth:`set_state` is used for every replica).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from . import backend
+from .state import SchoolState, wrap_positions
+
+STATE_FORMAT = "taichi-school-state-1"
+TERM_NAMES = ("self_propulsion", "alignment", "repulsion", "attraction", "gravity")
+
+
+class Grid(NamedTuple):
+    """Compile-time geometry of the periodic box and its cell list (see kernels/neighbours.py)."""
+    L: tuple
+    n: tuple
+    h: tuple
+    n_cells: int
+    slab: int
+    reach: tuple
+    full: tuple
+    window: tuple
+    n_agents: int
+    shell_scan_all: bool
+
+
+class ModelConstants(NamedTuple):
+    """Fixed parameters of Eq. (1) and the step, baked into the kernels."""
+    r_e: float
+    r_b: float
+    r_a: float
+    v0: float
+    v_r: float
+    v_a: float
+    tau: float
+    tau0: float
+    dt: float
+
+
+def make_grid(L, r_e: float, r_a: float, n_agents: int) -> Grid:
+    """Cells of size h_k = L_k / floor(L_k / r_e) >= r_e, so L_i lies in the 27 nearest cells."""
+    n = tuple(int(math.floor(Lk / r_e * (1 + 1e-12))) for Lk in L)
+    if min(n) < 3:
+        raise ValueError(f"box.L = {list(L)} holds fewer than 3 cells of size r_e = {r_e} on some axis")
+    h = tuple(Lk / nk for Lk, nk in zip(L, n))
+    reach = tuple(int(math.ceil(r_a / hk - 1e-12)) for hk in h)
+    full = tuple(2 * m + 1 >= nk for m, nk in zip(reach, n))
+    window = tuple(nk if f else 2 * m + 1 for m, nk, f in zip(reach, n, full))
+    return Grid(L=tuple(float(x) for x in L), n=n, h=h, n_cells=n[0] * n[1] * n[2],
+                slab=n[1] * n[2], reach=reach, full=full, window=window, n_agents=int(n_agents),
+                shell_scan_all=window[0] * window[1] * window[2] > n_agents)
+
+
+class Simulation:
+    """R replicas of N agents of Ito & Uchida's model, advanced by RK4 on Taichi.
+
+    Parameters come from a validated :class:`~taichi_school.config.RunConfig`;
+    replica r uses ``cfg.replica_parameters()`` N_u[r], lambda[r], zeta[r].
+    Unless ``initialise=False``, the state starts from ``cfg.initial``.
+    """
+
+    def __init__(self, cfg, initialise: bool = True):
+        from .kernels import step as step_kernels  # imported here: no Taichi work at package import
+        self._kernels = step_kernels
+        self.cfg = cfg
+        b = cfg.backend
+        backend.init_taichi(b.arch, b.precision, b.threads)
+        self.real_numpy = backend.numpy_real(b.precision)
+        m = cfg.model
+        self.n_agents = int(m.N)
+        params = cfg.replica_parameters()
+        self.replica_parameters = {k: np.asarray(v) for k, v in params.items()}
+        self.n_replicas = int(len(params["N_u"]))
+        self.box = np.asarray(cfg.box.L, dtype=np.float64)
+        self.dt = float(cfg.integrator.dt)
+        self.grid = make_grid(tuple(self.box), m.r_e, m.r_a, self.n_agents)
+        self.model = ModelConstants(r_e=m.r_e, r_b=m.r_b, r_a=m.r_a, v0=m.v0, v_r=m.v_r,
+                                    v_a=m.v_a, tau=m.tau, tau0=m.tau0, dt=self.dt)
+        self.capacity = int(np.max(params["N_u"]))
+        self._school = SchoolState(self.n_replicas, self.n_agents, self.grid.n_cells,
+                                   self.grid.n[0], self.capacity, backend.real_dtype(b.precision))
+        self._school.replica.N_u.from_numpy(params["N_u"].astype(np.int32))
+        self._school.replica.lambda_.from_numpy(params["lambda"].astype(self.real_numpy))
+        self._school.replica.zeta.from_numpy(params["zeta"].astype(self.real_numpy))
+        self.step_count = 0
+        self._time_origin = 0.0
+        self._step_origin = 0
+        if initialise and cfg.initial.kind != "file":
+            from .initial import initial_state
+            start = initial_state(cfg)
+            self.set_state(start["positions"], start["velocities"])
+        elif initialise:
+            self.load_state(cfg.initial.path)
+        else:
+            self.set_state(np.zeros((self.n_agents, 3)), np.zeros((self.n_agents, 3)))
+
+    # ------------------------------------------------------------------ state
+    def _per_replica(self, name: str, value, trailing: tuple) -> np.ndarray:
+        """``value`` broadcast to (R, N) + trailing, with a clear error otherwise."""
+        R, N = self.n_replicas, self.n_agents
+        a = np.asarray(value)
+        if a.shape == (N,) + trailing:
+            a = np.broadcast_to(a, (R, N) + trailing)
+        if a.shape != (R, N) + trailing:
+            want = " or ".join(str(s) for s in [(N,) + trailing, (R, N) + trailing])
+            raise ValueError(f"{name} has shape {a.shape}; expected {want}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{name} contains NaN or infinite values")
+        return np.ascontiguousarray(a)
+
+    def set_state(self, positions, velocities, attraction=None, timer=None, time: float = 0.0,
+                  step: int = 0, images=None):
+        """Set the state of every replica from NumPy arrays.
+
+        ``positions``/``velocities``: (N, 3) or (R, N, 3); positions anywhere
+        (they are wrapped into the box and the image counters set, unless
+        ``images`` is given, then ``positions`` must already lie in [0, L)).
+        ``attraction`` (Lambda_i) and ``timer``: (N,) or (R, N), default 0.
+        """
+        R, N = self.n_replicas, self.n_agents
+        positions = self._per_replica("positions", positions, (3,)).astype(np.float64)
+        velocities = self._per_replica("velocities", velocities, (3,))
+        attraction = self._per_replica("attraction", np.zeros((R, N)) if attraction is None
+                                       else attraction, ())
+        timer = self._per_replica("timer", np.zeros((R, N)) if timer is None else timer, ())
+        if images is None:
+            wrapped, images = wrap_positions(positions, self.box)
+        else:
+            wrapped = positions
+            images = self._per_replica("images", images, (3,)).astype(np.int32)
+        fields = self._school.fields
+        fields.positions.from_numpy(wrapped.astype(self.real_numpy))
+        fields.velocities.from_numpy(velocities.astype(self.real_numpy))
+        fields.attraction.from_numpy(attraction.astype(self.real_numpy))
+        fields.timer.from_numpy(timer.astype(self.real_numpy))
+        fields.images.from_numpy(np.ascontiguousarray(images, dtype=np.int32))
+        self._kernels.load_stage_buffer(fields, self._school.work)
+        self._time_origin = float(time)
+        self._step_origin = int(step)
+        self.step_count = int(step)
+
+    @property
+    def time(self) -> float:
+        """Simulated time, t = t_origin + (steps since origin) dt, in tau0."""
+        return self._time_origin + (self.step_count - self._step_origin) * self.dt
+
+    def state(self) -> dict:
+        """The state as NumPy arrays (see :mod:`taichi_school.state` for shapes).
+
+        ``positions`` are continuous (unwrapped); ``wrapped_positions`` lie in
+        [0, L); ``neighbour_count`` is |L_i| at the start of the last step.
+        """
+        f = self._school.fields
+        wrapped = f.positions.to_numpy().astype(np.float64)
+        images = f.images.to_numpy()
+        return {
+            "positions": wrapped + images * self.box,
+            "wrapped_positions": wrapped,
+            "velocities": f.velocities.to_numpy(),
+            "attraction": f.attraction.to_numpy(),
+            "timer": f.timer.to_numpy(),
+            "images": images,
+            "neighbour_count": self._school.work.neighbour_count.to_numpy(),
+            "time": self.time,
+            "step": self.step_count,
+        }
+
+    # ------------------------------------------------------------- dynamics
+    def step(self, n: int = 1):
+        """Advance every replica by ``n`` RK4 steps of dt, with the attraction timer rule."""
+        school, stage_kernel = self._school, self._kernels.rk4_stage_kernel
+        args = (school.fields, school.work, school.cells, school.replica, self.grid, self.model,
+                self.capacity)
+        for _ in range(int(n)):
+            for stage in range(4):
+                stage_kernel(stage, *args)
+            self.step_count += 1
+
+    def _diagnose(self):
+        school = self._school
+        self._kernels.diagnose(school.fields, school.work, school.cells, school.replica,
+                               self.grid, self.model, self.capacity, school.diagnostics)
+        return school.diagnostics
+
+    def acceleration_terms(self) -> dict:
+        """Each term of Eq. (1) divided by tau0, (R, N, 3) each, for the current state and Lambda_i."""
+        terms = self._diagnose().terms.to_numpy()
+        return {name: terms[k] for k, name in enumerate(TERM_NAMES)}
+
+    def acceleration(self) -> np.ndarray:
+        """dv/dt of Eq. (1), (R, N, 3), for the current state and Lambda_i (no timer change)."""
+        return sum(self.acceleration_terms().values())
+
+    def neighbour_lists(self):
+        """(L_i indices (R, N, K) sorted by distance then index, -1 padded; |L_i| (R, N)).
+
+        K is the largest N_u in the batch.
+        """
+        d = self._diagnose()
+        return d.neighbour_index.to_numpy(), d.neighbour_count.to_numpy()
+
+    def attraction_shell_sizes(self) -> np.ndarray:
+        """|A_i| = #{j : r_e < |r_ij| <= r_a}, shape (R, N)."""
+        return self._diagnose().shell_size.to_numpy()
+
+    # --------------------------------------------------------------- files
+    def save_state(self, path):
+        """Write the full state to an .npz file atomically (temp file, fsync, rename)."""
+        st = self.state()
+        path = Path(path)
+        payload = {
+            "format": np.array(STATE_FORMAT),
+            "positions": st["positions"],
+            "wrapped_positions": st["wrapped_positions"],
+            "images": st["images"],
+            "velocities": st["velocities"],
+            "attraction": st["attraction"],
+            "timer": st["timer"],
+            "neighbour_count": st["neighbour_count"],
+            "time": np.array(self.time),
+            "time_origin": np.array(self._time_origin),
+            "step_origin": np.array(self._step_origin),
+            "step": np.array(self.step_count),
+            "box": self.box,
+            "precision": np.array(self.cfg.backend.precision),
+            "config": np.array(self.cfg.canonical_json()),
+            "versions": np.array(json.dumps(backend.versions())),
+        }
+        write_npz_atomic(path, payload)
+
+    def load_state(self, path):
+        """Load a state file written by :meth:`save_state` (or any .npz with positions, velocities)."""
+        with np.load(path) as data:
+            if "wrapped_positions" in data and "images" in data:
+                self.set_state(data["wrapped_positions"], data["velocities"], data["attraction"],
+                               data["timer"], images=data["images"],
+                               time=float(data["time_origin"]), step=int(data["step_origin"]))
+                self.step_count = int(data["step"])
+            else:
+                self.set_state(data["positions"], data["velocities"],
+                               data["attraction"] if "attraction" in data else None,
+                               data["timer"] if "timer" in data else None,
+                               time=float(data["time"]) if "time" in data else 0.0,
+                               step=int(data["step"]) if "step" in data else 0)
+
+    @classmethod
+    def from_state(cls, path, cfg) -> "Simulation":
+        """A Simulation for ``cfg`` continuing from the state file ``path``."""
+        sim = cls(cfg, initialise=False)
+        sim.load_state(path)
+        return sim
+
+
+def write_npz_atomic(path, arrays: dict):
+    """np.savez to a temporary file beside ``path``, fsync, then rename over ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            np.savez(handle, **arrays)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
