@@ -16,7 +16,7 @@ Lengths are in r_e, times in tau0; every vector is a vec3.
 """
 import taichi as ti
 
-from .neighbours import cell_coordinates, minimum_image, nearest_within, wrap_cell
+from .neighbours import minimum_image, nearest_within, wrap_cell
 
 
 @ti.func
@@ -97,33 +97,50 @@ def local_interactions(positions: ti.template(), velocities: ti.template(), buff
 
 
 @ti.func
+def axis_cell_range(x, reach_radius, k: ti.template(), grid: ti.template()):
+    """Unwrapped cell indices [first, last] along axis k within ``reach_radius`` of x.
+
+    An axis whose search window would wrap onto itself (``grid.full[k]``)
+    is scanned once in full instead.
+    """
+    first = 0
+    last = grid.n[k] - 1
+    if ti.static(not grid.full[k]):
+        # A hair of margin: extra cells cost little, a missed one is a wrong sum.
+        margin = reach_radius + 1e-6 * grid.h[k]
+        first = ti.cast(ti.floor((x - margin) / grid.h[k]), ti.i32)
+        last = ti.cast(ti.floor((x + margin) / grid.h[k]), ti.i32)
+    return first, last
+
+
+@ti.func
+def gap_to_cell(x, q: ti.i32, k: ti.template(), grid: ti.template()):
+    """Distance along axis k from x to the unwrapped cell q (0 on full axes: no pruning)."""
+    gap = 0.0
+    if ti.static(not grid.full[k]):
+        gap = ti.max(0.0, q * grid.h[k] - x, x - (q + 1) * grid.h[k])
+    return gap
+
+
+@ti.func
 def attraction_shell(positions: ti.template(), velocities: ti.template(), buffer: ti.i32,
                      r: ti.i32, i: ti.i32, grid: ti.template(), model: ti.template(),
                      cell_start: ti.template(), cell_agents: ti.template()):
     """Sum over A_i = {j : r_e < |r_ij| <= r_a} of (v_a r_ji/|r_ji| - v_i), and |A_i|.
 
-    Visits every cell within ``grid.reach`` cells of i; an axis whose window
-    would wrap onto itself is scanned once in full (``grid.full``), so no agent
-    is counted twice. Cells are visited in a fixed order, agents by index.
-    Where the window has more cells than the school has agents
-    (``grid.shell_scan_all``), every agent is visited in index order instead.
+    Visits only the cells that intersect the ball of radius r_a about i (the
+    y range shrinks with the x gap, the z range with both), in a fixed order,
+    agents by index within a cell. Where the ball's window has more cells
+    than the school has agents (``grid.shell_scan_all``), every agent is
+    visited in index order instead.
     """
     xi = positions[buffer, r, i]
     vi = velocities[buffer, r, i]
-    ci = cell_coordinates(xi, grid)
-    base = ti.Vector([0, 0, 0])
-    for k in ti.static(range(3)):
-        if ti.static(grid.full[k]):
-            base[k] = 0
-        else:
-            base[k] = ci[k] - grid.reach[k]
     total = ti.Vector([0.0, 0.0, 0.0])
     size = 0
     inner2 = model.r_e * model.r_e
     outer2 = model.r_a * model.r_a
     if ti.static(grid.shell_scan_all):
-        # The window holds more cells than there are agents: visiting every
-        # agent once is cheaper, and exact all the same.
         for j in range(grid.n_agents):
             r_ij = minimum_image(xi - positions[buffer, r, j], grid)
             d2 = r_ij.dot(r_ij)
@@ -131,13 +148,19 @@ def attraction_shell(positions: ti.template(), velocities: ti.template(), buffer
                 total += attraction_pair(r_ij, vi, model)
                 size += 1
     else:
-        for tx in range(grid.window[0]):
-            cx = wrap_cell(base[0] + tx, grid.n[0])
-            for ty in range(grid.window[1]):
-                cy = wrap_cell(base[1] + ty, grid.n[1])
-                row = (cx * grid.n[1] + cy) * grid.n[2]
-                for tz in range(grid.window[2]):
-                    c = row + wrap_cell(base[2] + tz, grid.n[2])
+        x_first, x_last = axis_cell_range(xi[0], model.r_a, 0, grid)
+        for qx in range(x_first, x_last + 1):
+            gx = gap_to_cell(xi[0], qx, 0, grid)
+            rest_x = outer2 - gx * gx
+            y_first, y_last = axis_cell_range(xi[1], ti.sqrt(ti.max(rest_x, 0.0)), 1, grid)
+            cx = wrap_cell(qx, grid.n[0])
+            for qy in range(y_first, y_last + 1):
+                gy = gap_to_cell(xi[1], qy, 1, grid)
+                rest_y = rest_x - gy * gy
+                z_first, z_last = axis_cell_range(xi[2], ti.sqrt(ti.max(rest_y, 0.0)), 2, grid)
+                row = (cx * grid.n[1] + wrap_cell(qy, grid.n[1])) * grid.n[2]
+                for qz in range(z_first, z_last + 1):
+                    c = row + wrap_cell(qz, grid.n[2])
                     for a in range(cell_start[r, c], cell_start[r, c + 1]):
                         j = cell_agents[r, a]
                         r_ij = minimum_image(xi - positions[buffer, r, j], grid)

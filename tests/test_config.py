@@ -1,0 +1,364 @@
+"""Config validation (taichi_school.config): defaults, every error message, ensembles,
+overrides, hashing, shipped configs and round trips. Fast; needs no Taichi kernel."""
+import json
+import re
+
+import numpy as np
+import pytest
+import yaml
+
+from taichi_school.config import (MAX_INTERACTION_CAPACITY, ConfigError, RunConfig,
+                                  list_shipped_configs, load_config, shipped_config_text)
+
+
+def bad(data, *patterns, overrides=None):
+    """load_config(data) must fail with a ConfigError whose text matches every pattern."""
+    with pytest.raises(ConfigError) as info:
+        load_config(data, overrides)
+    text = str(info.value)
+    for pattern in patterns:
+        assert re.search(pattern, text), f"{pattern!r} not in:\n{text}"
+    return info.value
+
+
+# ------------------------------------------------------------------ defaults
+
+def test_defaults_are_the_papers_values():
+    cfg = load_config({})
+    m = cfg.model
+    assert (m.N, m.N_u, m.lambda_, m.zeta) == (3000, 3, 9.0, 0.5)
+    assert (m.r_e, m.r_a, m.v0, m.v_r, m.v_a, m.tau, m.tau0) == (1.0, 5.0, 1.0, 1.0, 5.0, 0.1, 1.0)
+    assert m.r_b == pytest.approx(2.0 / 3.0)
+    assert cfg.box.L == [40.0, 40.0, 50.0]
+    assert cfg.integrator.dt == 0.005
+    assert cfg.integrator.t_end == 3000.0 and cfg.integrator.steps is None
+    assert cfg.integrator.n_steps == 600_000
+    assert cfg.initial.kind == "sphere" and cfg.initial.heading == [1.0, 0.0, 0.0]
+    assert cfg.initial.radius is None and cfg.initial.centre is None and cfg.initial.density == 1.0
+    assert (cfg.ensemble.replicas, cfg.ensemble.seed, cfg.ensemble.grid) == (1, 0, None)
+    assert (cfg.backend.arch, cfg.backend.precision, cfg.backend.threads) == ("cpu", "f64", None)
+    assert cfg.output.observe_every == 1.0 and cfg.output.trajectory_every == 10.0
+    assert cfg.output.checkpoint_every == 300.0 and cfg.cluster_link_distance == 5.0
+    assert cfg.render.every is None and cfg.render.size == [1280, 720]
+    assert (cfg.render.fps, cfg.render.quality, cfg.render.snapshot_times) == (30, 7, [])
+    assert cfg.name == "config" and cfg.n_replicas == 1
+    assert MAX_INTERACTION_CAPACITY == 16
+
+
+def test_types_are_canonical():
+    cfg = load_config({"model": {"lambda": 9, "N": 3e3}, "box": {"L": [40, 40, 50]}})
+    assert isinstance(cfg.model.lambda_, float) and isinstance(cfg.model.N, int)
+    assert all(isinstance(x, float) for x in cfg.box.L)
+
+
+def test_sphere_radius_auto_and_explicit():
+    cfg = load_config({})
+    r = cfg.initial.sphere_radius(3000, 1.0)
+    assert 4 / 3 * np.pi * r**3 == pytest.approx(3000.0)
+    assert cfg.initial.sphere_radius(3000, 2.0) == pytest.approx(2 * r)
+    dense = load_config({"initial": {"density": 8.0}})
+    assert dense.initial.sphere_radius(3000, 1.0) == pytest.approx(r / 2)
+    assert load_config({"initial": {"radius": 8}}).initial.sphere_radius(3000) == 8.0
+    assert cfg.initial.sphere_centre(cfg.box.L) == [20.0, 20.0, 25.0]
+    assert load_config({"initial": {"heading": [0, 0, 2]}}).initial.heading_unit() == [0.0, 0.0, 1.0]
+
+
+# ------------------------------------------------------------------ error messages
+
+def test_unknown_key_top_level():
+    bad({"modle": {}}, r"modle: unknown key", r"allowed keys: name, model, box, integrator")
+
+
+def test_unknown_key_in_section():
+    bad({"model": {"foo": 1}}, r"model\.foo: unknown key", r"allowed keys: N, N_u, lambda, zeta, r_e")
+    bad({"backend": {"gpu": True}}, r"backend\.gpu: unknown key", r"arch, precision, threads")
+
+
+def test_wrong_type():
+    bad({"model": {"N": "many"}}, r"model\.N = 'many': must be an integer >= 1")
+    bad({"model": {"N": True}}, r"model\.N = true: must be an integer")
+    bad({"model": {"N": 2.5}}, r"model\.N = 2\.5: must be an integer")
+    bad({"model": {"r_a": "far"}}, r"model\.r_a = 'far': must be a number > 0")
+    bad({"model": 5}, r"model = 5: must be a mapping")
+    bad({"box": {"L": [40, 40]}}, r"box\.L = \[40, 40\]: must be a list of 3 numbers > 0")
+    bad({"model": {"tau": float("nan")}}, r"model\.tau = nan: must be a number > 0")
+
+
+def test_n_u_bounds():
+    bad({"model": {"N_u": 0}},
+        r"model\.N_u = 0: must be an integer >= 1 and <= 16 \(the compiled maximum\)")
+    bad({"model": {"N_u": MAX_INTERACTION_CAPACITY + 1}},
+        rf"model\.N_u = {MAX_INTERACTION_CAPACITY + 1}: must be an integer >= 1 and <= 16")
+    assert load_config({"model": {"N_u": 16}}).model.N_u == 16
+
+
+def test_dt_must_be_positive():
+    bad({"integrator": {"dt": -1}}, r"integrator\.dt = -1: must be a number > 0")
+    bad({"integrator": {"dt": 0}}, r"integrator\.dt = 0: must be a number > 0")
+
+
+def test_model_lengths():
+    bad({"model": {"r_b": 0.9, "r_e": 0.6, "r_a": 0.5}, "box": {"L": [4, 4, 4]}},
+        r"model\.r_b = 0\.9 must be <= model\.r_e = 0\.6", r"model\.r_e = 0\.6 must be < model\.r_a = 0\.5")
+
+
+def test_box_too_small_for_three_cells():
+    bad({"model": {"r_e": 2.0, "r_b": 1.0, "r_a": 2.5}, "box": {"L": [5, 40, 40]}, "initial": {"radius": 2}},
+        r"box\.L = \[5\.0, 40\.0, 40\.0\]: must hold at least 3 cells of size model\.r_e = 2", r">= 6")
+
+
+def test_attraction_range_must_respect_minimum_image():
+    bad({"box": {"L": [9, 40, 40]}, "initial": {"radius": 3}},
+        r"box\.L = \[9\.0, 40\.0, 40\.0\]: min\(box\.L\)/2 = 4\.5 must be >= model\.r_a = 5",
+        "minimum-image")
+
+
+def test_sphere_must_fit_in_the_box():
+    bad({"initial": {"radius": 25}}, r"initial\.radius: radius 25 does not fit in box\.L")
+
+
+def test_both_t_end_and_steps():
+    bad({"integrator": {"t_end": 10, "steps": 100}},
+        r"integrator\.t_end = 10 and integrator\.steps = 100 are both set")
+
+
+def test_t_end_must_be_whole_steps():
+    bad({"integrator": {"t_end": 1.0001}}, r"integrator\.t_end = 1\.0001: must be a whole number")
+    cfg = load_config({"integrator": {"steps": 7}})
+    assert cfg.integrator.n_steps == 7 and cfg.integrator.t_end is None
+    assert load_config({"integrator": {"t_end": 60, "dt": 0.01}}).integrator.n_steps == 6000
+
+
+def test_bad_arch_and_precision():
+    err = bad({"backend": {"arch": "gpu", "precision": "f16"}},
+              r"backend\.arch = 'gpu': must be one of 'cpu', 'cuda', 'vulkan', 'metal'",
+              r"backend\.precision = 'f16': must be one of 'f64', 'f32'")
+    assert len(err.problems) == 2
+
+
+def test_every_error_is_reported_once_per_line():
+    err = bad({"model": {"N_u": 0, "foo": 1}, "integrator": {"dt": -1}},
+              r"3 problems", r"model\.N_u = 0", r"model\.foo: unknown key", r"integrator\.dt = -1")
+    assert len(err.problems) == 3
+
+
+def test_missing_state_file(tmp_path):
+    missing = str(tmp_path / "x.npz")
+    bad({"initial": {"kind": "file", "path": missing}}, rf"initial\.path = '{re.escape(missing)}': no such file")
+    bad({"initial": {"kind": "file"}}, r"initial\.path: required when initial\.kind = 'file'")
+
+
+def test_state_file_shapes(tmp_path):
+    path = tmp_path / "state.npz"
+    np.savez(path, positions=np.zeros((10, 3)), velocities=np.zeros((10, 3)))
+    base = {"model": {"N": 10}, "initial": {"kind": "file", "path": str(path)}}
+    assert load_config(base).initial.path == str(path)
+    bad({**base, "model": {"N": 12}}, r"initial\.path = .*positions array has shape \(10, 3\)",
+        r"needs \(12, 3\) or \(1, 12, 3\)")
+    stacked = tmp_path / "stacked.npz"
+    np.savez(stacked, positions=np.zeros((2, 10, 3)))
+    ok = {"model": {"N": 10}, "ensemble": {"replicas": 2}, "initial": {"kind": "file", "path": str(stacked)}}
+    assert load_config(ok).n_replicas == 2
+    bad({**ok, "ensemble": {"replicas": 3}}, r"has shape \(2, 10, 3\)", r"\(3, 10, 3\)")
+    nopos = tmp_path / "nopos.npz"
+    np.savez(nopos, velocities=np.zeros((10, 3)))
+    bad({**base, "initial": {"kind": "file", "path": str(nopos)}}, r"has no 'positions' array")
+
+
+def test_options_of_another_initial_kind():
+    bad({"initial": {"kind": "random", "radius": 3}},
+        r"initial\.radius: only used with initial\.kind = 'sphere' \(here initial\.kind = 'random'\)")
+    bad({"initial": {"kind": "sphere", "path": "a.npz"}}, r"initial\.path: only used with initial\.kind = 'file'")
+    bad({"initial": {"kind": "spiral"}}, r"initial\.kind = 'spiral': must be one of 'sphere', 'random', 'file'")
+    bad({"initial": {"heading": [0, 0, 0]}}, r"initial\.heading = \[0, 0, 0\]: .*not all zero")
+    assert load_config({"initial": {"kind": "random"}}).to_dict()["initial"] == {"kind": "random"}
+
+
+def test_per_replica_list_length_mismatch():
+    bad({"model": {"zeta": [0.1, 0.5]}, "ensemble": {"replicas": 3}},
+        r"model\.zeta = \[0\.1, 0\.5\]: a per-replica list needs one value per replica \(ensemble\.replicas = 3\), got 2")
+    bad({"model": {"zeta": [0.1]}, "ensemble": {"grid": {"zeta": [0.1, 0.2]}}},
+        r"model\.zeta = \[0\.1\]: a per-replica list cannot be combined with ensemble\.grid\.zeta")
+    bad({"model": {"N_u": [1, 17]}, "ensemble": {"replicas": 2}}, r"model\.N_u = \[1, 17\]: must be an integer")
+
+
+def test_grid_errors():
+    bad({"ensemble": {"grid": {"zeta": [], "eta": [1]}}},
+        r"ensemble\.grid\.eta: unknown key; allowed keys: N_u, lambda, zeta",
+        r"ensemble\.grid\.zeta = \[\]: must be a non-empty list of numbers >= 0")
+    bad({"ensemble": {"grid": {"N_u": [1, 20]}}}, r"ensemble\.grid\.N_u = \[1, 20\]: .*integers >= 1 and <= 16")
+    bad({"ensemble": {"grid": [1, 2]}}, r"ensemble\.grid = \[1, 2\]: must be a mapping")
+
+
+def test_output_intervals_are_multiples_of_dt():
+    bad({"output": {"observe_every": 0.0033}},
+        r"output\.observe_every = 0\.0033: must be a positive multiple of integrator\.dt = 0\.005")
+    bad({"output": {"trajectory_every": 0.0125}}, r"output\.trajectory_every = 0\.0125: must be a positive multiple")
+    bad({"render": {"every": 0.001}}, r"render\.every = 0\.001: must be a positive multiple")
+    bad({"render": {"quality": 11}}, r"render\.quality = 11: must be an integer >= 1 and <= 10")
+    cfg = load_config({"output": {"trajectory_every": None, "observe_every": 0.5}, "render": {"every": 0.05}})
+    assert cfg.trajectory_stride is None and cfg.observe_stride == 100 and cfg.render_stride == 10
+
+
+def test_missing_config_file_lists_shipped_names(tmp_path):
+    bad(str(tmp_path / "nope.yaml"), r"no such config file: '.*nope\.yaml'", r"shipped configs: .*quickstart")
+
+
+def test_yaml_problems(tmp_path):
+    path = tmp_path / "dup.yaml"
+    path.write_text("model:\n  zeta: 0.1\n  zeta: 0.2\n")
+    bad(str(path), r"dup\.yaml", r"duplicate key 'zeta'")
+    path.write_text("- 1\n- 2\n")
+    bad(str(path), r"must hold a mapping of sections")
+    path.write_text("model:\n  zeta: 1e-4\n")  # PyYAML alone would read a string
+    assert load_config(str(path)).model.zeta == 1e-4
+
+
+def test_error_names_the_file(tmp_path):
+    path = tmp_path / "run.yaml"
+    path.write_text("model:\n  N_u: 0\n")
+    bad(path, r"run\.yaml: model\.N_u = 0")
+
+
+# ------------------------------------------------------------------ overrides
+
+def test_override_with_unknown_key():
+    bad({}, r"override model\.foo: unknown key; allowed keys in model: N, N_u, lambda",
+        overrides={"model.foo": 1})
+    bad({}, r"override modle\.zeta: unknown key; allowed keys: name, model", overrides={"modle.zeta": 1})
+    bad({}, r"override model\.N\.x: model\.N is a value, not a section", overrides={"model.N.x": 1})
+    bad({}, r"override ensemble\.grid\.eta: unknown key", overrides={"ensemble.grid.eta": [1]})
+
+
+def test_override_string_values_are_parsed_as_yaml():
+    cfg = load_config("quickstart", {"model.zeta": "0.25", "box.L": "[30, 30, 30]", "model.N_u": "2",
+                                      "integrator.dt": "1e-3", "output.trajectory_every": "null",
+                                      "name": "123", "backend.arch": "cpu"})
+    assert cfg.model.zeta == 0.25 and cfg.model.N_u == 2 and cfg.box.L == [30.0, 30.0, 30.0]
+    assert cfg.integrator.dt == 1e-3 and cfg.output.trajectory_every is None and cfg.name == "123"
+    bad("quickstart", r"model\.zeta = 'abc': must be a number >= 0", overrides={"model.zeta": "abc"})
+    bad("quickstart", r"model\.N_u = 0: must be an integer >= 1", overrides={"model.N_u": "0"})
+
+
+def test_override_replaces_what_sets_the_same_quantity():
+    # quickstart sets t_end: an override of steps takes its place instead of clashing
+    cfg = load_config("quickstart", {"integrator.steps": 10})
+    assert cfg.integrator.steps == 10 and cfg.integrator.t_end is None
+    bad("quickstart", r"both set", overrides={"integrator.steps": 10, "integrator.t_end": 60})
+    # quickstart sets a sphere radius: switching kind drops it
+    assert load_config("quickstart", {"initial.kind": "random"}).initial.radius is None
+    grid = load_config({"ensemble": {"grid": {"zeta": [0.1, 0.2]}}}, {"model.zeta": 1.0})
+    assert grid.ensemble.grid is None and grid.n_replicas == 1
+    # a whole section given as a mapping merges key by key
+    merged = load_config("quickstart", {"model": "{zeta: 0.1}"})
+    assert merged.model.zeta == 0.1 and merged.model.N == 300
+    bad("quickstart", r"override model\.eta: unknown key", overrides={"model": {"eta": 1}})
+
+
+# ------------------------------------------------------------------ ensembles
+
+def test_grid_expansion_order_and_replica_parameters():
+    cfg = load_config({"model": {"zeta": [0.0, 0.1]},  # per replica
+                       "ensemble": {"replicas": 2, "grid": {"lambda": [5, 9], "N_u": [1, 2, 3]}}})
+    assert cfg.n_replicas == 2 * 2 * 3
+    p = cfg.replica_parameters()
+    assert p["N_u"].dtype == np.int32 and p["lambda"].dtype == np.float64 and p["zeta"].dtype == np.float64
+    expected = [(nu, lam, z) for nu in (1, 2, 3) for lam in (5.0, 9.0) for z in (0.0, 0.1)]
+    assert list(zip(p["N_u"].tolist(), p["lambda"].tolist(), p["zeta"].tolist())) == expected
+    assert cfg.ensemble.grid == {"N_u": [1, 2, 3], "lambda": [5.0, 9.0]}
+
+
+def test_grid_points_repeat_replicas_consecutively():
+    cfg = load_config({"ensemble": {"replicas": 3, "grid": {"zeta": [0.1, 1.0]}}, "model": {"N_u": 1}})
+    p = cfg.replica_parameters()
+    assert p["zeta"].tolist() == [0.1, 0.1, 0.1, 1.0, 1.0, 1.0]
+    assert p["N_u"].tolist() == [1] * 6 and p["lambda"].tolist() == [9.0] * 6
+
+
+def test_replica_seeds():
+    cfg = load_config({"ensemble": {"replicas": 4, "seed": 7}})
+    seeds = cfg.replica_seeds()
+    assert len(seeds) == 4 and len(set(seeds)) == 4 and all(isinstance(s, int) for s in seeds)
+    assert seeds[2] == int(np.random.SeedSequence([7, 2]).generate_state(1)[0])
+    assert load_config({"ensemble": {"replicas": 2, "seed": 7}}).replica_seeds() == seeds[:2]
+    assert load_config({"ensemble": {"replicas": 2, "seed": 8}}).replica_seeds() != seeds[:2]
+
+
+# ------------------------------------------------------------------ hashing and round trips
+
+def test_hash8_stable_across_key_order_and_sensitive_to_values():
+    a = load_config({"model": {"zeta": 1.0, "N": 300}, "box": {"L": [20, 20, 20]}})
+    b = load_config({"box": {"L": [20.0, 20.0, 20.0]}, "model": {"N": 300, "zeta": 1}})
+    assert a.canonical_json() == b.canonical_json() and a.hash8() == b.hash8()
+    assert re.fullmatch(r"[0-9a-f]{8}", a.hash8())
+    assert load_config({"model": {"zeta": 1.0000001, "N": 300}, "box": {"L": [20, 20, 20]}}).hash8() != a.hash8()
+    assert json.loads(a.canonical_json())["model"]["lambda"] == 9.0
+    assert " " not in a.canonical_json()
+
+
+@pytest.mark.parametrize("name", list_shipped_configs())
+def test_every_shipped_config_loads_and_round_trips(name):
+    cfg = load_config(name)
+    assert load_config(name + ".yaml") == cfg
+    assert load_config(cfg.to_dict()) == cfg
+    assert load_config(yaml.safe_load(cfg.to_yaml())) == cfg
+    assert cfg.name == name.split("/")[-1]
+    text = shipped_config_text(name)
+    assert text.startswith("#")
+
+
+def test_shipped_configs():
+    names = list_shipped_configs()
+    assert "quickstart" in names
+    paper = [n for n in names if n.startswith("paper/")]
+    assert sorted(paper) == sorted(f"paper/nu{nu}_lambda9_zeta{z}" for nu in (1, 3)
+                                   for z in ("0.1", "0.5", "1.0", "2.0"))
+    for n in paper:
+        cfg = load_config(n)
+        nu, zeta = re.match(r"paper/nu(\d)_lambda9_zeta([\d.]+)", n).groups()
+        assert (cfg.model.N, cfg.model.N_u, cfg.model.lambda_, cfg.model.zeta) == (3000, int(nu), 9.0, float(zeta))
+        assert cfg.box.L == [40.0, 40.0, 50.0] and cfg.integrator.dt == 0.005 and cfg.integrator.n_steps == 600_000
+        assert cfg.initial.kind == "sphere" and cfg.initial.radius is not None
+    q = load_config("quickstart")
+    assert (q.model.N, q.box.L, q.integrator.t_end, q.render.size) == (300, [20.0] * 3, 60.0, [640, 360])
+
+
+def test_round_trip_of_a_rich_config(tmp_path):
+    state = tmp_path / "s.npz"
+    np.savez(state, positions=np.zeros((50, 3)))
+    cfgs = [
+        load_config({"name": "rich", "model": {"N": 50, "N_u": [1, 2], "lambda": [5, 9]},
+                     "ensemble": {"replicas": 2, "seed": 3, "grid": {"zeta": [0.0, 2.0]}},
+                     "integrator": {"steps": 100}, "initial": {"centre": [1, 2, 3], "density": 2},
+                     "backend": {"threads": 2, "precision": "f32"}, "render": {"snapshot_times": [0.1, 0.5]},
+                     "output": {"cluster_link_distance": 2.5}}),
+        load_config({"model": {"N": 50}, "initial": {"kind": "file", "path": str(state)}}),
+        load_config({"initial": {"kind": "random"}}),
+    ]
+    for cfg in cfgs:
+        assert load_config(cfg.to_dict()) == cfg
+        assert load_config(cfg.to_dict()).hash8() == cfg.hash8()
+        path = tmp_path / f"{cfg.name}.yaml"
+        path.write_text(cfg.to_yaml())
+        assert load_config(path) == cfg
+    assert cfgs[0].n_replicas == 4 and cfgs[0].cluster_link_distance == 2.5
+    assert cfgs[0].with_overrides({"model.N": 60}).model.N == 60
+
+
+def test_name_defaults_to_file_stem(tmp_path):
+    path = tmp_path / "my_run.yaml"
+    path.write_text("# a run\nmodel:\n  N: 100\n")
+    assert load_config(path).name == "my_run"
+    path.write_text("name: other\n")
+    assert load_config(str(path)).name == "other"
+    bad({"name": "a/b"}, r"name = 'a/b': must be a non-empty string")
+
+
+def test_runconfig_is_immutable_and_direct_construction_raises_configerror():
+    cfg = load_config({})
+    with pytest.raises(Exception):
+        cfg.model.N = 5
+    with pytest.raises(ConfigError, match=r"model\.N_u = 0"):
+        RunConfig(model={"N_u": 0})
+    with pytest.raises(ConfigError, match=r"foo: unknown key"):
+        RunConfig.model_validate({"foo": 1})
