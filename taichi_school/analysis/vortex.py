@@ -1,0 +1,37 @@
+"""Vortex-axis statistics (Ito & Uchida, EPL; MODEL.md "Measurements").
+
+Theta_z(t) = theta_z/pi - 1/2 with theta_z = arccos(M_z/|M|) in [0, pi] (see
+:func:`taichi_school.observables.vortex_axis_angle`). The long-time mean of
+|Theta_z| is 1/2 for a vertical axis and THETA_0 = 1/2 - 1/pi (about 0.182)
+for an axis that wanders uniformly over the sphere: with cos(theta_z)
+uniform on [-1, 1], E|theta_z - pi/2| = pi/2 - 1.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..observables import THETA_0, vortex_axis_angle
+from .averages import window_mask
+
+__all__ = ["THETA_0", "vortex_axis_angle", "mean_abs_theta"]
+
+
+def mean_abs_theta(t, theta_z, window=None, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Long-time mean of |Theta_z| and its time standard deviation.
+
+    <|Theta_z|> = (1/T_w) sum_{t_k in window} |Theta_z(t_k)| (dimensionless,
+    in [0, 1/2]; compare with THETA_0). Samples are weighted equally.
+
+    t: (T,) in tau0; theta_z: time along ``axis`` (e.g. (T,) or (T, R));
+    window: (start, end) in tau0, None for every sample. Returns
+    (mean, std) with ``axis`` removed. The spread over runs is
+    :func:`taichi_school.analysis.ensemble_mean` of the returned means.
+    """
+    theta_z = np.abs(np.asarray(theta_z, dtype=np.float64))
+    mask = window_mask(t, window)
+    if theta_z.shape[axis] != mask.size:
+        raise ValueError(f"theta_z has {theta_z.shape[axis]} samples along axis {axis}, t has {mask.size}")
+    if not mask.any():
+        raise ValueError(f"no sample in the window {window}")
+    selected = np.compress(mask, theta_z, axis=axis)
+    return selected.mean(axis=axis), selected.std(axis=axis)
