@@ -16,7 +16,7 @@ Lengths are in r_e, times in tau0; every vector is a vec3.
 """
 import taichi as ti
 
-from .neighbours import minimum_image, nearest_within, wrap_cell
+from .neighbours import minimum_image, wrap_cell
 
 
 @ti.func
@@ -70,15 +70,13 @@ def gravity(v, zeta):
 
 @ti.func
 def local_interactions(positions: ti.template(), velocities: ti.template(), buffer: ti.i32,
-                       r: ti.i32, i: ti.i32, N_u: ti.i32, grid: ti.template(), model: ti.template(),
-                       cell_start: ti.template(), cell_agents: ti.template(), capacity: ti.template()):
-    """Alignment and repulsion averaged over L_i, the N_u nearest within r_e.
+                       r: ti.i32, i: ti.i32, neighbours, count: ti.i32, grid: ti.template(),
+                       model: ti.template(), capacity: ti.template()):
+    """Alignment and repulsion averaged over L_i (``neighbours``, ``count`` = |L_i|).
 
-    Returns (alignment, repulsion, |L_i|, L_i indices padded with -1). Pairs are
-    summed in the (distance, index) order of L_i, which fixes the rounding.
+    Pairs are summed in the (distance, index) order of L_i, which fixes the
+    rounding; an empty L_i gives zero.
     """
-    neighbours, _, count = nearest_within(positions, buffer, r, i, N_u, model.r_e * model.r_e,
-                                          grid, cell_start, cell_agents, capacity)
     xi = positions[buffer, r, i]
     vi = velocities[buffer, r, i]
     alignment = ti.Vector([0.0, 0.0, 0.0])
@@ -93,7 +91,7 @@ def local_interactions(positions: ti.template(), velocities: ti.template(), buff
     if count > 0:
         alignment /= count
         repulsion /= count
-    return alignment, repulsion, count, neighbours
+    return alignment, repulsion
 
 
 @ti.func
@@ -124,15 +122,16 @@ def gap_to_cell(x, q: ti.i32, k: ti.template(), grid: ti.template()):
 
 @ti.func
 def attraction_shell(positions: ti.template(), velocities: ti.template(), buffer: ti.i32,
-                     r: ti.i32, i: ti.i32, grid: ti.template(), model: ti.template(),
-                     cell_start: ti.template(), cell_agents: ti.template()):
+                     r: ti.i32, i: ti.i32, query, query_radius, grid: ti.template(),
+                     model: ti.template(), cells: ti.template()):
     """Sum over A_i = {j : r_e < |r_ij| <= r_a} of (v_a r_ji/|r_ji| - v_i), and |A_i|.
 
-    Visits only the cells that intersect the ball of radius r_a about i (the
-    y range shrinks with the x gap, the z range with both), in a fixed order,
-    agents by index within a cell. Where the ball's window has more cells
-    than the school has agents (``grid.shell_scan_all``), every agent is
-    visited in index order instead.
+    Visits only the cells that meet the ball of ``query_radius`` about
+    ``query`` (i's position when the cells were built; the radius is r_a plus
+    the skin when positions have moved since), the y range shrinking with the
+    x gap and the z range with both, in a fixed order, agents by index within
+    a cell. Where the ball's window has more cells than the school has agents
+    (``grid.shell_scan_all``), every agent is visited in index order instead.
     """
     xi = positions[buffer, r, i]
     vi = velocities[buffer, r, i]
@@ -148,52 +147,28 @@ def attraction_shell(positions: ti.template(), velocities: ti.template(), buffer
                 total += attraction_pair(r_ij, vi, model)
                 size += 1
     else:
-        x_first, x_last = axis_cell_range(xi[0], model.r_a, 0, grid)
+        reach2 = query_radius * query_radius
+        x_first, x_last = axis_cell_range(query[0], query_radius, 0, grid)
         for qx in range(x_first, x_last + 1):
-            gx = gap_to_cell(xi[0], qx, 0, grid)
-            rest_x = outer2 - gx * gx
-            y_first, y_last = axis_cell_range(xi[1], ti.sqrt(ti.max(rest_x, 0.0)), 1, grid)
+            gx = gap_to_cell(query[0], qx, 0, grid)
+            rest_x = reach2 - gx * gx
+            y_first, y_last = axis_cell_range(query[1], ti.sqrt(ti.max(rest_x, 0.0)), 1, grid)
             cx = wrap_cell(qx, grid.n[0])
             for qy in range(y_first, y_last + 1):
-                gy = gap_to_cell(xi[1], qy, 1, grid)
+                gy = gap_to_cell(query[1], qy, 1, grid)
                 rest_y = rest_x - gy * gy
-                z_first, z_last = axis_cell_range(xi[2], ti.sqrt(ti.max(rest_y, 0.0)), 2, grid)
+                z_first, z_last = axis_cell_range(query[2], ti.sqrt(ti.max(rest_y, 0.0)), 2, grid)
                 row = (cx * grid.n[1] + wrap_cell(qy, grid.n[1])) * grid.n[2]
                 for qz in range(z_first, z_last + 1):
                     c = row + wrap_cell(qz, grid.n[2])
-                    for a in range(cell_start[r, c], cell_start[r, c + 1]):
-                        j = cell_agents[r, a]
+                    for a in range(cells.start[r, c], cells.start[r, c + 1]):
+                        j = cells.agents[r, a]
                         r_ij = minimum_image(xi - positions[buffer, r, j], grid)
                         d2 = r_ij.dot(r_ij)
                         if d2 > inner2 and d2 <= outer2:
                             total += attraction_pair(r_ij, vi, model)
                             size += 1
     return total, size
-
-
-@ti.func
-def equation_of_motion_terms(positions: ti.template(), velocities: ti.template(), buffer: ti.i32,
-                             r: ti.i32, i: ti.i32, N_u: ti.i32, attraction_strength, zeta,
-                             grid: ti.template(), model: ti.template(),
-                             cell_start: ti.template(), cell_agents: ti.template(),
-                             capacity: ti.template()):
-    """Every term of Eq. (1) (right-hand side, before dividing by tau0) for agent i.
-
-    Returns (self_propulsion, alignment, repulsion, attraction, gravity, |L_i|,
-    |A_i|, L_i). The attraction shell is only searched where Lambda_i != 0.
-    """
-    vi = velocities[buffer, r, i]
-    alignment, repulsion, count, neighbours = local_interactions(
-        positions, velocities, buffer, r, i, N_u, grid, model, cell_start, cell_agents, capacity)
-    attraction = ti.Vector([0.0, 0.0, 0.0])
-    shell_size = 0
-    if attraction_strength != 0:
-        shell_sum, shell_size = attraction_shell(positions, velocities, buffer, r, i, grid, model,
-                                                 cell_start, cell_agents)
-        if shell_size > 0:
-            attraction = attraction_strength / shell_size * shell_sum
-    return (self_propulsion(vi, model), alignment, repulsion, attraction, gravity(vi, zeta),
-            count, shell_size, neighbours)
 
 
 @ti.func

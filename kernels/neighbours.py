@@ -68,56 +68,62 @@ def cell_index(c, grid: ti.template()) -> ti.i32:
 
 @ti.func
 def build_cell_list(positions: ti.template(), buffer: ti.i32, grid: ti.template(),
-                    cell_count: ti.template(), cell_start: ti.template(),
-                    cell_agents: ti.template(), agent_cell: ti.template(),
-                    slab_offset: ti.template()):
-    """Counting-sort agents of ``positions[buffer]`` into cells (five parallel passes).
+                    cells: ti.template(), selected: ti.template(), everyone: ti.i32):
+    """Counting-sort agents of ``positions[buffer]`` into cells (six parallel passes).
 
     Must be called at kernel top level so that each pass is its own parallel
-    loop; ``cell_count`` must be all zero on entry and is all zero again on exit
-    (occupancy is ``cell_start[c + 1] - cell_start[c]``).
+    loop. ``cells.count`` must be all zero on entry and is all zero again on
+    exit (occupancy is ``start[c + 1] - start[c]``). Unless ``everyone`` is
+    nonzero, only replicas r with ``selected[r] != 0`` are rebuilt and the
+    others keep their cells.
     """
-    R = cell_agents.shape[0]
-    N = cell_agents.shape[1]
-    for r, i in cell_agents:
-        c = cell_index(cell_coordinates(positions[buffer, r, i], grid), grid)
-        agent_cell[r, i] = c
-        ti.atomic_add(cell_count[r, c], 1)
-    for r, s in slab_offset:
-        total = 0
-        for q in range(grid.slab):
-            total += cell_count[r, s * grid.slab + q]
-        slab_offset[r, s] = total
+    R = cells.agents.shape[0]
+    N = cells.agents.shape[1]
+    for r, i in cells.agents:
+        if everyone != 0 or selected[r] != 0:
+            c = cell_index(cell_coordinates(positions[buffer, r, i], grid), grid)
+            cells.agent_cell[r, i] = c
+            ti.atomic_add(cells.count[r, c], 1)
+    for r, s in cells.slab_offset:
+        if everyone != 0 or selected[r] != 0:
+            total = 0
+            for q in range(grid.slab):
+                total += cells.count[r, s * grid.slab + q]
+            cells.slab_offset[r, s] = total
     for r in range(R):
-        running = 0
-        for s in range(grid.n[0]):
-            total = slab_offset[r, s]
-            slab_offset[r, s] = running
-            running += total
-        cell_start[r, grid.n_cells] = N
-    for r, s in slab_offset:
-        running = slab_offset[r, s]
-        for q in range(grid.slab):
-            c = s * grid.slab + q
-            cell_start[r, c] = running
-            running += cell_count[r, c]
-            cell_count[r, c] = 0
-    for r, i in cell_agents:
-        c = agent_cell[r, i]
-        slot = cell_start[r, c] + ti.atomic_add(cell_count[r, c], 1)
-        cell_agents[r, slot] = i
-    for r, c in cell_count:
-        begin = cell_start[r, c]
-        end = cell_start[r, c + 1]
-        # Scatter order depends on thread scheduling; sort each segment by index.
-        for a in range(begin + 1, end):
-            key = cell_agents[r, a]
-            b = a - 1
-            while b >= begin and cell_agents[r, b] > key:
-                cell_agents[r, b + 1] = cell_agents[r, b]
-                b -= 1
-            cell_agents[r, b + 1] = key
-        cell_count[r, c] = 0
+        if everyone != 0 or selected[r] != 0:
+            running = 0
+            for s in range(grid.n[0]):
+                total = cells.slab_offset[r, s]
+                cells.slab_offset[r, s] = running
+                running += total
+            cells.start[r, grid.n_cells] = N
+    for r, s in cells.slab_offset:
+        if everyone != 0 or selected[r] != 0:
+            running = cells.slab_offset[r, s]
+            for q in range(grid.slab):
+                c = s * grid.slab + q
+                cells.start[r, c] = running
+                running += cells.count[r, c]
+                cells.count[r, c] = 0
+    for r, i in cells.agents:
+        if everyone != 0 or selected[r] != 0:
+            c = cells.agent_cell[r, i]
+            slot = cells.start[r, c] + ti.atomic_add(cells.count[r, c], 1)
+            cells.agents[r, slot] = i
+    for r, c in cells.count:
+        if everyone != 0 or selected[r] != 0:
+            begin = cells.start[r, c]
+            end = cells.start[r, c + 1]
+            # Scatter order depends on thread scheduling; sort each segment by index.
+            for a in range(begin + 1, end):
+                key = cells.agents[r, a]
+                b = a - 1
+                while b >= begin and cells.agents[r, b] > key:
+                    cells.agents[r, b + 1] = cells.agents[r, b]
+                    b -= 1
+                cells.agents[r, b + 1] = key
+            cells.count[r, c] = 0
 
 
 @ti.func
@@ -127,52 +133,121 @@ def precedes(d2a, ja, d2b, jb) -> ti.i32:
 
 
 @ti.func
-def nearest_within(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32,
-                   capacity_used: ti.i32, radius2, grid: ti.template(),
-                   cell_start: ti.template(), cell_agents: ti.template(),
-                   capacity: ti.template()):
+def insert_candidate(candidate_d2, candidate_j: ti.i32, best_d2, best_index, count: ti.i32,
+                     capacity_used: ti.i32, capacity: ti.template()):
+    """Bounded-k insertion of candidate j into the sorted slots (best_d2, best_index).
+
+    The candidate swaps with every filled slot it precedes, carrying the
+    displaced entry on; the entry pushed past slot ``capacity_used`` - 1 is
+    dropped; an empty slot takes it and stops. Returns the updated slots and count.
+    """
+    for s in ti.static(range(capacity)):
+        if s < capacity_used and candidate_j >= 0:
+            if s >= count:
+                best_d2[s] = candidate_d2
+                best_index[s] = candidate_j
+                candidate_j = -1
+            elif precedes(candidate_d2, candidate_j, best_d2[s], best_index[s]):
+                held_d2 = best_d2[s]
+                held_j = best_index[s]
+                best_d2[s] = candidate_d2
+                best_index[s] = candidate_j
+                candidate_d2 = held_d2
+                candidate_j = held_j
+    if count < capacity_used:
+        count += 1
+    return best_d2, best_index, count
+
+
+@ti.func
+def nearest_in_cells(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32,
+                     query_cell, capacity_used: ti.i32, radius2, grid: ti.template(),
+                     cells: ti.template(), capacity: ti.template()):
     """The up-to-``capacity_used`` nearest agents j != i with |r_ij|^2 <= ``radius2``.
 
-    Bounded-k insertion sort over the 27 cells around i (radius <= cell size),
-    ordered by squared distance with ties to the smaller index, so the result
-    never depends on scan order. Returns (indices ivec[capacity], squared
-    distances vec[capacity], count); unused slots hold index -1.
-    ``capacity`` (compile-time) >= ``capacity_used``.
+    Scans the 27 cells around ``query_cell`` (ivec3); valid while every agent
+    is within (h - sqrt(radius2))/2 of where it was binned. Ordered by squared
+    distance with ties to the smaller index, so the result never depends on
+    scan order. Returns (indices ivec[capacity], squared distances, count);
+    unused slots hold index -1. ``capacity`` (compile-time) >= ``capacity_used``.
     """
     best_index = ti.Vector([-1] * capacity)
     best_d2 = ti.Vector([0.0] * capacity)
     count = 0
     xi = positions[buffer, r, i]
-    ci = cell_coordinates(xi, grid)
+    for ox in range(-1, 2):
+        cx = wrap_cell(query_cell[0] + ox, grid.n[0])
+        for oy in range(-1, 2):
+            cy = wrap_cell(query_cell[1] + oy, grid.n[1])
+            for oz in range(-1, 2):
+                c = (cx * grid.n[1] + cy) * grid.n[2] + wrap_cell(query_cell[2] + oz, grid.n[2])
+                for a in range(cells.start[r, c], cells.start[r, c + 1]):
+                    j = cells.agents[r, a]
+                    d = minimum_image(xi - positions[buffer, r, j], grid)
+                    d2 = d.dot(d)
+                    if d2 <= radius2 and j != i:
+                        best_d2, best_index, count = insert_candidate(
+                            d2, j, best_d2, best_index, count, capacity_used, capacity)
+    return best_index, best_d2, count
+
+
+@ti.func
+def unflatten_cell(c: ti.i32, grid: ti.template()):
+    """Cell coordinates (ivec3) of the flat cell index c."""
+    return ti.Vector([c // grid.slab, (c // grid.n[2]) % grid.n[1], c % grid.n[2]])
+
+
+@ti.func
+def nearest_in_candidates(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32,
+                          capacity_used: ti.i32, radius2, grid: ti.template(),
+                          cells: ti.template(), candidates: ti.template(), capacity: ti.template()):
+    """As :func:`nearest_in_cells`, from i's candidate list (all j within r_e + skin at the
+    step start); an agent whose list overflowed scans its 27 cells instead."""
+    best_index = ti.Vector([-1] * capacity)
+    best_d2 = ti.Vector([0.0] * capacity)
+    count = 0
+    size = candidates.size[r, i]
+    if size < 0:
+        best_index, best_d2, count = nearest_in_cells(
+            positions, buffer, r, i, unflatten_cell(cells.agent_cell[r, i], grid), capacity_used,
+            radius2, grid, cells, capacity)
+    else:
+        xi = positions[buffer, r, i]
+        for a in range(size):
+            j = candidates.index[r, i, a]
+            d = minimum_image(xi - positions[buffer, r, j], grid)
+            d2 = d.dot(d)
+            if d2 <= radius2:
+                best_d2, best_index, count = insert_candidate(
+                    d2, j, best_d2, best_index, count, capacity_used, capacity)
+    return best_index, best_d2, count
+
+
+@ti.func
+def build_candidate_lists(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32, radius2,
+                          grid: ti.template(), cells: ti.template(), candidates: ti.template()):
+    """Agent i's Verlet list: every j != i within ``radius2`` ((r_e + skin)^2) of it.
+
+    Uses the cell list built from the same positions. ``candidates.index`` is
+    (R, N, C); a list that would exceed C is marked with size -1 and its
+    agent scans cells instead (nothing is dropped).
+    """
+    xi = positions[buffer, r, i]
+    ci = unflatten_cell(cells.agent_cell[r, i], grid)
+    size = 0
     for ox in range(-1, 2):
         cx = wrap_cell(ci[0] + ox, grid.n[0])
         for oy in range(-1, 2):
             cy = wrap_cell(ci[1] + oy, grid.n[1])
             for oz in range(-1, 2):
                 c = (cx * grid.n[1] + cy) * grid.n[2] + wrap_cell(ci[2] + oz, grid.n[2])
-                for a in range(cell_start[r, c], cell_start[r, c + 1]):
-                    j = cell_agents[r, a]
+                for a in range(cells.start[r, c], cells.start[r, c + 1]):
+                    j = cells.agents[r, a]
                     d = minimum_image(xi - positions[buffer, r, j], grid)
-                    d2 = d.dot(d)
-                    if d2 <= radius2 and j != i:
-                        candidate_d2 = d2
-                        candidate_j = j
-                        # The candidate swaps with every filled slot it precedes,
-                        # carrying the displaced entry on; the entry pushed past
-                        # the last slot is dropped; an empty slot takes it and stops.
-                        for s in ti.static(range(capacity)):
-                            if s < capacity_used and candidate_j >= 0:
-                                if s >= count:
-                                    best_d2[s] = candidate_d2
-                                    best_index[s] = candidate_j
-                                    candidate_j = -1
-                                elif precedes(candidate_d2, candidate_j, best_d2[s], best_index[s]):
-                                    held_d2 = best_d2[s]
-                                    held_j = best_index[s]
-                                    best_d2[s] = candidate_d2
-                                    best_index[s] = candidate_j
-                                    candidate_d2 = held_d2
-                                    candidate_j = held_j
-                        if count < capacity_used:
-                            count += 1
-    return best_index, best_d2, count
+                    if d.dot(d) <= radius2 and j != i and size >= 0:
+                        if size < candidates.index.shape[2]:
+                            candidates.index[r, i, size] = j
+                            size += 1
+                        else:
+                            size = -1
+    candidates.size[r, i] = size

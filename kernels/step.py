@@ -1,11 +1,21 @@
 """Kernels that advance the school: one launch per RK4 stage, all replicas at once.
 
 Stage s reads the stage buffer s % 2 and writes the other one; buffer 0 holds
-the state at the start of each step. Each launch rebuilds the cell list from
-its input positions (so L_i and A_i are recomputed at every stage), then
-evaluates Eq. (1) per agent and does the RK4 bookkeeping. Stage 0 also applies
-the attraction timer rule from the start-of-step neighbour counts; stage 3
-writes the new state (wrapped into the box, image counters updated).
+the state at the start of each step. The RK4 bookkeeping is in
+``integrator.py``; this module only supplies the derivative (Eq. (1)).
+
+Neighbour search. Stage 0 bins the start-of-step positions into cells of size
+h >= r_e + skin and gives every agent a Verlet list of all agents within
+r_e + skin. While every agent stays within skin/2 of its start-of-step
+position, L_i (within r_e) at any later stage is found in that list and A_i
+(within r_a) in the cells that meet the ball of r_a + skin about the
+start-of-step position, so stages 1-3 neither bin nor scan cells. A stage
+input that moves an agent skin/2 or more is recorded in ``violation[r]`` (the
+first offending step of the chunk); the host then repeats that step for that
+replica in exact mode (``exact[r] = 1``), where every stage bins its own
+positions. Results are the same either way up to the order of summation over
+A_i, and which mode a step uses depends only on the state, never on how the
+run is split into calls.
 """
 import taichi as ti
 
@@ -13,21 +23,8 @@ from .attraction_timer import attraction_timer_advance, attraction_timer_rule
 from .forces import (acceleration_from_terms, attraction_shell, gravity, local_interactions,
                      self_propulsion)
 from .integrator import rk4_stage
-from .neighbours import build_cell_list
-
-
-@ti.func
-def attraction_term(strength, positions: ti.template(), velocities: ti.template(), buffer: ti.i32,
-                    r: ti.i32, i: ti.i32, grid: ti.template(), model: ti.template(),
-                    cells: ti.template()):
-    """Lambda_i/|A_i| sum_{A_i}(v_a r_ji/|r_ji| - v_i); the shell is only searched if Lambda_i != 0."""
-    attraction = ti.Vector([0.0, 0.0, 0.0])
-    if strength != 0:
-        shell_sum, shell_size = attraction_shell(positions, velocities, buffer, r, i, grid, model,
-                                                 cells.start, cells.agents)
-        if shell_size > 0:
-            attraction = strength / shell_size * shell_sum
-    return attraction
+from .neighbours import (build_candidate_lists, build_cell_list, cell_coordinates, nearest_in_candidates,
+                         nearest_in_cells)
 
 
 @ti.func
@@ -48,33 +45,66 @@ def wrap_into_box(x, images, grid: ti.template()):
 
 
 @ti.kernel
-def rk4_stage_kernel(stage: ti.i32, state: ti.template(), work: ti.template(), cells: ti.template(),
-                     replica: ti.template(), grid: ti.template(), model: ti.template(),
-                     capacity: ti.template()):
-    """Stage ``stage`` (0..3) of one RK4 step for every replica and agent."""
+def rk4_stage_kernel(stage: ti.i32, step_index: ti.i32, state: ti.template(), work: ti.template(),
+                     cells: ti.template(), candidates: ti.template(), replica: ti.template(),
+                     grid: ti.template(), model: ti.template(), capacity: ti.template(),
+                     with_cells: ti.template()):
+    """Stage ``stage`` (0..3) of one RK4 step for every replica and agent.
+
+    ``with_cells`` (compile-time) must be true at stage 0 and at any stage
+    where some replica has ``exact[r] != 0``; ``step_index`` numbers the step
+    within the host's chunk (for ``violation``).
+    """
     source = stage % 2
     target = 1 - source
-    build_cell_list(work.positions, source, grid, cells.count, cells.start, cells.agents,
-                    cells.agent_cell, cells.slab_offset)
+    if ti.static(with_cells):
+        build_cell_list(work.positions, source, grid, cells, replica.exact, stage == 0)
+        for r, i in candidates.size:
+            if stage == 0:
+                build_candidate_lists(work.positions, source, r, i, grid.candidate_radius2, grid,
+                                      cells, candidates)
     for r, i in state.positions:
         N_u = replica.N_u[r]
         x = work.positions[source, r, i]
         v = work.velocities[source, r, i]
-        alignment, repulsion, count, _ = local_interactions(
-            work.positions, work.velocities, source, r, i, N_u, grid, model,
-            cells.start, cells.agents, capacity)
+        exact = replica.exact[r] != 0 and stage > 0
+        neighbours = ti.Vector([-1] * capacity)
+        count = 0
+        # The ball about the start-of-step position, widened by the skin once agents have moved.
+        query = state.positions[r, i]
+        query_radius = model.r_a + grid.skin
+        if stage == 0:
+            query_radius = model.r_a
+        if exact:
+            neighbours, _, count = nearest_in_cells(work.positions, source, r, i,
+                                                    cell_coordinates(x, grid), N_u,
+                                                    model.r_e * model.r_e, grid, cells, capacity)
+            query = x
+            query_radius = model.r_a
+        else:
+            neighbours, _, count = nearest_in_candidates(work.positions, source, r, i, N_u,
+                                                         model.r_e * model.r_e, grid, cells,
+                                                         candidates, capacity)
+        alignment, repulsion = local_interactions(work.positions, work.velocities, source, r, i,
+                                                  neighbours, count, grid, model, capacity)
         if stage == 0:
             work.neighbour_count[r, i] = count
             strength, timer = attraction_timer_rule(count, N_u, replica.lambda_[r],
                                                     state.attraction[r, i], state.timer[r, i], model)
             state.attraction[r, i] = strength
             state.timer[r, i] = timer
-        attraction = attraction_term(state.attraction[r, i], work.positions, work.velocities,
-                                     source, r, i, grid, model, cells)
+        strength = state.attraction[r, i]
+        attraction = ti.Vector([0.0, 0.0, 0.0])
+        if strength != 0:
+            shell_sum, shell_size = attraction_shell(work.positions, work.velocities, source, r, i,
+                                                     query, query_radius, grid, model, cells)
+            if shell_size > 0:
+                attraction = strength / shell_size * shell_sum
         acceleration = acceleration_from_terms(self_propulsion(v, model), alignment, repulsion,
                                                attraction, gravity(v, replica.zeta[r]), model)
         # dr/dt = v, dv/dt = acceleration; y0 is the state at the start of the step.
-        x_next, x_sum = rk4_stage(stage, state.positions[r, i], v, work.position_sum[r, i], model.dt)
+        x0 = state.positions[r, i]
+        x_next, x_sum = rk4_stage(stage, x0, v, work.position_sum[r, i], model.dt)
         v_next, v_sum = rk4_stage(stage, state.velocities[r, i], acceleration,
                                   work.velocity_sum[r, i], model.dt)
         work.position_sum[r, i] = x_sum
@@ -82,6 +112,10 @@ def rk4_stage_kernel(stage: ti.i32, state: ti.template(), work: ti.template(), c
         if stage < 3:
             work.positions[target, r, i] = x_next
             work.velocities[target, r, i] = v_next
+            if replica.exact[r] == 0:
+                moved = x_next - x0
+                if moved.dot(moved) >= 0.25 * grid.skin * grid.skin:
+                    ti.atomic_min(replica.violation[r], step_index)
         else:
             wrapped, images = wrap_into_box(x_next, state.images[r, i], grid)
             state.positions[r, i] = wrapped
@@ -101,6 +135,17 @@ def load_stage_buffer(state: ti.template(), work: ti.template()):
 
 
 @ti.kernel
+def copy_state(source: ti.template(), target: ti.template()):
+    """target <- source, field by field (a StateFields pair, for replaying a chunk)."""
+    for r, i in source.positions:
+        target.positions[r, i] = source.positions[r, i]
+        target.velocities[r, i] = source.velocities[r, i]
+        target.attraction[r, i] = source.attraction[r, i]
+        target.timer[r, i] = source.timer[r, i]
+        target.images[r, i] = source.images[r, i]
+
+
+@ti.kernel
 def diagnose(state: ti.template(), work: ti.template(), cells: ti.template(),
              replica: ti.template(), grid: ti.template(), model: ti.template(),
              capacity: ti.template(), diagnostics: ti.template()):
@@ -109,15 +154,17 @@ def diagnose(state: ti.template(), work: ti.template(), cells: ti.template(),
     ``diagnostics.terms`` is (5, R, N) vec3 in the order self-propulsion,
     alignment, repulsion, attraction, gravity, each divided by tau0.
     """
-    build_cell_list(work.positions, 0, grid, cells.count, cells.start, cells.agents,
-                    cells.agent_cell, cells.slab_offset)
+    build_cell_list(work.positions, 0, grid, cells, replica.exact, 1)
     for r, i in state.positions:
+        x = work.positions[0, r, i]
         v = work.velocities[0, r, i]
-        alignment, repulsion, count, neighbours = local_interactions(
-            work.positions, work.velocities, 0, r, i, replica.N_u[r], grid, model,
-            cells.start, cells.agents, capacity)
-        shell_sum, shell_size = attraction_shell(work.positions, work.velocities, 0, r, i, grid,
-                                                 model, cells.start, cells.agents)
+        neighbours, _, count = nearest_in_cells(work.positions, 0, r, i, cell_coordinates(x, grid),
+                                                replica.N_u[r], model.r_e * model.r_e, grid, cells,
+                                                capacity)
+        alignment, repulsion = local_interactions(work.positions, work.velocities, 0, r, i,
+                                                  neighbours, count, grid, model, capacity)
+        shell_sum, shell_size = attraction_shell(work.positions, work.velocities, 0, r, i, x,
+                                                 model.r_a, grid, model, cells)
         strength = state.attraction[r, i]
         attraction = ti.Vector([0.0, 0.0, 0.0])
         if shell_size > 0 and strength != 0:

@@ -39,6 +39,8 @@ class Grid(NamedTuple):
     window: tuple
     n_agents: int
     shell_scan_all: bool
+    skin: float
+    candidate_radius2: float
 
 
 class ModelConstants(NamedTuple):
@@ -54,18 +56,36 @@ class ModelConstants(NamedTuple):
     dt: float
 
 
-def make_grid(L, r_e: float, r_a: float, n_agents: int) -> Grid:
-    """Cells of size h_k = L_k / floor(L_k / r_e) >= r_e, so L_i lies in the 27 nearest cells."""
-    n = tuple(int(math.floor(Lk / r_e * (1 + 1e-12))) for Lk in L)
+#: Verlet skin, in r_e: cells are at least r_e + skin wide, and the lists hold
+#: every agent within r_e + skin, valid while no agent moves skin/2 in a step.
+NEIGHBOUR_SKIN = 0.1
+#: Verlet list length per agent; longer lists overflow to a cell scan.
+CANDIDATE_CAPACITY = 48
+#: Steps per replay unit of Simulation.step (see there).
+CHUNK_STEPS = 64
+
+
+def make_grid(L, r_e: float, r_a: float, n_agents: int, skin: float = NEIGHBOUR_SKIN) -> Grid:
+    """Cells of size h_k = L_k / floor(L_k / (r_e + skin)) >= r_e + skin.
+
+    The skin actually used is min(h_k) - r_e; a box too small for 3 cells of
+    r_e + skin falls back to cells of r_e and skin 0 (every step exact).
+    """
+    n = tuple(int(math.floor(Lk / (r_e + skin) * (1 + 1e-12))) for Lk in L)
+    if min(n) < 3:
+        n = tuple(int(math.floor(Lk / r_e * (1 + 1e-12))) for Lk in L)
     if min(n) < 3:
         raise ValueError(f"box.L = {list(L)} holds fewer than 3 cells of size r_e = {r_e} on some axis")
     h = tuple(Lk / nk for Lk, nk in zip(L, n))
-    reach = tuple(int(math.ceil(r_a / hk - 1e-12)) for hk in h)
-    full = tuple(2 * m + 1 >= nk for m, nk in zip(reach, n))
+    skin = max(min(h) - r_e, 0.0)
+    reach = tuple(int(math.ceil((r_a + skin) / hk - 1e-12)) for hk in h)
+    # One cell more than the ball needs, for the search margin.
+    full = tuple(2 * m + 2 >= nk for m, nk in zip(reach, n))
     window = tuple(nk if f else 2 * m + 1 for m, nk, f in zip(reach, n, full))
     return Grid(L=tuple(float(x) for x in L), n=n, h=h, n_cells=n[0] * n[1] * n[2],
                 slab=n[1] * n[2], reach=reach, full=full, window=window, n_agents=int(n_agents),
-                shell_scan_all=window[0] * window[1] * window[2] > n_agents)
+                shell_scan_all=window[0] * window[1] * window[2] > n_agents, skin=skin,
+                candidate_radius2=(r_e + skin) ** 2)
 
 
 class Simulation:
@@ -95,7 +115,8 @@ class Simulation:
                                     v_a=m.v_a, tau=m.tau, tau0=m.tau0, dt=self.dt)
         self.capacity = int(np.max(params["N_u"]))
         self._school = SchoolState(self.n_replicas, self.n_agents, self.grid.n_cells,
-                                   self.grid.n[0], self.capacity, backend.real_dtype(b.precision))
+                                   self.grid.n[0], self.capacity, CANDIDATE_CAPACITY,
+                                   backend.real_dtype(b.precision))
         self._school.replica.N_u.from_numpy(params["N_u"].astype(np.int32))
         self._school.replica.lambda_.from_numpy(params["lambda"].astype(self.real_numpy))
         self._school.replica.zeta.from_numpy(params["zeta"].astype(self.real_numpy))
@@ -184,14 +205,58 @@ class Simulation:
 
     # ------------------------------------------------------------- dynamics
     def step(self, n: int = 1):
-        """Advance every replica by ``n`` RK4 steps of dt, with the attraction timer rule."""
+        """Advance every replica by ``n`` RK4 steps of dt, with the attraction timer rule.
+
+        Steps run in chunks of up to CHUNK_STEPS. After a chunk the kernels
+        report, per replica, the first step in which an agent moved skin/2 or
+        more within the step (the Verlet lists were then not valid); the chunk
+        is replayed from a copy with that step in exact mode for that replica,
+        until no step is left unreported. A step's mode depends only on the
+        state, so results do not depend on how ``n`` is split into calls, and
+        each replica's result does not depend on the others in the batch.
+        """
+        remaining = int(n)
+        while remaining > 0:
+            chunk = min(remaining, CHUNK_STEPS)
+            self._advance_chunk(chunk)
+            remaining -= chunk
+
+    def _advance_chunk(self, steps: int):
+        school, kernels = self._school, self._kernels
+        replica = school.replica
+        never = np.iinfo(np.int32).max
+        exact_steps: dict[int, set] = {}
+        if self.grid.skin <= 0:
+            exact_steps = {k: set(range(self.n_replicas)) for k in range(steps)}
+        kernels.copy_state(school.fields, school.backup)
+        while True:
+            replica.violation.fill(never)
+            self._run_steps(steps, exact_steps)
+            violation = replica.violation.to_numpy()
+            late = [(int(k), r) for r, k in enumerate(violation) if k != never]
+            if not late:
+                break
+            for k, r in late:
+                exact_steps.setdefault(k, set()).add(r)
+            kernels.copy_state(school.backup, school.fields)
+            kernels.load_stage_buffer(school.fields, school.work)
+        self.step_count += steps
+
+    def _run_steps(self, steps: int, exact_steps: dict):
         school, stage_kernel = self._school, self._kernels.rk4_stage_kernel
-        args = (school.fields, school.work, school.cells, school.replica, self.grid, self.model,
-                self.capacity)
-        for _ in range(int(n)):
-            for stage in range(4):
-                stage_kernel(stage, *args)
-            self.step_count += 1
+        args = (school.fields, school.work, school.cells, school.candidates, school.replica,
+                self.grid, self.model, self.capacity)
+        exact_now = False
+        for k in range(steps):
+            exact = exact_steps.get(k)
+            if exact or exact_now:
+                flags = np.zeros(self.n_replicas, dtype=np.int32)
+                flags[list(exact or ())] = 1
+                school.replica.exact.from_numpy(flags)
+                exact_now = bool(exact)
+            stage_kernel(0, k, *args, True)
+            for stage in (1, 2, 3):
+                stage_kernel(stage, k, *args, exact_now)
 
     def _diagnose(self):
         school = self._school

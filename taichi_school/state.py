@@ -50,11 +50,19 @@ class CellFields(NamedTuple):
     slab_offset: object  # (R, n_x) i32
 
 
+class CandidateFields(NamedTuple):
+    """Verlet lists: every agent within r_e + skin at the start of the step."""
+    index: object  # (R, N, C) i32
+    size: object   # (R, N) i32; -1 where the list overflowed C (then cells are scanned)
+
+
 class ReplicaFields(NamedTuple):
-    """Control parameters, one value per replica, shape (R,)."""
+    """Per-replica values, shape (R,): the control parameters and the neighbour-search mode."""
     N_u: object
     lambda_: object
     zeta: object
+    exact: object      # i32: 1 = bin at every stage this step (set by the host)
+    violation: object  # i32: first step of the chunk where an agent moved skin/2 or more
 
 
 class DiagnosticFields(NamedTuple):
@@ -83,17 +91,25 @@ class SchoolState:
     """Owns the Taichi fields of one batch of R replicas x N agents (see module doc)."""
 
     def __init__(self, n_replicas: int, n_agents: int, n_cells: int, n_slabs: int,
-                 capacity: int, real):
+                 capacity: int, candidate_capacity: int, real):
         R, N = n_replicas, n_agents
         vec = ti.types.vector(3, real)
         ivec = ti.types.vector(3, ti.i32)
         self.n_replicas, self.n_agents, self.capacity = R, N, capacity
-        self.fields = StateFields(
-            positions=ti.field(vec, shape=(R, N)),
-            velocities=ti.field(vec, shape=(R, N)),
-            attraction=ti.field(real, shape=(R, N)),
-            timer=ti.field(real, shape=(R, N)),
-            images=ti.field(ivec, shape=(R, N)),
+        def state_fields():
+            return StateFields(
+                positions=ti.field(vec, shape=(R, N)),
+                velocities=ti.field(vec, shape=(R, N)),
+                attraction=ti.field(real, shape=(R, N)),
+                timer=ti.field(real, shape=(R, N)),
+                images=ti.field(ivec, shape=(R, N)),
+            )
+        self.fields = state_fields()
+        #: A copy of the state at the start of a chunk, to replay it (see Simulation.step).
+        self.backup = state_fields()
+        self.candidates = CandidateFields(
+            index=ti.field(ti.i32, shape=(R, N, candidate_capacity)),
+            size=ti.field(ti.i32, shape=(R, N)),
         )
         self.work = WorkFields(
             positions=ti.field(vec, shape=(2, R, N)),
@@ -113,6 +129,8 @@ class SchoolState:
             N_u=ti.field(ti.i32, shape=R),
             lambda_=ti.field(real, shape=R),
             zeta=ti.field(real, shape=R),
+            exact=ti.field(ti.i32, shape=R),
+            violation=ti.field(ti.i32, shape=R),
         )
         self._diagnostics: DiagnosticFields | None = None
 
