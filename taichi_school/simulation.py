@@ -121,6 +121,8 @@ class Simulation:
         self._school.replica.lambda_.from_numpy(params["lambda"].astype(self.real_numpy))
         self._school.replica.zeta.from_numpy(params["zeta"].astype(self.real_numpy))
         self.step_count = 0
+        #: (step, replica) pairs that outran the Verlet skin and ran in exact mode.
+        self.exact_steps_taken = 0
         self._time_origin = 0.0
         self._step_origin = 0
         if initialise and cfg.initial.kind != "file":
@@ -238,6 +240,7 @@ class Simulation:
                 break
             for k, r in late:
                 exact_steps.setdefault(k, set()).add(r)
+            self.exact_steps_taken += len(late)
             kernels.copy_state(school.backup, school.fields)
             kernels.load_stage_buffer(school.fields, school.work)
         self.step_count += steps
