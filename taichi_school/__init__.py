@@ -4,10 +4,25 @@ S. Ito and N. Uchida, "Emergence of a giant rotating cluster of fish in three
 dimensions by local interactions", J. Phys. Soc. Jpn. 91, 064806 (2022),
 arXiv:2106.05892; and S. Ito and N. Uchida, "Effect of gravitational field on
 collective motion of fish", EPL.
+
+Importing the package does not import Taichi: :class:`Simulation` (and with
+it Taichi) is loaded on first use, so the CLI's config commands and error
+paths stay fast and print no Taichi banner.
 """
+import os as _os
+
 __version__ = "0.1.0"
 
-from .config import load_config, RunConfig, ConfigError  # noqa: E402
-from .simulation import Simulation  # noqa: E402
+# Taichi prints a banner on stdout at import; our outputs (CLI tables, JSON) must stay clean.
+_os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
+
+from .config import ConfigError, RunConfig, load_config  # noqa: E402
 
 __all__ = ["load_config", "RunConfig", "ConfigError", "Simulation", "__version__"]
+
+
+def __getattr__(name):
+    if name == "Simulation":
+        from .simulation import Simulation
+        return Simulation
+    raise AttributeError(f"module 'taichi_school' has no attribute {name!r}")

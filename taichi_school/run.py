@@ -63,7 +63,6 @@ import shlex
 import signal
 import socket
 import sys
-import tempfile
 import threading
 import time
 import traceback
@@ -72,6 +71,8 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+
+from .atomic import atomic_write
 
 __all__ = [
     "RUN_FORMAT", "OBSERVABLES_FORMAT", "SPEED_LIMIT", "CHUNK_TARGET_S",
@@ -123,34 +124,14 @@ def _now() -> str:
 
 def write_json_atomic(path, obj) -> None:
     """JSON to a temporary file beside ``path``, fsync, then rename over ``path``."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            json.dump(obj, handle, indent=2, allow_nan=True)
-            handle.write("\n")
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_write(path, "w", encoding="utf-8") as handle:
+        json.dump(obj, handle, indent=2, allow_nan=True)
+        handle.write("\n")
 
 
 def _write_text_atomic(path, text: str) -> None:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_write(path, "w", encoding="utf-8") as handle:
+        handle.write(text)
 
 
 def read_run_json(folder) -> dict | None:
