@@ -181,8 +181,13 @@ class Simulation:
 
     @property
     def time(self) -> float:
-        """Simulated time, t = t_origin + (steps since origin) dt, in tau0."""
-        return self._time_origin + (self.step_count - self._step_origin) * self.dt
+        """Simulated time after the last step, in tau0 (see :meth:`time_at`)."""
+        return self.time_at(self.step_count)
+
+    def time_at(self, step: int) -> float:
+        """t = t_origin + (step - step_origin) dt: computed from integer steps, so a
+        resumed run reports exactly the times an uninterrupted one does."""
+        return self._time_origin + (int(step) - self._step_origin) * self.dt
 
     def state(self) -> dict:
         """The state as NumPy arrays (see :mod:`taichi_school.state` for shapes).
@@ -289,8 +294,11 @@ class Simulation:
         return self._diagnose().shell_size.to_numpy()
 
     # --------------------------------------------------------------- files
-    def save_state(self, path):
-        """Write the full state to an .npz file atomically (temp file, fsync, rename)."""
+    def save_state(self, path, extra: dict | None = None):
+        """Write the full state to an .npz file atomically (temp file, fsync, rename).
+
+        ``extra`` arrays (e.g. a run's record counters) are stored beside it.
+        """
         st = self.state()
         path = Path(path)
         payload = {
@@ -311,6 +319,10 @@ class Simulation:
             "config": np.array(self.cfg.canonical_json()),
             "versions": np.array(json.dumps(backend.versions())),
         }
+        clash = set(extra or ()) & set(payload)
+        if clash:
+            raise ValueError(f"save_state: extra keys {sorted(clash)} would replace state arrays")
+        payload.update(extra or {})
         write_npz_atomic(path, payload)
 
     def load_state(self, path):
