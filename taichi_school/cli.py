@@ -42,18 +42,29 @@ class CLIError(Exception):
 @dataclass
 class Command:
     """One subcommand: ``name``, one-line ``help``, ``add_arguments(parser)``
-    and ``handler(args) -> int`` (a callable or ``"module:function"``)."""
+    and ``handler(args) -> int``; both may be callables or ``"module:function"``
+    strings (argument modules are imported when the parser is built, so keep
+    them light: no Taichi or matplotlib at their import)."""
     name: str
     help: str
-    add_arguments: Callable[[argparse.ArgumentParser], None] | None
+    add_arguments: Union[Callable[[argparse.ArgumentParser], None], str, None]
     handler: Union[Callable[[argparse.Namespace], int], str]
     description: str | None = None
 
     def resolve(self) -> Callable[[argparse.Namespace], int]:
-        if callable(self.handler):
-            return self.handler
-        module, _, func = self.handler.partition(":")
-        return getattr(importlib.import_module(module), func)
+        return _resolve(self.handler)
+
+    def add_to(self, parser: argparse.ArgumentParser):
+        if self.add_arguments is not None:
+            _resolve(self.add_arguments)(parser)
+
+
+def _resolve(target):
+    """A callable, or the object named by ``"module:function"`` (imported now)."""
+    if callable(target):
+        return target
+    module, _, func = target.partition(":")
+    return getattr(importlib.import_module(module), func)
 
 
 #: Every subcommand, in the order ``taichi-school --help`` lists them.
@@ -173,6 +184,15 @@ register("configs", "list the shipped configs (or print one)", _add_configs_argu
                      "config path is (taichi-school run NAME).")
 
 
+# Subcommands of the analysis modules.
+register("analyze", "tabulate the paper's measurements of run folders (CSV and JSON)",
+         "taichi_school.analysis.commands:add_analyze_arguments",
+         "taichi_school.analysis.commands:cmd_analyze")
+register("plot", "draw the paper's figure types from run folders (needs the plot extra)",
+         "taichi_school.analysis.plots:add_plot_arguments",
+         "taichi_school.analysis.plots:cmd_plot")
+
+
 # --------------------------------------------------------------------------- main
 
 class _Parser(argparse.ArgumentParser):
@@ -188,8 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for cmd in COMMANDS.values():
         p = sub.add_parser(cmd.name, help=cmd.help, description=cmd.description or cmd.help)
-        if cmd.add_arguments is not None:
-            cmd.add_arguments(p)
+        cmd.add_to(p)
         p.set_defaults(_command=cmd)
     return parser
 

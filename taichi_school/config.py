@@ -59,7 +59,7 @@ except ImportError:  # a source checkout on PYTHONPATH: kernels/ is not yet mapp
 __all__ = [
     "ConfigError", "load_config", "list_shipped_configs", "shipped_config_text",
     "RunConfig", "ModelConfig", "BoxConfig", "IntegratorConfig", "InitialConfig",
-    "EnsembleConfig", "BackendConfig", "OutputConfig", "RenderConfig",
+    "EnsembleConfig", "BackendConfig", "OutputConfig", "RenderConfig", "AnalysisConfig",
     "MAX_INTERACTION_CAPACITY", "DEFAULT_T_END",
 ]
 
@@ -576,6 +576,76 @@ class RenderConfig(_Section):
         default_factory=list)
 
 
+def _bins_check(v):
+    what = "an integer >= 1 or a list of 2 integers >= 1 ([n_x, n_z])"
+    if isinstance(v, (list, tuple)):
+        out = [_as_int(x, ge=1) for x in v]
+        if len(out) != 2 or any(x is None for x in out):
+            raise ValueError(f"must be {what}")
+        return out
+    out = _as_int(v, ge=1)
+    if out is None:
+        raise ValueError(f"must be {what}")
+    return [out, out]
+
+
+def _range_check(v):
+    what = "a list [low, high] of 2 numbers with low < high"
+    if not isinstance(v, (list, tuple)) or len(v) != 2:
+        raise ValueError(f"must be {what}")
+    out = [_as_float(x) for x in v]
+    if any(x is None for x in out) or not out[0] < out[1]:
+        raise ValueError(f"must be {what}")
+    return out
+
+
+def _per_level_check(v):
+    out = _as_int(v, ge=4)
+    if out is None or out % 2:
+        raise ValueError("must be an even integer >= 4 (values kept per level of the multiple-tau "
+                         "correlator, block factor 2)")
+    return out
+
+
+class AnalysisConfig(_Section):
+    """Measurements made during the run (:mod:`taichi_school.analysis.online`), into
+    ``analysis.h5`` of the run folder; every one is off (None) by default.
+
+    - ``msd_every``: time between two samples of c_z (cluster-relative heights) fed to the
+      multiple-tau correlator of the vertical MSD (a multiple of integrator.dt; lags from
+      ``msd_every`` up to the run length); ``msd_per_level`` values per level (even, >= 4)
+      and ``msd_levels`` levels (None: as many as the run needs).
+    - ``density_every``: time between two snapshots added to the cross-section density map
+      f(x_P, z) on ``density_bins`` ([n_x, n_z] or one n for both) over ``density_x_range``
+      and ``density_z_range`` (r_e, relative to the centre of mass).
+    - ``swirl_every``: time between two records of the agents' mean swirl weight
+      w = |v_phi|/sqrt(v_r^2 + v_phi^2) about the vortex axis (rotating-cylinder theory).
+    - ``start``: the MSD correlator and the density map take samples from t >= start only
+      (e.g. 2500 for the paper's origins t0 >= 2500); the swirl series is recorded throughout.
+
+    A section equal to these defaults is left out of :meth:`RunConfig.to_dict` (and so of
+    the hash), so configs that do not use it keep their run folders.
+    """
+
+    start: NonNegFloat = 0.0
+    msd_every: OptPosFloat = None
+    msd_levels: OptPosInt = None
+    msd_per_level: Annotated[int, BeforeValidator(_per_level_check)] = 16
+    density_every: OptPosFloat = None
+    density_bins: Annotated[list[int], BeforeValidator(_bins_check)] = Field(
+        default_factory=lambda: [60, 60])
+    density_x_range: Annotated[list[float], BeforeValidator(_range_check)] = Field(
+        default_factory=lambda: [-15.0, 15.0])
+    density_z_range: Annotated[list[float], BeforeValidator(_range_check)] = Field(
+        default_factory=lambda: [-15.0, 15.0])
+    swirl_every: OptPosFloat = None
+
+    @property
+    def enabled(self) -> bool:
+        """Whether any online measurement is switched on."""
+        return any(x is not None for x in (self.msd_every, self.density_every, self.swirl_every))
+
+
 def _multiple_of_dt(x: float, dt: float) -> bool:
     k = x / dt
     return round(k) >= 1 and abs(k - round(k)) <= _STEP_RTOL * max(1.0, k)
@@ -594,6 +664,16 @@ class RunConfig(_Section):
     backend: BackendConfig = Field(default_factory=BackendConfig)
     output: OutputConfig = Field(default_factory=OutputConfig)
     render: RenderConfig = Field(default_factory=RenderConfig)
+    analysis: AnalysisConfig = Field(default_factory=AnalysisConfig)
+
+    @model_serializer(mode="wrap")
+    def _omit_default_analysis(self, handler):
+        # The analysis section (added after the first runs) is written only when it differs
+        # from its defaults, so the canonical JSON and hash of other configs are unchanged.
+        data = handler(self)
+        if isinstance(data, dict) and self.analysis == AnalysisConfig():
+            data.pop("analysis", None)
+        return data
 
     def __init__(self, **data):
         try:
@@ -647,7 +727,10 @@ class RunConfig(_Section):
         out = self.output
         for key, value in (("output.observe_every", out.observe_every),
                            ("output.trajectory_every", out.trajectory_every),
-                           ("render.every", self.render.every)):
+                           ("render.every", self.render.every),
+                           ("analysis.msd_every", self.analysis.msd_every),
+                           ("analysis.density_every", self.analysis.density_every),
+                           ("analysis.swirl_every", self.analysis.swirl_every)):
             if value is not None and not _multiple_of_dt(value, dt):
                 lines.append(f"{key} = {value:g}: must be a positive multiple of integrator.dt = {dt:g}")
         duration = self.integrator.duration
@@ -736,6 +819,12 @@ class RunConfig(_Section):
     def render_stride(self) -> int | None:
         """Steps between two movie frames, or None when no movie is made."""
         t = self.render.every
+        return None if t is None else int(round(t / self.integrator.dt))
+
+    def analysis_stride(self, key: str) -> int | None:
+        """Steps between two online samples of ``analysis.<key>`` ("msd_every",
+        "density_every" or "swirl_every"), or None when it is off."""
+        t = getattr(self.analysis, key)
         return None if t is None else int(round(t / self.integrator.dt))
 
     @property

@@ -21,6 +21,9 @@ config to ``integrator.t_end`` and records what it made in one folder
     :func:`taichi_school.observables.observe` every ``output.observe_every``.
 ``trajectory.gsd`` (one replica) or ``trajectory-r000.gsd``, ``trajectory-r001.gsd``, ... (R > 1)
     :class:`TrajectoryWriter`: HOOMD-schema frames every ``output.trajectory_every``.
+``analysis.h5`` (only when the config's ``analysis`` section switches a measurement on)
+    :class:`taichi_school.analysis.online.OnlineAnalysisWriter`: the online MSD
+    correlator, density map and swirl weight.
 ``checkpoint.npz``
     :meth:`Simulation.save_state` plus the number of records every writer had
     written (``records_<writer name>``), written atomically every
@@ -214,7 +217,13 @@ class Writer:
       rest) or raise :class:`RunError` if fewer exist;
     - ``write(snap)``: write one record for :class:`Snapshot` ``snap`` and
       increment ``count``;
-    - ``flush()`` and ``close(meta)``: ``meta`` is the final run.json dict.
+    - ``flush()`` and ``close(meta)``: ``meta`` is the final run.json dict;
+    - optionally ``checkpoint_state() -> dict[str, ndarray]`` and
+      ``restore_state(state)``: a writer that accumulates (the online MSD
+      correlator, the density map) returns its whole state with the record
+      count; the checkpoint stores it as ``state_<name>__<key>``, and a
+      resume hands it back to ``restore_state`` before ``open`` (an empty
+      dict when the checkpoint holds none).
 
     ``ctx`` has ``cfg``, ``folder``, ``sim`` and ``meta`` (run.json as a dict).
     A trigger other than :class:`Periodic` needs ``__call__(step) -> bool`` and
@@ -559,6 +568,15 @@ class TrajectoryWriter(Writer):
 #: :func:`default_writers` after the observables and trajectory writers (the
 #: movie writer of the renderer goes here).
 WRITER_FACTORIES: list[Callable] = []
+
+
+def _online_analysis_writer(cfg, folder):
+    """The online measurements of the ``analysis`` config section (None when all are off)."""
+    from .analysis.online import online_analysis_writer
+    return online_analysis_writer(cfg, folder)
+
+
+WRITER_FACTORIES.append(_online_analysis_writer)
 
 
 def default_writers(cfg, folder) -> list[Writer]:
@@ -945,6 +963,9 @@ class _Run:
         payload["run_end_step"] = np.array(self.end_step, dtype=np.int64)
         for w in self.writers:
             payload[f"records_{w.name}"] = np.array(w.count, dtype=np.int64)
+            if hasattr(w, "checkpoint_state"):  # accumulator state that must survive a resume
+                for key, value in w.checkpoint_state().items():
+                    payload[f"state_{w.name}__{key}"] = np.asarray(value)
         write_npz_atomic(self.folder / CHECKPOINT, payload)
         step = sim.step_count
         self.last_checkpoint = {"file": CHECKPOINT, "step": step, "t": self.time_of(step),
@@ -974,6 +995,10 @@ class _Run:
                 raise RunError(f"cannot resume: {path} has no record count for writer {w.name!r}; "
                                "use --force to start over")
             counts[w.name] = int(data[key])
+        for w in self.writers:
+            if hasattr(w, "restore_state"):
+                prefix = f"state_{w.name}__"
+                w.restore_state({k[len(prefix):]: v for k, v in data.items() if k.startswith(prefix)})
         if "run_start_step" not in data or "run_end_step" not in data:
             raise RunError(f"cannot resume: {path} is not a run checkpoint; use --force to start over")
         self.sim = Simulation.from_state(path, self.cfg)

@@ -362,3 +362,43 @@ def test_runconfig_is_immutable_and_direct_construction_raises_configerror():
         RunConfig(model={"N_u": 0})
     with pytest.raises(ConfigError, match=r"foo: unknown key"):
         RunConfig.model_validate({"foo": 1})
+
+
+# ------------------------------------------------------------------ analysis section (online measurements)
+
+def test_analysis_section_defaults_are_off_and_left_out_of_the_hash():
+    cfg = load_config({})
+    a = cfg.analysis
+    assert (a.start, a.msd_every, a.msd_levels, a.msd_per_level) == (0.0, None, None, 16)
+    assert (a.density_every, a.density_bins, a.density_x_range, a.density_z_range) == (
+        None, [60, 60], [-15.0, 15.0], [-15.0, 15.0])
+    assert a.swirl_every is None and not a.enabled
+    assert "analysis" not in cfg.to_dict() and "analysis" not in cfg.canonical_json()
+    # spelling the defaults out changes nothing, so older run folders keep their hash
+    spelled = load_config({"analysis": {"msd_per_level": 16, "density_bins": 60}})
+    assert spelled == cfg and spelled.hash8() == cfg.hash8()
+
+
+def test_analysis_section_round_trip_overrides_and_strides():
+    cfg = load_config({"analysis": {"msd_every": 0.01, "density_every": 1, "density_bins": [40, 30],
+                                    "start": 2500}})
+    assert cfg.analysis.enabled and cfg.to_dict()["analysis"]["density_bins"] == [40, 30]
+    assert load_config(cfg.to_dict()) == cfg and load_config(yaml.safe_load(cfg.to_yaml())) == cfg
+    assert cfg.hash8() != load_config({}).hash8()
+    assert (cfg.analysis_stride("msd_every"), cfg.analysis_stride("density_every"),
+            cfg.analysis_stride("swirl_every")) == (2, 200, None)
+    over = load_config({}, {"analysis.swirl_every": "0.5", "analysis.density_x_range": "[-10, 10]"})
+    assert over.analysis.swirl_every == 0.5 and over.analysis.density_x_range == [-10.0, 10.0]
+
+
+def test_analysis_section_errors():
+    bad({"analysis": {"msd_every": 0.0123}},
+        r"analysis\.msd_every = 0\.0123: must be a positive multiple of integrator\.dt = 0\.005")
+    bad({"analysis": {"msd_per_level": 6.5}}, r"analysis\.msd_per_level = 6\.5: must be an even integer >= 4")
+    bad({"analysis": {"msd_levels": 0}}, r"analysis\.msd_levels = 0: must be an integer >= 1 or null")
+    bad({"analysis": {"density_bins": [10]}}, r"analysis\.density_bins = \[10\]: must be an integer >= 1 or "
+                                             r"a list of 2")
+    bad({"analysis": {"density_z_range": [2, 2]}}, r"analysis\.density_z_range = \[2, 2\]: must be a list "
+                                                  r"\[low, high\]")
+    bad({"analysis": {"start": -1}}, r"analysis\.start = -1: must be a number >= 0")
+    bad({"analysis": {"msd": 1}}, r"analysis\.msd: unknown key; allowed keys: start, msd_every")
