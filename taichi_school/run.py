@@ -794,11 +794,8 @@ class _Run:
             print(line, file=sys.stderr, flush=True)
 
     def time_of(self, step: int) -> float:
-        """Simulated time at ``step``: exactly ``sim.time`` at the current step."""
-        sim = self.sim
-        if step == sim.step_count:
-            return float(sim.time)
-        return float(sim.time + (step - sim.step_count) * sim.dt)
+        """Simulated time at ``step``, from integer steps (see Simulation.time_at)."""
+        return float(self.sim.time_at(step))
 
     # ------------------------------------------------------------ folder decisions
     def prepare(self):
@@ -947,17 +944,9 @@ class _Run:
 
     # ------------------------------------------------------------ checkpoints
     def checkpoint(self) -> None:
-        from .simulation import write_npz_atomic
         t0 = time.perf_counter()
         sim = self.sim
-        tmp = self.folder / f".checkpoint-{os.getpid()}.npz"
-        try:
-            sim.save_state(tmp)
-            with np.load(tmp, allow_pickle=False) as data:
-                payload = {k: data[k] for k in data.files}
-        finally:
-            if tmp.exists():
-                tmp.unlink()
+        payload = {}
         payload["run_format"] = np.array(RUN_FORMAT)
         payload["run_start_step"] = np.array(self.start_step, dtype=np.int64)
         payload["run_end_step"] = np.array(self.end_step, dtype=np.int64)
@@ -966,7 +955,7 @@ class _Run:
             if hasattr(w, "checkpoint_state"):  # accumulator state that must survive a resume
                 for key, value in w.checkpoint_state().items():
                     payload[f"state_{w.name}__{key}"] = np.asarray(value)
-        write_npz_atomic(self.folder / CHECKPOINT, payload)
+        sim.save_state(self.folder / CHECKPOINT, extra=payload)
         step = sim.step_count
         self.last_checkpoint = {"file": CHECKPOINT, "step": step, "t": self.time_of(step),
                                 "written": _now(),
