@@ -20,3 +20,8 @@ initial:
 ensemble:
   replicas: 1     # the paper averages 100 samples: raise this (e.g. --set ensemble.replicas=8)
   seed: 0
+analysis:         # the paper's measurements over its averaging window, made during the run
+  start: 2500     # MSD origins and density snapshots from t = 2500 on
+  msd_every: 0.05 # c_z samples for the vertical MSD (fit range [5, 50])
+  density_every: 1.0
+  swirl_every: 1.0
