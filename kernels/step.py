@@ -5,17 +5,21 @@ the state at the start of each step. The RK4 bookkeeping is in
 ``integrator.py``; this module only supplies the derivative (Eq. (1)).
 
 Neighbour search. Stage 0 bins the start-of-step positions into cells of size
-h >= r_e + skin and gives every agent a Verlet list of all agents within
-r_e + skin. While every agent stays within skin/2 of its start-of-step
-position, L_i (within r_e) at any later stage is found in that list and A_i
-(within r_a) in the cells that meet the ball of r_a + skin about the
-start-of-step position, so stages 1-3 neither bin nor scan cells. A stage
-input that moves an agent skin/2 or more is recorded in ``violation[r]`` (the
-first offending step of the chunk); the host then repeats that step for that
-replica in exact mode (``exact[r] = 1``), where every stage bins its own
-positions. Results are the same either way up to the order of summation over
-A_i, and which mode a step uses depends only on the state, never on how the
-run is split into calls.
+h >= r_e + skin. Every agent has a Verlet list of all agents within
+r_e + list_skin of where the list was built; a replica's lists are rebuilt at
+a step start once one of its agents has moved (list_skin - skin)/2 since. While
+every agent stays within skin/2 of its start-of-step position, L_i (within
+r_e) at any stage is found in the list and A_i (within r_a) in the cells that
+meet the ball of r_a + skin about the start-of-step position, so stages 1-3
+neither bin nor scan cells. L_i is chosen by exact distance from any valid
+superset, so when lists were built never changes a result (a run continued
+from a file rebuilds them and stays bit-for-bit the same). A stage input that
+moves an agent skin/2 or more from its start-of-step position is recorded in
+``violation[r]`` (the first offending step of the chunk); the host then repeats
+that step for that replica in exact mode (``exact[r] = 1``), where every stage
+bins its own positions. Results are the same either way up to the order of
+summation over A_i, and which mode a step uses depends only on the state at
+that step, never on how the run is split into calls or on the other replicas.
 """
 import taichi as ti
 
@@ -23,8 +27,8 @@ from .attraction_timer import attraction_timer_advance, attraction_timer_rule
 from .forces import (acceleration_from_terms, attraction_shell, gravity, local_interactions,
                      self_propulsion)
 from .integrator import rk4_stage
-from .neighbours import (build_candidate_lists, build_cell_list, cell_coordinates, nearest_in_candidates,
-                         nearest_in_cells)
+from .neighbours import (build_candidate_lists, build_cell_list, cell_coordinates, minimum_image,
+                         nearest_in_candidates, nearest_in_cells)
 
 
 @ti.func
@@ -58,11 +62,17 @@ def rk4_stage_kernel(stage: ti.i32, step_index: ti.i32, state: ti.template(), wo
     source = stage % 2
     target = 1 - source
     if ti.static(with_cells):
-        build_cell_list(work.positions, source, grid, cells, replica.exact, stage == 0)
         for r, i in candidates.size:
             if stage == 0:
+                moved = minimum_image(work.positions[0, r, i] - candidates.origin[r, i], grid)
+                if moved.dot(moved) >= grid.rebuild_distance2:
+                    ti.atomic_max(replica.rebuild[r], 1)
+        build_cell_list(work.positions, source, grid, cells, replica.exact, stage == 0)
+        for r, i in candidates.size:
+            if stage == 0 and replica.rebuild[r] != 0:
                 build_candidate_lists(work.positions, source, r, i, grid.candidate_radius2, grid,
                                       cells, candidates)
+                candidates.origin[r, i] = work.positions[0, r, i]
     for r, i in state.positions:
         N_u = replica.N_u[r]
         x = work.positions[source, r, i]
@@ -88,6 +98,8 @@ def rk4_stage_kernel(stage: ti.i32, step_index: ti.i32, state: ti.template(), wo
         alignment, repulsion = local_interactions(work.positions, work.velocities, source, r, i,
                                                   neighbours, count, grid, model, capacity)
         if stage == 0:
+            if i == 0:
+                replica.rebuild[r] = 0  # the lists are fresh; nobody reads the flag in this loop
             work.neighbour_count[r, i] = count
             strength, timer = attraction_timer_rule(count, N_u, replica.lambda_[r],
                                                     state.attraction[r, i], state.timer[r, i], model)

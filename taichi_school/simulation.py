@@ -40,7 +40,9 @@ class Grid(NamedTuple):
     n_agents: int
     shell_scan_all: bool
     skin: float
+    list_skin: float
     candidate_radius2: float
+    rebuild_distance2: float
 
 
 class ModelConstants(NamedTuple):
@@ -56,16 +58,21 @@ class ModelConstants(NamedTuple):
     dt: float
 
 
-#: Verlet skin, in r_e: cells are at least r_e + skin wide, and the lists hold
-#: every agent within r_e + skin, valid while no agent moves skin/2 in a step.
+#: Cell skin, in r_e: cells are at least r_e + skin wide, so the cells built at the
+#: start of a step serve all its stages while no agent moves skin/2 within the step.
 NEIGHBOUR_SKIN = 0.1
+#: Verlet-list skin, in r_e: a list holds every agent within r_e + LIST_SKIN of
+#: where it was built, and is rebuilt at a step start once some agent of the
+#: replica has moved (LIST_SKIN - skin)/2 since.
+LIST_SKIN = 0.2
 #: Verlet list length per agent; longer lists overflow to a cell scan.
-CANDIDATE_CAPACITY = 48
+CANDIDATE_CAPACITY = 64
 #: Steps per replay unit of Simulation.step (see there).
 CHUNK_STEPS = 64
 
 
-def make_grid(L, r_e: float, r_a: float, n_agents: int, skin: float = NEIGHBOUR_SKIN) -> Grid:
+def make_grid(L, r_e: float, r_a: float, n_agents: int, skin: float = NEIGHBOUR_SKIN,
+              list_skin: float = LIST_SKIN) -> Grid:
     """Cells of size h_k = L_k / floor(L_k / (r_e + skin)) >= r_e + skin.
 
     The skin actually used is min(h_k) - r_e; a box too small for 3 cells of
@@ -85,7 +92,8 @@ def make_grid(L, r_e: float, r_a: float, n_agents: int, skin: float = NEIGHBOUR_
     return Grid(L=tuple(float(x) for x in L), n=n, h=h, n_cells=n[0] * n[1] * n[2],
                 slab=n[1] * n[2], reach=reach, full=full, window=window, n_agents=int(n_agents),
                 shell_scan_all=window[0] * window[1] * window[2] > n_agents, skin=skin,
-                candidate_radius2=(r_e + skin) ** 2)
+                list_skin=max(list_skin, skin), candidate_radius2=(r_e + max(list_skin, skin)) ** 2,
+                rebuild_distance2=(0.5 * max(list_skin - skin, 0.0)) ** 2)
 
 
 class Simulation:
@@ -175,6 +183,7 @@ class Simulation:
         fields.timer.from_numpy(timer.astype(self.real_numpy))
         fields.images.from_numpy(np.ascontiguousarray(images, dtype=np.int32))
         self._kernels.load_stage_buffer(fields, self._school.work)
+        self._school.replica.rebuild.fill(1)
         self._time_origin = float(time)
         self._step_origin = int(step)
         self.step_count = int(step)

@@ -51,9 +51,10 @@ class CellFields(NamedTuple):
 
 
 class CandidateFields(NamedTuple):
-    """Verlet lists: every agent within r_e + skin at the start of the step."""
-    index: object  # (R, N, C) i32
-    size: object   # (R, N) i32; -1 where the list overflowed C (then cells are scanned)
+    """Verlet lists: every agent within r_e + list skin of where the list was built."""
+    index: object   # (R, N, C) i32
+    size: object    # (R, N) i32; -1 where the list overflowed C (then cells are scanned)
+    origin: object  # (R, N) vec3: wrapped position at the last build
 
 
 class ReplicaFields(NamedTuple):
@@ -63,6 +64,7 @@ class ReplicaFields(NamedTuple):
     zeta: object
     exact: object      # i32: 1 = bin at every stage this step (set by the host)
     violation: object  # i32: first step of the chunk where an agent moved skin/2 or more
+    rebuild: object    # i32: 1 = rebuild the Verlet lists at the next step start
 
 
 class DiagnosticFields(NamedTuple):
@@ -110,6 +112,7 @@ class SchoolState:
         self.candidates = CandidateFields(
             index=ti.field(ti.i32, shape=(R, N, candidate_capacity)),
             size=ti.field(ti.i32, shape=(R, N)),
+            origin=ti.field(vec, shape=(R, N)),
         )
         self.work = WorkFields(
             positions=ti.field(vec, shape=(2, R, N)),
@@ -131,6 +134,7 @@ class SchoolState:
             zeta=ti.field(real, shape=R),
             exact=ti.field(ti.i32, shape=R),
             violation=ti.field(ti.i32, shape=R),
+            rebuild=ti.field(ti.i32, shape=R),
         )
         self._diagnostics: DiagnosticFields | None = None
 
