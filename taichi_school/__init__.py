@@ -13,6 +13,15 @@ import os as _os
 
 __version__ = "0.1.0"
 
+# Installed, ``taichi_school.kernels`` and ``taichi_school.configs`` are mapped
+# from the top-level ``kernels/`` and ``configs/`` of the source tree. When this
+# package is imported straight from a checkout (its folder on sys.path, e.g.
+# ``python -c`` in the repository root), let those names resolve there too.
+_source_root = _os.path.dirname(_os.path.dirname(_os.path.abspath(__file__)))
+if (not _os.path.isdir(_os.path.join(__path__[0], "kernels"))
+        and _os.path.isfile(_os.path.join(_source_root, "kernels", "step.py"))):
+    __path__.append(_source_root)
+
 # Taichi prints a banner on stdout at import; our outputs (CLI tables, JSON) must stay clean.
 _os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
 
