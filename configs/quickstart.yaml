@@ -17,5 +17,5 @@ output:
   observe_every: 0.5    # record observables twice per time unit (default 1)
   trajectory_every: 5   # a trajectory frame every 5 time units (default 10)
 render:
-  every: 0.5            # a movie frame every 0.5 time units (default: no movie)
+  every: 0.5            # movie.mp4 frame every 0.5 time units, latest.png, snapshot-final.png (default: none)
   size: [640, 360]      # small movie (default 1280x720)

@@ -192,6 +192,12 @@ register("plot", "draw the paper's figure types from run folders (needs the plot
          "taichi_school.analysis.plots:add_plot_arguments",
          "taichi_school.analysis.plots:cmd_plot")
 
+# Subcommands of the pictures module (it also adds the movie writer of `run`).
+register("render", "re-render a run's movie and snapshots from its trajectory, with another camera",
+         "taichi_school.pictures:add_render_arguments", "taichi_school.pictures:cmd_render")
+register("figure", "compose the final snapshots of several runs into one panel figure",
+         "taichi_school.pictures:add_figure_arguments", "taichi_school.pictures:cmd_figure")
+
 
 # --------------------------------------------------------------------------- main
 

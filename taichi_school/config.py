@@ -561,10 +561,25 @@ class OutputConfig(_Section):
     cluster_link_distance: OptPosFloat = None
 
 
+def _render_replicas_check(v):
+    what = "'first', 'all' or a non-empty list of replica indices (integers >= 0)"
+    if isinstance(v, str):
+        if v in ("first", "all"):
+            return v
+        raise ValueError(f"must be {what}")
+    if isinstance(v, (list, tuple)) and v:
+        out = [_as_int(x, ge=0) for x in v]
+        if all(x is not None for x in out):
+            return sorted(set(out))
+    raise ValueError(f"must be {what}")
+
+
 class RenderConfig(_Section):
     """Pictures and movies: a frame every ``every`` time units (None: no movie),
     ``size`` [width, height] pixels, ``fps``, encoder ``quality`` 1..10 and
-    single snapshots at ``snapshot_times``."""
+    single snapshots at ``snapshot_times``; ``replicas``: which replicas are drawn
+    ("first": replica 0 only, the default; "all"; or a list of indices), see
+    :mod:`taichi_school.pictures` for the file names."""
 
     every: OptPosFloat = None
     size: Annotated[list[int], BeforeValidator(_vector_check(2, element="integer", integer=True,
@@ -574,6 +589,8 @@ class RenderConfig(_Section):
     quality: Annotated[int, BeforeValidator(_int_check(ge=1, le=10))] = 7
     snapshot_times: Annotated[list[float], BeforeValidator(_float_list_check(ge=0))] = Field(
         default_factory=list)
+    replicas: Annotated[Union[Literal["first", "all"], list[int]],
+                        BeforeValidator(_render_replicas_check)] = "first"
 
 
 def _bins_check(v):
@@ -673,6 +690,10 @@ class RunConfig(_Section):
         data = handler(self)
         if isinstance(data, dict) and self.analysis == AnalysisConfig():
             data.pop("analysis", None)
+        # likewise render.replicas (added later) at its default
+        if isinstance(data, dict) and isinstance(data.get("render"), dict) \
+                and self.render.replicas == "first":
+            data["render"].pop("replicas", None)
         return data
 
     def __init__(self, **data):
@@ -733,6 +754,10 @@ class RunConfig(_Section):
                            ("analysis.swirl_every", self.analysis.swirl_every)):
             if value is not None and not _multiple_of_dt(value, dt):
                 lines.append(f"{key} = {value:g}: must be a positive multiple of integrator.dt = {dt:g}")
+        reps = self.render.replicas
+        if isinstance(reps, list) and max(reps) >= self.n_replicas:
+            lines.append(f"render.replicas = {_fmt(reps)}: replica indices must be < the number of "
+                         f"replicas ({self.n_replicas})")
         duration = self.integrator.duration
         late = [t for t in self.render.snapshot_times if t > duration * (1 + _STEP_RTOL)]
         if late:
@@ -820,6 +845,16 @@ class RunConfig(_Section):
         """Steps between two movie frames, or None when no movie is made."""
         t = self.render.every
         return None if t is None else int(round(t / self.integrator.dt))
+
+    @property
+    def render_replicas(self) -> list[int]:
+        """The replicas that pictures are made of (``render.replicas`` as indices)."""
+        reps = self.render.replicas
+        if reps == "first":
+            return [0]
+        if reps == "all":
+            return list(range(self.n_replicas))
+        return list(reps)
 
     def analysis_stride(self, key: str) -> int | None:
         """Steps between two online samples of ``analysis.<key>`` ("msd_every",

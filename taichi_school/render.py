@@ -22,7 +22,7 @@ import atexit
 import math
 import os
 import queue
-import tempfile
+import sys
 import threading
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -649,34 +649,18 @@ def write_png_atomic(path, image: np.ndarray, compress_level: int = 3) -> Path:
     """Write ``image`` (H, W, 3 or 4 uint8) as a PNG at ``path`` atomically.
 
     The PNG goes to a temporary file in the same folder, is flushed and
-    fsync'ed, then replaces ``path`` (``os.replace``), so a reader sees the
-    old picture or the new one, never half of one.
+    fsync'ed, then replaces ``path`` (``os.replace``, then the folder is
+    fsync'ed), so a reader sees the old picture or the new one, never half of
+    one (:func:`taichi_school.atomic.atomic_write`). ``compress_level`` is
+    zlib's 0..9: 1 is several times faster than the default 6 and the files
+    are only somewhat larger (good for ``latest.png``, rewritten every frame).
     """
     from PIL import Image
+    from .atomic import atomic_write
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     img = Image.fromarray(np.ascontiguousarray(np.asarray(image, dtype=np.uint8)))
-    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            img.save(fh, format="PNG", compress_level=int(compress_level))
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    try:  # make the rename itself durable
-        dfd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:
-        pass
+    with atomic_write(path, "wb") as fh:
+        img.save(fh, format="PNG", compress_level=int(compress_level))
     return path
 
 
@@ -710,11 +694,20 @@ class MovieWriter:
     context manager); an error of the writer thread is raised from the next
     ``append``/``close``. Any path works, e.g. ``movie.part2.mp4`` for the
     second part of a resumed run (see :func:`next_movie_path`).
+
+    Sharing the CPU with a simulation: ffmpeg runs with ``threads`` encoder
+    threads (default 1) and x264 ``preset`` (default "veryfast": a third of
+    the CPU time of x264's default for files ~5 % larger), and the writer
+    thread and its ffmpeg process run ``nice`` steps below the caller's
+    priority (Linux, where niceness is per thread), so the encoder uses the
+    gaps between the simulation's parallel loops instead of stretching them.
+    ``None`` leaves ffmpeg's own choice.
     """
 
     def __init__(self, path, fps: float = 30.0, quality: float | None = 7.0,
                  size: tuple[int, int] | None = None, queue_size: int = 8,
-                 codec: str = "libx264"):
+                 codec: str = "libx264", preset: str | None = "veryfast",
+                 threads: int | None = 1, nice: int | None = 10):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.fps = float(fps)
@@ -722,6 +715,9 @@ class MovieWriter:
             raise ValueError(f"movie quality {quality} must be in 1..10")
         self.quality = None if quality is None else float(quality)
         self.codec = codec
+        self.preset = preset
+        self.threads = threads
+        self.nice = nice
         self.size = None if size is None else (_round16(size[0]), _round16(size[1]))
         self.frames = 0  # frames accepted
         self.written = 0  # frames handed to ffmpeg
@@ -741,9 +737,28 @@ class MovieWriter:
                       pixelformat="yuv420p", macro_block_size=16, ffmpeg_log_level="error")
         if self.quality is not None:
             kwargs["quality"] = self.quality
+        params = []
+        if self.preset and "264" in self.codec:
+            params += ["-preset", str(self.preset)]
+        if self.threads:
+            params += ["-threads", str(int(self.threads))]
+        if params:
+            kwargs["output_params"] = params
         return imageio.get_writer(str(self.path), **kwargs)
 
+    def _lower_priority(self):
+        """Nice this thread (and so the ffmpeg it starts) on Linux; elsewhere do nothing."""
+        if not self.nice or not sys.platform.startswith("linux"):
+            return
+        try:
+            tid = threading.get_native_id()
+            os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid)
+                                                     + int(self.nice)))
+        except (AttributeError, OSError):
+            pass
+
     def _run(self):
+        self._lower_priority()
         while True:
             frame = self._queue.get()
             if frame is None:

@@ -576,7 +576,13 @@ def _online_analysis_writer(cfg, folder):
     return online_analysis_writer(cfg, folder)
 
 
-WRITER_FACTORIES.append(_online_analysis_writer)
+def _movie_writer(cfg, folder):
+    """Movie, latest.png and snapshots of the ``render`` config section (None when off)."""
+    from .pictures import movie_writer
+    return movie_writer(cfg, folder)
+
+
+WRITER_FACTORIES.extend([_online_analysis_writer, _movie_writer])
 
 
 def default_writers(cfg, folder) -> list[Writer]:

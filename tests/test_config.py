@@ -402,3 +402,27 @@ def test_analysis_section_errors():
                                                   r"\[low, high\]")
     bad({"analysis": {"start": -1}}, r"analysis\.start = -1: must be a number >= 0")
     bad({"analysis": {"msd": 1}}, r"analysis\.msd: unknown key; allowed keys: start, msd_every")
+
+
+# ------------------------------------------------------------------ render.replicas
+
+def test_render_replicas_default_is_left_out_of_the_hash():
+    cfg = load_config({"ensemble": {"replicas": 3}})
+    assert cfg.render.replicas == "first" and cfg.render_replicas == [0]
+    assert "replicas" not in cfg.to_dict()["render"]
+    spelled = load_config({"ensemble": {"replicas": 3}, "render": {"replicas": "first"}})
+    assert spelled == cfg and spelled.hash8() == cfg.hash8()
+    every = load_config({"ensemble": {"replicas": 3}, "render": {"replicas": "all"}})
+    assert every.render_replicas == [0, 1, 2] and every.hash8() != cfg.hash8()
+    some = load_config({"ensemble": {"replicas": 3}, "render": {"replicas": [2, 0, 2]}})
+    assert some.render.replicas == [0, 2] and some.render_replicas == [0, 2]
+    assert load_config(some.to_dict()) == some
+    assert load_config("quickstart", {"render.replicas": "all"}).render_replicas == [0]
+
+
+def test_render_replicas_mistakes():
+    bad({"render": {"replicas": "some"}}, r"render\.replicas = 'some': must be 'first', 'all' or")
+    bad({"render": {"replicas": []}}, r"render\.replicas = \[\]: must be")
+    bad({"render": {"replicas": [-1]}}, r"render\.replicas = \[-1\]: must be")
+    bad({"render": {"replicas": [0, 2]}, "ensemble": {"replicas": 2}},
+        r"render\.replicas = \[0, 2\]: replica indices must be < the number of replicas \(2\)")
