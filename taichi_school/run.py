@@ -1245,12 +1245,37 @@ class _Run:
             m = self.meta
             rate = m.get("agent_steps_per_s")
             msg = (f"completed {cfg.name} in {where} (t = {m['t']:.6g}, "
-                   f"{m['wall_time_s']:.1f} s" + (f", {rate:.3g} agent-steps/s" if rate else "") + ")")
+                   f"{m['wall_time_s']:.1f} s" + (f", {rate:.3g} agent-steps/s" if rate else "") + ")"
+                   + "".join(f"\n    {line}" for line in final_summary(self.folder)))
         elif status == "interrupted":
             msg = f"interrupted ({reason}); resume with:\n    {self.resume_command}"
         else:
             msg = f"run failed: {reason}; see {_display_path(self.folder / RUN_JSON)}"
         return RunResult(status, exit_code, self.folder, msg)
+
+
+def final_summary(folder, max_replicas: int = 4) -> list[str]:
+    """A few lines for the user at the end of a run: the last recorded observables of
+    the first replicas, and the files the run folder holds."""
+    folder = Path(folder)
+    lines = []
+    path = folder / ObservablesWriter.filename
+    try:
+        import h5py
+        with h5py.File(path, "r", locking=False) as h5:
+            if len(h5["t"]):
+                t = float(h5["t"][-1])
+                for r in range(min(h5["P_abs"].shape[1], max_replicas)):
+                    lines.append(f"replica {r} at t = {t:.6g}: P = {h5['P_abs'][-1, r]:.3f}, "
+                                 f"M = {h5['M_abs'][-1, r]:.3f}, R_o = {h5['R_o'][-1, r]:.2f}, "
+                                 f"Theta_z = {h5['Theta_z'][-1, r]:+.3f}, "
+                                 f"clusters = {int(h5['n_clusters'][-1, r])}")
+    except (OSError, KeyError, ImportError):
+        pass
+    files = sorted(p.name for p in folder.iterdir() if p.is_file() and not p.name.startswith("."))
+    if files:
+        lines.append("files: " + ", ".join(files))
+    return lines
 
 
 def run(cfg, out=None, *, resume: bool = False, force: bool = False, writers=None,
