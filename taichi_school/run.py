@@ -369,13 +369,7 @@ class ObservablesWriter(Writer):
         f.attrs["config"] = cfg.canonical_json()
         f.attrs["run"] = json.dumps(ctx.meta)
         f.attrs["units"] = "lengths in r_e, times in tau0, speeds in r_e/tau0"
-        g = f.create_group("replicas")
-        params = cfg.replica_parameters()
-        for key in ("N_u", "lambda", "zeta"):
-            g.create_dataset(key, data=np.asarray(params[key]))
-        g.create_dataset("seed", data=np.asarray(cfg.replica_seeds(), dtype=np.uint32))
-        g.attrs["description"] = ("control parameters and seed of every replica r (the R axis of "
-                                  "every time series)")
+        write_replica_table(f, cfg)
 
     def _create(self, values: dict):
         from .observables import OBSERVABLE_METADATA
@@ -1252,6 +1246,18 @@ class _Run:
         else:
             msg = f"run failed: {reason}; see {_display_path(self.folder / RUN_JSON)}"
         return RunResult(status, exit_code, self.folder, msg)
+
+
+def write_replica_table(h5, cfg):
+    """The ``replicas`` group of an HDF5 file: N_u, lambda, zeta and seed, each (R,)."""
+    g = h5.create_group("replicas")
+    params = cfg.replica_parameters()
+    for key in ("N_u", "lambda", "zeta"):
+        g.create_dataset(key, data=np.asarray(params[key]))
+    g.create_dataset("seed", data=np.asarray(cfg.replica_seeds(), dtype=np.uint32))
+    g.attrs["description"] = ("control parameters and seed of every replica r (the R axis of "
+                              "every time series)")
+    return g
 
 
 def final_summary(folder, max_replicas: int = 4) -> list[str]:

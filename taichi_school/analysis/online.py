@@ -69,7 +69,7 @@ from pathlib import Path
 import numpy as np
 
 from ..observables import polar_order, relative_positions, rotational_order
-from ..run import Periodic, RunError, Writer, trajectory_paths
+from ..run import Periodic, RunError, Writer, trajectory_paths, write_replica_table
 from .cylinder import mean_swirl_weight
 from .density import DensityMapAccumulator
 from .msd import MultipleTauCorrelator, direct_msd
@@ -228,11 +228,7 @@ class OnlineAnalysisWriter(Writer):
         f.attrs["start"] = self.start
         f.attrs["config"] = cfg.canonical_json()
         f.attrs["units"] = "lengths in r_e, times in tau0"
-        g = f.create_group("replicas")
-        params = cfg.replica_parameters()
-        for key in ("N_u", "lambda", "zeta"):
-            g.create_dataset(key, data=np.asarray(params[key]))
-        g.create_dataset("seed", data=np.asarray(cfg.replica_seeds(), dtype=np.uint32))
+        write_replica_table(f, cfg)
         if self.strides["swirl"]:
             g = f.create_group("swirl")
             g.attrs["every"] = float(self.a.swirl_every)

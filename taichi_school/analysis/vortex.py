@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..observables import THETA_0, vortex_axis_angle
-from .averages import window_mask
+from .averages import window_mean
 
 __all__ = ["THETA_0", "vortex_axis_angle", "mean_abs_theta"]
 
@@ -27,11 +27,4 @@ def mean_abs_theta(t, theta_z, window=None, axis: int = 0) -> tuple[np.ndarray, 
     (mean, std) with ``axis`` removed. The spread over runs is
     :func:`taichi_school.analysis.ensemble_mean` of the returned means.
     """
-    theta_z = np.abs(np.asarray(theta_z, dtype=np.float64))
-    mask = window_mask(t, window)
-    if theta_z.shape[axis] != mask.size:
-        raise ValueError(f"theta_z has {theta_z.shape[axis]} samples along axis {axis}, t has {mask.size}")
-    if not mask.any():
-        raise ValueError(f"no sample in the window {window}")
-    selected = np.compress(mask, theta_z, axis=axis)
-    return selected.mean(axis=axis), selected.std(axis=axis)
+    return window_mean(t, np.abs(np.asarray(theta_z, dtype=np.float64)), window, axis=axis)
