@@ -201,8 +201,8 @@ def unflatten_cell(c: ti.i32, grid: ti.template()):
 def nearest_in_candidates(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32,
                           capacity_used: ti.i32, radius2, grid: ti.template(),
                           cells: ti.template(), candidates: ti.template(), capacity: ti.template()):
-    """As :func:`nearest_in_cells`, from i's candidate list (all j within r_e + skin at the
-    step start); an agent whose list overflowed scans its 27 cells instead."""
+    """As :func:`nearest_in_cells`, from i's Verlet list (all j within r_e + skin of where
+    the list was built); an agent whose list overflowed scans its 27 cells instead."""
     best_index = ti.Vector([-1] * capacity)
     best_d2 = ti.Vector([0.0] * capacity)
     count = 0

@@ -4,22 +4,23 @@ Stage s reads the stage buffer s % 2 and writes the other one; buffer 0 holds
 the state at the start of each step. The RK4 bookkeeping is in
 ``integrator.py``; this module only supplies the derivative (Eq. (1)).
 
-Neighbour search. Stage 0 bins the start-of-step positions into cells of size
-h >= r_e + skin. Every agent has a Verlet list of all agents within
-r_e + list_skin of where the list was built; a replica's lists are rebuilt at
-a step start once one of its agents has moved (list_skin - skin)/2 since. While
-every agent stays within skin/2 of its start-of-step position, L_i (within
-r_e) at any stage is found in the list and A_i (within r_a) in the cells that
-meet the ball of r_a + skin about the start-of-step position, so stages 1-3
-neither bin nor scan cells. L_i is chosen by exact distance from any valid
-superset, so when lists were built never changes a result (a run continued
-from a file rebuilds them and stays bit-for-bit the same). A stage input that
-moves an agent skin/2 or more from its start-of-step position is recorded in
-``violation[r]`` (the first offending step of the chunk); the host then repeats
-that step for that replica in exact mode (``exact[r] = 1``), where every stage
-bins its own positions. Results are the same either way up to the order of
-summation over A_i, and which mode a step uses depends only on the state at
-that step, never on how the run is split into calls or on the other replicas.
+Neighbour search (skin S = ``grid.skin``). Stage 0 bins the start-of-step
+positions into cells of size h >= r_e + S. Every agent has a Verlet list of
+all agents within r_e + S of where the list was built (found in the 27 cells
+around it); a replica's lists are rebuilt at a step start once one of its
+agents has moved S/4 since. A stage input that moves an agent S/4 or more from
+its start-of-step position is recorded in ``violation[r]`` (the first
+offending step of the chunk); the host then repeats that step for that replica
+in exact mode (``exact[r] = 1``), where every stage bins its own positions.
+Otherwise every agent stays within S/4 + S/4 = S/2 of its list origin, so
+L_i (within r_e) at any stage is in the list, and A_i (within r_a) lies in the
+cells that meet the ball of r_a + S/2 about the start-of-step position:
+stages 1-3 neither bin nor scan cells. L_i is chosen by exact distance from
+any valid superset, so when lists were built never changes a result (a run
+continued from a file rebuilds them and stays bit-for-bit the same). Results
+of the two modes agree up to the order of summation over A_i, and which mode
+a step uses depends only on the state at that step, never on how the run is
+split into calls or on the other replicas.
 """
 import taichi as ti
 
@@ -65,7 +66,7 @@ def rk4_stage_kernel(stage: ti.i32, step_index: ti.i32, state: ti.template(), wo
         for r, i in candidates.size:
             if stage == 0:
                 moved = minimum_image(work.positions[0, r, i] - candidates.origin[r, i], grid)
-                if moved.dot(moved) >= grid.rebuild_distance2:
+                if moved.dot(moved) >= grid.move_limit2:
                     ti.atomic_max(replica.rebuild[r], 1)
         build_cell_list(work.positions, source, grid, cells, replica.exact, stage == 0)
         for r, i in candidates.size:
@@ -80,9 +81,10 @@ def rk4_stage_kernel(stage: ti.i32, step_index: ti.i32, state: ti.template(), wo
         exact = replica.exact[r] != 0 and stage > 0
         neighbours = ti.Vector([-1] * capacity)
         count = 0
-        # The ball about the start-of-step position, widened by the skin once agents have moved.
+        # The ball about the start-of-step position, widened once agents have moved
+        # (each by less than skin/4 within the step).
         query = state.positions[r, i]
-        query_radius = model.r_a + grid.skin
+        query_radius = model.r_a + 0.5 * grid.skin
         if stage == 0:
             query_radius = model.r_a
         if exact:
@@ -126,7 +128,7 @@ def rk4_stage_kernel(stage: ti.i32, step_index: ti.i32, state: ti.template(), wo
             work.velocities[target, r, i] = v_next
             if replica.exact[r] == 0:
                 moved = x_next - x0
-                if moved.dot(moved) >= 0.25 * grid.skin * grid.skin:
+                if moved.dot(moved) >= grid.move_limit2:
                     ti.atomic_min(replica.violation[r], step_index)
         else:
             wrapped, images = wrap_into_box(x_next, state.images[r, i], grid)

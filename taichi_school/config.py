@@ -436,7 +436,8 @@ class IntegratorConfig(_Section):
 class InitialConfig(_Section):
     """Initial condition (MODEL.md): ``sphere`` (uniform in a ball, all moving along
     ``heading`` at speed v0), ``random`` (uniform in the box, random directions) or
-    ``file`` (positions, and velocities if present, from an .npz state file).
+    ``file`` (positions and velocities, optionally attraction and timer, from an .npz
+    state file such as a ``checkpoint.npz``).
 
     ``path`` is used as given: a relative path is relative to the current directory.
     """
@@ -780,10 +781,11 @@ class RunConfig(_Section):
             if "positions" not in data.files:
                 return [f"initial.path = {path!r}: has no 'positions' array (it holds: "
                         f"{', '.join(data.files) or 'nothing'})"]
+            if "velocities" not in data.files:
+                return [f"initial.path = {path!r}: has no 'velocities' array (a state file needs "
+                        f"positions and velocities; it holds: {', '.join(data.files)})"]
             lines = []
             for key in ("positions", "velocities"):
-                if key not in data.files:
-                    continue
                 shape = tuple(data[key].shape)
                 if shape not in ((N, 3), (R, N, 3)):
                     lines.append(f"initial.path = {path!r}: its {key} array has shape {shape}, "

@@ -40,9 +40,8 @@ class Grid(NamedTuple):
     n_agents: int
     shell_scan_all: bool
     skin: float
-    list_skin: float
     candidate_radius2: float
-    rebuild_distance2: float
+    move_limit2: float
 
 
 class ModelConstants(NamedTuple):
@@ -58,25 +57,25 @@ class ModelConstants(NamedTuple):
     dt: float
 
 
-#: Cell skin, in r_e: cells are at least r_e + skin wide, so the cells built at the
-#: start of a step serve all its stages while no agent moves skin/2 within the step.
-NEIGHBOUR_SKIN = 0.1
-#: Verlet-list skin, in r_e: a list holds every agent within r_e + LIST_SKIN of
-#: where it was built, and is rebuilt at a step start once some agent of the
-#: replica has moved (LIST_SKIN - skin)/2 since.
-LIST_SKIN = 0.2
+#: Neighbour skin S, in r_e. Cells are at least r_e + S wide and Verlet lists hold
+#: every agent within r_e + S of where they were built (a scan of the 27 cells
+#: around the agent then finds them all). A replica's lists are rebuilt at a
+#: step start once one of its agents has moved S/4 since the build, and a step
+#: in which an agent moves S/4 or more from its start-of-step position is
+#: replayed in exact mode; together no agent is ever S/2 from the list origin.
+NEIGHBOUR_SKIN = 0.2
 #: Verlet list length per agent; longer lists overflow to a cell scan.
 CANDIDATE_CAPACITY = 64
 #: Steps per replay unit of Simulation.step (see there).
 CHUNK_STEPS = 64
 
 
-def make_grid(L, r_e: float, r_a: float, n_agents: int, skin: float = NEIGHBOUR_SKIN,
-              list_skin: float = LIST_SKIN) -> Grid:
+def make_grid(L, r_e: float, r_a: float, n_agents: int, skin: float = NEIGHBOUR_SKIN) -> Grid:
     """Cells of size h_k = L_k / floor(L_k / (r_e + skin)) >= r_e + skin.
 
-    The skin actually used is min(h_k) - r_e; a box too small for 3 cells of
-    r_e + skin falls back to cells of r_e and skin 0 (every step exact).
+    The skin actually used is S = min(h_k) - r_e (at least the one asked for);
+    a box too small for 3 such cells falls back to cells of r_e and S = 0,
+    where every step runs in exact mode.
     """
     n = tuple(int(math.floor(Lk / (r_e + skin) * (1 + 1e-12))) for Lk in L)
     if min(n) < 3:
@@ -92,8 +91,7 @@ def make_grid(L, r_e: float, r_a: float, n_agents: int, skin: float = NEIGHBOUR_
     return Grid(L=tuple(float(x) for x in L), n=n, h=h, n_cells=n[0] * n[1] * n[2],
                 slab=n[1] * n[2], reach=reach, full=full, window=window, n_agents=int(n_agents),
                 shell_scan_all=window[0] * window[1] * window[2] > n_agents, skin=skin,
-                list_skin=max(list_skin, skin), candidate_radius2=(r_e + max(list_skin, skin)) ** 2,
-                rebuild_distance2=(0.5 * max(list_skin - skin, 0.0)) ** 2)
+                candidate_radius2=(r_e + skin) ** 2, move_limit2=(0.25 * skin) ** 2)
 
 
 class Simulation:
@@ -224,7 +222,7 @@ class Simulation:
         """Advance every replica by ``n`` RK4 steps of dt, with the attraction timer rule.
 
         Steps run in chunks of up to CHUNK_STEPS. After a chunk the kernels
-        report, per replica, the first step in which an agent moved skin/2 or
+        report, per replica, the first step in which an agent moved skin/4 or
         more within the step (the Verlet lists were then not valid); the chunk
         is replayed from a copy with that step in exact mode for that replica,
         until no step is left unreported. A step's mode depends only on the
@@ -263,17 +261,20 @@ class Simulation:
         school, stage_kernel = self._school, self._kernels.rk4_stage_kernel
         args = (school.fields, school.work, school.cells, school.candidates, school.replica,
                 self.grid, self.model, self.capacity)
-        exact_now = False
+        flagged = None  # replicas whose exact flag is set on the device; None = unknown
         for k in range(steps):
-            exact = exact_steps.get(k)
-            if exact or exact_now:
+            exact = exact_steps.get(k, set())
+            if exact != flagged:
                 flags = np.zeros(self.n_replicas, dtype=np.int32)
-                flags[list(exact or ())] = 1
+                flags[sorted(exact)] = 1
                 school.replica.exact.from_numpy(flags)
-                exact_now = bool(exact)
+                flagged = exact
             stage_kernel(0, k, *args, True)
             for stage in (1, 2, 3):
-                stage_kernel(stage, k, *args, exact_now)
+                stage_kernel(stage, k, *args, bool(exact))
+        if flagged:
+            # Never leave a flag behind: the next call must start from the fast path.
+            school.replica.exact.fill(0)
 
     def _diagnose(self):
         school = self._school

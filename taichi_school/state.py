@@ -51,7 +51,7 @@ class CellFields(NamedTuple):
 
 
 class CandidateFields(NamedTuple):
-    """Verlet lists: every agent within r_e + list skin of where the list was built."""
+    """Verlet lists: every agent within r_e + skin of where the list was built."""
     index: object   # (R, N, C) i32
     size: object    # (R, N) i32; -1 where the list overflowed C (then cells are scanned)
     origin: object  # (R, N) vec3: wrapped position at the last build
@@ -63,7 +63,7 @@ class ReplicaFields(NamedTuple):
     lambda_: object
     zeta: object
     exact: object      # i32: 1 = bin at every stage this step (set by the host)
-    violation: object  # i32: first step of the chunk where an agent moved skin/2 or more
+    violation: object  # i32: first step of the chunk where an agent moved skin/4 or more
     rebuild: object    # i32: 1 = rebuild the Verlet lists at the next step start
 
 

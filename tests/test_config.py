@@ -156,13 +156,17 @@ def test_state_file_shapes(tmp_path):
     bad({**base, "model": {"N": 12}}, r"initial\.path = .*positions array has shape \(10, 3\)",
         r"needs \(12, 3\) or \(1, 12, 3\)")
     stacked = tmp_path / "stacked.npz"
-    np.savez(stacked, positions=np.zeros((2, 10, 3)))
+    np.savez(stacked, positions=np.zeros((2, 10, 3)), velocities=np.zeros((2, 10, 3)))
     ok = {"model": {"N": 10}, "ensemble": {"replicas": 2}, "initial": {"kind": "file", "path": str(stacked)}}
     assert load_config(ok).n_replicas == 2
     bad({**ok, "ensemble": {"replicas": 3}}, r"has shape \(2, 10, 3\)", r"\(3, 10, 3\)")
     nopos = tmp_path / "nopos.npz"
     np.savez(nopos, velocities=np.zeros((10, 3)))
     bad({**base, "initial": {"kind": "file", "path": str(nopos)}}, r"has no 'positions' array")
+    novel = tmp_path / "novel.npz"
+    np.savez(novel, positions=np.zeros((10, 3)))
+    bad({**base, "initial": {"kind": "file", "path": str(novel)}},
+        r"has no 'velocities' array \(a state file needs positions and velocities; it holds: positions\)")
 
 
 def test_options_of_another_initial_kind():
@@ -325,7 +329,7 @@ def test_shipped_configs():
 
 def test_round_trip_of_a_rich_config(tmp_path):
     state = tmp_path / "s.npz"
-    np.savez(state, positions=np.zeros((50, 3)))
+    np.savez(state, positions=np.zeros((50, 3)), velocities=np.zeros((50, 3)))
     cfgs = [
         load_config({"name": "rich", "model": {"N": 50, "N_u": [1, 2], "lambda": [5, 9]},
                      "ensemble": {"replicas": 2, "seed": 3, "grid": {"zeta": [0.0, 2.0]}},

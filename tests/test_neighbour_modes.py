@@ -93,3 +93,45 @@ def test_dense_school_overflows_verlet_lists_without_losing_neighbours():
         x, v, la, ti = ref.integrate(pos, vel, 0.0, 0.0, p, h.dt, 6)
         np.testing.assert_allclose(st["positions"][r], x, rtol=0, atol=1e-9)
         np.testing.assert_allclose(st["velocities"][r], v, rtol=0, atol=1e-9)
+
+
+def test_pairs_closing_fast_from_beyond_the_list_radius():
+    """Pairs starting just beyond r_e + skin (often two cells apart) and closing at up to
+    10 r_e/tau0: the lists and cells must still give the exact L_i at every stage."""
+    from taichi_school.simulation import make_grid
+    h = get_sim(make_cfg(2, 3, 0.5, 0.0, R=1))
+    grid = make_grid(tuple(h.L), 1.0, 5.0, 2)
+    list_radius = 1.0 + grid.skin
+    worst = 0.0
+    for sep in np.linspace(list_radius - 0.1, list_radius + 0.1, 9):
+        for speed in (2.0, 3.5, 5.0):
+            pos = np.array([[0.001 - sep + h.L[0], 5.5, 6.5], [0.001, 5.5, 6.5]])
+            vel = np.array([[speed, 0.0, 0.0], [-speed, 0.0, 0.0]])
+            h.sim.set_state(pos, vel)
+            h.sim.step(30)
+            x, v, _, _ = ref.integrate(pos, vel, 0.0, 0.0, h.params[0], h.dt, 30)
+            st = h.sim.state()
+            worst = max(worst, np.abs(st["velocities"][0] - v).max(),
+                        np.abs(st["positions"][0] - x).max())
+    assert worst < 1e-9
+
+
+def test_no_exact_flag_survives_a_call():
+    """A call that ends with an exact-mode step must not leave the next call in exact mode:
+    stepping the same state twice on one Simulation gives the reference both times, and
+    step(5) + step(7) counts the same exact steps as step(12)."""
+    h = get_sim(make_cfg(N, [3, 2], [9.0, 5.0], [0.5, 1.0]))
+    pos, vel = _state(11, fast=True)
+    counts = []
+    for split in ((12,), (5, 7), (12,)):
+        h.sim.set_state(pos, vel)
+        before = h.sim.exact_steps_taken
+        for n in split:
+            h.sim.step(n)
+        counts.append(h.sim.exact_steps_taken - before)
+        st = h.sim.state()
+        for r, p in enumerate(h.params):
+            x, v, _, _ = ref.integrate(pos, vel, 0.0, 0.0, p, h.dt, 12)
+            np.testing.assert_allclose(st["velocities"][r], v, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(st["positions"][r], x, rtol=0, atol=1e-9)
+    assert counts[0] == counts[1] == counts[2] > 0
