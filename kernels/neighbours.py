@@ -1,10 +1,13 @@
 """Cell lists and neighbour selection on a periodic box (Taichi).
 
-The cell list is a counting sort, rebuilt from scratch for each set of
-positions (every RK4 stage): count agents per cell, exclusive prefix sum,
-scatter agent indices, then sort each cell's segment by agent index. The last
-step makes every later sum run in a fixed order, so results do not depend on
-the thread count. There is no per-cell capacity, so no density can overflow it.
+The cell list is a counting sort, rebuilt from scratch at every step start
+(and at every stage of a step run in exact mode, see ``step.py``): count
+agents per cell, exclusive prefix sum, scatter agent indices, then sort each
+cell's segment by agent index. The last step makes every later sum run in a
+fixed order, so results do not depend on the thread count. There is no
+per-cell capacity, so no density can overflow it. Verlet lists (every agent
+within r_e + skin) are built from it; a list too long for its capacity is
+marked and its agent scans cells instead.
 
 Geometry (``grid``) is a plain Python object passed as ``ti.template()``; its
 attributes are compile-time constants:
@@ -12,7 +15,8 @@ attributes are compile-time constants:
 - ``L`` (3 floats), box lengths; ``n`` (3 ints), cells per axis, ``n_k >= 3``;
   ``h`` (3 floats), cell sizes ``h_k = L_k / n_k >= r_e``;
   ``n_cells = n_x n_y n_z``; ``slab = n_y n_z`` cells per x-slab;
-  ``reach`` (3 ints) = ceil(r_a / h_k), cells to search for the attraction shell.
+  ``reach`` (3 ints) = ceil((r_a + skin) / h_k), cells to search for the attraction shell;
+  ``skin`` S = min(h_k) - r_e (see ``step.py`` for how it keeps lists and cells valid).
 
 Field shapes: ``positions`` (B, R, N) vec3 (B stage buffers), ``cell_count``
 (R, n_cells) i32, ``cell_start`` (R, n_cells + 1) i32, ``cell_agents`` (R, N)

@@ -341,3 +341,19 @@ def test_end_to_end_ensemble_run_analyze_plot(tmp_path, monkeypatch, capsys):
         assert image.shape[0] > 200 and image.shape[1] > 300
         assert (tmp_path / "figs" / f"{figure}.pdf").stat().st_size > 5000
     assert THETA_0 == pytest.approx(0.5 - 1 / math.pi)
+
+
+def test_single_since_counts_samples_that_merged_early(tmp_path, monkeypatch, capsys):
+    """Two groups at t < 2 that merge and stay one cluster: excluded from p_m by default
+    (not single for the whole run), used with --single-since 2."""
+    monkeypatch.chdir(tmp_path)
+    t = np.arange(0, 10.01, 0.5)
+    ncl = np.where(t < 2, 2, 1)[:, None]
+    make_run(tmp_path / "merge", t, [(3, 9.0, 0.5)], {"n_clusters": ncl, "M_abs": np.full((t.size, 1), 0.8)})
+    assert main(["analyze", "merge", "--window", "5", "10", "--out", "a"]) == 0
+    row = read_csv(tmp_path / "a.csv")[0]
+    assert row["single_cluster"] in ("False", "false", "0") and "first at t = 0" in row["excluded"]
+    assert main(["analyze", "merge", "--window", "5", "10", "--single-since", "2", "--out", "b"]) == 0
+    row = read_csv(tmp_path / "b.csv")[0]
+    assert row["single_cluster"] in ("True", "true", "1") and not row["excluded"]
+    capsys.readouterr()

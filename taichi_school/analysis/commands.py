@@ -135,6 +135,10 @@ def add_common_arguments(p) -> None:
     p.add_argument("--fit-range", nargs=2, type=float, metavar=("A", "B"),
                    default=list(DEFAULT_FIT_RANGE),
                    help="lag range [A, B] in tau0 of the fit Delta_z = 2 D_z dt^gamma (default: 5 50)")
+    p.add_argument("--single-since", type=float, default=None, metavar="T",
+                   help="a sample counts for p_m if it was one cluster at every record from t = T "
+                        "on (default: from the first record, i.e. it kept a single cluster for the "
+                        "whole run; use a later T for runs that start from separate groups)")
     p.add_argument("--msd-source", choices=("auto", "online", "trajectory", "none"), default="auto",
                    help="MSD and swirl weight from analysis.h5 (online), the GSD trajectory, or "
                         "auto: online when recorded, else the trajectory (default)")
@@ -435,7 +439,8 @@ def _density(run: RunData, window, source: str, cache: dict):
 
 
 def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, strict_window: bool = False,
-                 msd_source: str = "auto", want_density: bool = False, warn=_warn) -> Analysis:
+                 msd_source: str = "auto", want_density: bool = False, warn=_warn,
+                 single_since: float | None = None) -> Analysis:
     """The per-replica measurements of run folders (see the module docstring).
 
     folders: run folders (see :func:`find_run_folders`); window, fit_range in
@@ -443,7 +448,7 @@ def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, st
     also collect the density maps (for plots). ``warn`` receives every note
     about a shortened window.
     """
-    from .averages import is_rotating, window_mean
+    from .averages import is_rotating, kept_single_cluster, window_mean
     from .cylinder import predicted_M
     from .msd import fit_power_law
     from .vortex import mean_abs_theta
@@ -480,7 +485,14 @@ def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, st
         th, th_std = mean_abs_theta(t, obs["Theta_z"], used_window_exact(t, mask))
         rotating = is_rotating(M, P)
         n_cl = np.asarray(obs["n_clusters"])
-        single = np.all(n_cl == 1, axis=0)
+        checked = np.ones(t.shape, dtype=bool) if single_since is None else t >= single_since
+        single = kept_single_cluster(n_cl, t, since=single_since)
+        if msd is not None and msd.get("origins_from") is not None and \
+                abs(float(msd["origins_from"]) - used_window[0]) > 1e-9 * max(1.0, used_window[0]):
+            mnote = (f"MSD origins start at t = {float(msd['origins_from']):.6g} "
+                     f"({msd['source']}), not at the window start {used_window[0]:.6g}")
+            warn(f"{run.label}: {mnote}")
+            run.notes.append(mnote)
         t_last = float(t[-1])
         run_entry = {"run": run.label, "folder": str(run.folder.absolute()), "status": run.status,
                      "t_first": float(t[0]), "t_last": t_last,
@@ -503,7 +515,7 @@ def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, st
                 "R_o": float(R_o[r]), "R_o_std": float(R_o_std[r]),
                 "S_1": float(S[r, 0]), "S_2": float(S[r, 1]), "S_3": float(S[r, 2]),
                 "rotating": bool(rotating[r]), "single_cluster": bool(single[r]),
-                "max_n_clusters": int(n_cl[:, r].max()),
+                "max_n_clusters": int(n_cl[checked, r].max()) if checked.any() else 0,
                 "abs_Theta_z": float(th[r]), "abs_Theta_z_std": float(th_std[r]),
                 "w": float(w[r]), "w_source": w_source,
             }
@@ -528,7 +540,7 @@ def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, st
             if not run.completed:
                 reasons.append(f"{_REASON_INCOMPLETE} (status {run.status}, last record t = {t_last:g})")
             if not row["single_cluster"]:
-                first = int(np.argmax(n_cl[:, r] != 1))
+                first = int(np.argmax(checked & (n_cl[:, r] != 1)))
                 reasons.append(f"{_REASON_SPLIT} ({row['max_n_clusters']} clusters at most, first at "
                                f"t = {float(t[first]):g})")
             finite = all(np.isfinite(row[k]) for k in ("P", "M", "R_o", "S_1", "S_2", "S_3", "abs_Theta_z"))
@@ -742,7 +754,8 @@ def collect(args, want_density: bool = False) -> Analysis:
         raise _cli_error(f"--fit-range {fit_range[0]:g} {fit_range[1]:g}: needs 0 < A < B")
     folders = find_run_folders(args.run_dirs)
     return analyze_runs(folders, window=window, fit_range=fit_range, strict_window=args.strict_window,
-                        msd_source=args.msd_source, want_density=want_density)
+                        msd_source=args.msd_source, want_density=want_density,
+                        single_since=args.single_since)
 
 
 def cmd_analyze(args) -> int:
