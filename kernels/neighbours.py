@@ -131,6 +131,16 @@ def build_cell_list(positions: ti.template(), buffer: ti.i32, grid: ti.template(
 
 
 @ti.func
+def neighbour_cell(centre, k: ti.i32, grid: ti.template()) -> ti.i32:
+    """Flat index of the k-th (0..26) of the 27 cells around cell ``centre`` (ivec3),
+    periodic; k runs over the offsets (-1..1)^3 in x-major order."""
+    cx = wrap_cell(centre[0] + k // 9 - 1, grid.n[0])
+    cy = wrap_cell(centre[1] + (k // 3) % 3 - 1, grid.n[1])
+    cz = wrap_cell(centre[2] + k % 3 - 1, grid.n[2])
+    return (cx * grid.n[1] + cy) * grid.n[2] + cz
+
+
+@ti.func
 def precedes(d2a, ja, d2b, jb) -> ti.i32:
     """Order of neighbour candidates: by squared distance, ties by smaller index."""
     return (d2a < d2b) or (d2a == d2b and ja < jb)
@@ -179,19 +189,15 @@ def nearest_in_cells(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.
     best_d2 = ti.Vector([0.0] * capacity)
     count = 0
     xi = positions[buffer, r, i]
-    for ox in range(-1, 2):
-        cx = wrap_cell(query_cell[0] + ox, grid.n[0])
-        for oy in range(-1, 2):
-            cy = wrap_cell(query_cell[1] + oy, grid.n[1])
-            for oz in range(-1, 2):
-                c = (cx * grid.n[1] + cy) * grid.n[2] + wrap_cell(query_cell[2] + oz, grid.n[2])
-                for a in range(cells.start[r, c], cells.start[r, c + 1]):
-                    j = cells.agents[r, a]
-                    d = minimum_image(xi - positions[buffer, r, j], grid)
-                    d2 = d.dot(d)
-                    if d2 <= radius2 and j != i:
-                        best_d2, best_index, count = insert_candidate(
-                            d2, j, best_d2, best_index, count, capacity_used, capacity)
+    for k in range(27):
+        c = neighbour_cell(query_cell, k, grid)
+        for a in range(cells.start[r, c], cells.start[r, c + 1]):
+            j = cells.agents[r, a]
+            d = minimum_image(xi - positions[buffer, r, j], grid)
+            d2 = d.dot(d)
+            if d2 <= radius2 and j != i:
+                best_d2, best_index, count = insert_candidate(
+                    d2, j, best_d2, best_index, count, capacity_used, capacity)
     return best_index, best_d2, count
 
 
@@ -239,19 +245,15 @@ def build_candidate_lists(positions: ti.template(), buffer: ti.i32, r: ti.i32, i
     xi = positions[buffer, r, i]
     ci = unflatten_cell(cells.agent_cell[r, i], grid)
     size = 0
-    for ox in range(-1, 2):
-        cx = wrap_cell(ci[0] + ox, grid.n[0])
-        for oy in range(-1, 2):
-            cy = wrap_cell(ci[1] + oy, grid.n[1])
-            for oz in range(-1, 2):
-                c = (cx * grid.n[1] + cy) * grid.n[2] + wrap_cell(ci[2] + oz, grid.n[2])
-                for a in range(cells.start[r, c], cells.start[r, c + 1]):
-                    j = cells.agents[r, a]
-                    d = minimum_image(xi - positions[buffer, r, j], grid)
-                    if d.dot(d) <= radius2 and j != i and size >= 0:
-                        if size < candidates.index.shape[2]:
-                            candidates.index[r, i, size] = j
-                            size += 1
-                        else:
-                            size = -1
+    for k in range(27):
+        c = neighbour_cell(ci, k, grid)
+        for a in range(cells.start[r, c], cells.start[r, c + 1]):
+            j = cells.agents[r, a]
+            d = minimum_image(xi - positions[buffer, r, j], grid)
+            if d.dot(d) <= radius2 and j != i and size >= 0:
+                if size < candidates.index.shape[2]:
+                    candidates.index[r, i, size] = j
+                    size += 1
+                else:
+                    size = -1
     candidates.size[r, i] = size
