@@ -172,6 +172,15 @@ def attraction_shell(positions: ti.template(), velocities: ti.template(), buffer
 
 
 @ti.func
+def attraction_term(strength, shell_sum, shell_size: ti.i32):
+    """Lambda_i/|A_i| sum_{j in A_i} (v_a r_ji/|r_ji| - v_i); an empty A_i gives zero."""
+    attraction = ti.Vector([0.0, 0.0, 0.0])
+    if shell_size > 0:
+        attraction = strength / shell_size * shell_sum
+    return attraction
+
+
+@ti.func
 def acceleration_from_terms(propulsion, alignment, repulsion, attraction, damping, model: ti.template()):
     """dv/dt = (sum of the terms of Eq. (1)) / tau0: the one place they are summed."""
     return (propulsion + alignment + repulsion + attraction + damping) / model.tau0

@@ -25,8 +25,8 @@ split into calls or on the other replicas.
 import taichi as ti
 
 from .attraction_timer import attraction_timer_advance, attraction_timer_rule
-from .forces import (acceleration_from_terms, attraction_shell, gravity, local_interactions,
-                     self_propulsion)
+from .forces import (acceleration_from_terms, attraction_shell, attraction_term, gravity,
+                     local_interactions, self_propulsion)
 from .integrator import rk4_stage
 from .neighbours import (build_candidate_lists, build_cell_list, cell_coordinates, minimum_image,
                          nearest_in_candidates, nearest_in_cells)
@@ -112,8 +112,7 @@ def rk4_stage_kernel(stage: ti.i32, step_index: ti.i32, state: ti.template(), wo
         if strength != 0:
             shell_sum, shell_size = attraction_shell(work.positions, work.velocities, source, r, i,
                                                      query, query_radius, grid, model, cells)
-            if shell_size > 0:
-                attraction = strength / shell_size * shell_sum
+            attraction = attraction_term(strength, shell_sum, shell_size)
         acceleration = acceleration_from_terms(self_propulsion(v, model), alignment, repulsion,
                                                attraction, gravity(v, replica.zeta[r]), model)
         # dr/dt = v, dv/dt = acceleration; y0 is the state at the start of the step.
@@ -179,10 +178,7 @@ def diagnose(state: ti.template(), work: ti.template(), cells: ti.template(),
                                                   neighbours, count, grid, model, capacity)
         shell_sum, shell_size = attraction_shell(work.positions, work.velocities, 0, r, i, x,
                                                  model.r_a, grid, model, cells)
-        strength = state.attraction[r, i]
-        attraction = ti.Vector([0.0, 0.0, 0.0])
-        if shell_size > 0 and strength != 0:
-            attraction = strength / shell_size * shell_sum
+        attraction = attraction_term(state.attraction[r, i], shell_sum, shell_size)
         diagnostics.terms[0, r, i] = self_propulsion(v, model) / model.tau0
         diagnostics.terms[1, r, i] = alignment / model.tau0
         diagnostics.terms[2, r, i] = repulsion / model.tau0

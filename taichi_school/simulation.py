@@ -36,7 +36,6 @@ class Grid(NamedTuple):
     slab: int
     reach: tuple
     full: tuple
-    window: tuple
     n_agents: int
     shell_scan_all: bool
     skin: float
@@ -89,7 +88,7 @@ def make_grid(L, r_e: float, r_a: float, n_agents: int, skin: float = NEIGHBOUR_
     full = tuple(2 * m + 2 >= nk for m, nk in zip(reach, n))
     window = tuple(nk if f else 2 * m + 1 for m, nk, f in zip(reach, n, full))
     return Grid(L=tuple(float(x) for x in L), n=n, h=h, n_cells=n[0] * n[1] * n[2],
-                slab=n[1] * n[2], reach=reach, full=full, window=window, n_agents=int(n_agents),
+                slab=n[1] * n[2], reach=reach, full=full, n_agents=int(n_agents),
                 shell_scan_all=window[0] * window[1] * window[2] > n_agents, skin=skin,
                 candidate_radius2=(r_e + skin) ** 2, move_limit2=(0.25 * skin) ** 2)
 
@@ -112,7 +111,6 @@ class Simulation:
         m = cfg.model
         self.n_agents = int(m.N)
         params = cfg.replica_parameters()
-        self.replica_parameters = {k: np.asarray(v) for k, v in params.items()}
         self.n_replicas = int(len(params["N_u"]))
         self.box = np.asarray(cfg.box.L, dtype=np.float64)
         self.dt = float(cfg.integrator.dt)
