@@ -36,10 +36,10 @@ def torus_state(N: int, seed: int = 0, L: float = 200.0):
 
 def worker(args) -> dict:
     import numpy as np
-    from taichi_school.backend import init_taichi
+    from taichi_school.engine.backend import init_taichi
     init_taichi(args.arch, args.precision, threads=args.threads_one)
     import taichi as ti
-    from taichi_school.render import Renderer
+    from taichi_school.render.renderer import Renderer
 
     out = {"threads": args.threads_one, "arch": args.arch, "results": []}
     for size in args.sizes:

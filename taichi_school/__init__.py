@@ -32,6 +32,6 @@ __all__ = ["load_config", "RunConfig", "ConfigError", "Simulation", "__version__
 
 def __getattr__(name):
     if name == "Simulation":
-        from .simulation import Simulation
+        from .engine.simulation import Simulation
         return Simulation
     raise AttributeError(f"module 'taichi_school' has no attribute {name!r}")

@@ -434,7 +434,7 @@ class IntegratorConfig(_Section):
 
 
 class InitialConfig(_Section):
-    """Initial condition (MODEL.md): ``sphere`` (uniform in a ball, all moving along
+    """Initial condition (docs/model.md §4): ``sphere`` (uniform in a ball, all moving along
     ``heading`` at speed v0), ``random`` (uniform in the box, random directions) or
     ``file`` (positions and velocities, optionally attraction and timer, from an .npz
     state file such as a ``checkpoint.npz``).

@@ -4,7 +4,7 @@ The definitions are those of S. Ito and N. Uchida, "Emergence of a giant
 rotating cluster of fish in three dimensions by local interactions",
 J. Phys. Soc. Jpn. 91, 064806 (2022), arXiv:2106.05892, and S. Ito and
 N. Uchida, "Effect of gravitational field on collective motion of fish" (EPL);
-see ``MODEL.md`` section "Measurements".
+see ``docs/model.md`` §6 "Measurements".
 
 Units: lengths in r_e (1.5 body lengths), times in tau0, speeds in r_e/tau0.
 
@@ -28,6 +28,17 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from .engine.geometry import (
+    batched,
+    batched_vectors,
+    box_lengths,
+    centre_and_relative,
+    minimum_image,
+    periodic_centre_of_mass,
+    relative_positions,
+    unbatch,
+)
 
 __all__ = [
     "THETA_0",
@@ -54,131 +65,15 @@ THETA_0 = 0.5 - 1.0 / math.pi
 _E_Z = np.array([0.0, 0.0, 1.0])
 
 
-# --------------------------------------------------------------------------- helpers
-def _batched(a, name: str, last: int | None = 3) -> tuple[np.ndarray, bool]:
-    """Return ``a`` as float64 with a leading replica axis, and whether one was added."""
-    a = np.asarray(a, dtype=np.float64)
-    if last is not None and a.shape[-1:] != (last,):
-        raise ValueError(f"{name} must end with an axis of length {last}, got shape {a.shape}")
-    if a.ndim == 2:
-        return a[None], True
-    if a.ndim == 3:
-        return a, False
-    raise ValueError(f"{name} must have shape (N, 3) or (R, N, 3), got {a.shape}")
-
-
-def _batched_vectors(a, name: str) -> tuple[np.ndarray, bool]:
-    """A (3,) or (R, 3) array as (R, 3), and whether the R axis was added."""
-    a = np.asarray(a, dtype=np.float64)
-    if a.ndim == 1 and a.shape == (3,):
-        return a[None], True
-    if a.ndim == 2 and a.shape[1] == 3:
-        return a, False
-    raise ValueError(f"{name} must have shape (3,) or (R, 3), got {a.shape}")
-
-
-def _box(L) -> np.ndarray:
-    L = np.broadcast_to(np.asarray(L, dtype=np.float64), (3,)).copy()
-    if not np.all(np.isfinite(L)) or np.any(L <= 0):
-        raise ValueError(f"box lengths must be positive and finite, got {L}")
-    return L
-
-
-def _out(a: np.ndarray, squeeze: bool) -> np.ndarray:
-    return a[0] if squeeze else a
-
-
 def _safe_inverse(x: np.ndarray) -> np.ndarray:
     """1/x where x > 0, else 0 (a missing direction contributes nothing)."""
     return np.divide(1.0, x, out=np.zeros_like(x), where=x > 0)
-
-
-def minimum_image(displacement, L) -> np.ndarray:
-    """Minimum-image form of displacements, d - L round(d / L), componentwise.
-
-    ``displacement``: (..., 3) in r_e; ``L``: (3,). Each component ends in
-    [-L_a/2, L_a/2].
-    """
-    L = _box(L)
-    d = np.asarray(displacement, dtype=np.float64)
-    return d - L * np.round(d / L)
 
 
 def _unit_axes(M: np.ndarray) -> np.ndarray:
     """M/|M| for (R, 3) M, with e_z where |M| = 0."""
     norm = np.linalg.norm(M, axis=-1, keepdims=True)
     return np.where(norm > 0, M * _safe_inverse(norm), _E_Z)
-
-
-# --------------------------------------------------------------------------- centre of mass
-def _centre_and_relative(x: np.ndarray, L: np.ndarray, max_refinements: int = 8):
-    """Centre r_G (R, 3) and c_i (R, N, 3) for batched positions x (R, N, 3)."""
-    # 1. Circular mean per axis (L. Bai and D. Breen, J. Graphics Tools 13, 53
-    #    (2008)): map x_a to an angle on a circle of circumference L_a.
-    theta = x * (2.0 * np.pi / L)
-    xi = np.cos(theta).mean(axis=1)
-    zeta = np.sin(theta).mean(axis=1)
-    centre = (np.arctan2(-zeta, -xi) + np.pi) * (L / (2.0 * np.pi))
-    # 2. Refine to the arithmetic mean of the minimum-image-connected cluster:
-    #    c_i = mi(r_i - r_G), r_G += mean_i c_i until mean_i c_i = 0.
-    tol = 1e-12 * L
-    for _ in range(max_refinements):
-        c = minimum_image(x - centre[:, None, :], L)
-        shift = c.mean(axis=1)
-        centre = centre + shift
-        if np.all(np.abs(shift) <= tol):
-            break
-    c = minimum_image(x - centre[:, None, :], L)  # independent of the image of r_G
-    # 3. Put r_G in the frame of the given coordinates: the image nearest to
-    #    their arithmetic mean (for continuous, unwrapped coordinates of a
-    #    compact cluster this is the cluster's plain mean in that frame), and
-    #    inside [0, L_a) along every axis where all positions are inside it.
-    plain = x.mean(axis=1)
-    centre = centre + L * np.round((plain - centre) / L)
-    inside = np.all((x >= 0) & (x < L), axis=1)
-    wrapped = np.mod(centre, L)
-    wrapped = np.where(wrapped >= L, wrapped - L, wrapped)
-    centre = np.where(inside, wrapped, centre)
-    return centre, c
-
-
-def periodic_centre_of_mass(positions, L) -> np.ndarray:
-    """Centre of mass r_G of the cluster across the periodic boundary.
-
-    r_G is the point with sum_i mi(r_i - r_G) = 0, mi the minimum image, so
-    a cluster that straddles a face of the box is centred correctly (Ito &
-    Uchida, MODEL.md "Measurements"). It is found with the circular mean per
-    axis (Bai & Breen 2008: angle 2 pi x_a/L_a, r_G,a = L_a/(2 pi)
-    [atan2(-<sin>, -<cos>) + pi]), then refined by r_G += mean_i mi(r_i - r_G)
-    until the shift vanishes.
-
-    Frame: the returned r_G is the periodic image nearest to the arithmetic
-    mean of the given coordinates, so for unwrapped, continuous coordinates of
-    a compact cluster it equals their plain mean (continuous in time); along
-    an axis where all given coordinates lie in [0, L_a) it is wrapped into
-    [0, L_a).
-
-    For a compact cluster (extent below half the box) r_G is unique; for a
-    state spread over the box (a gas, several clusters) it is one of the
-    fixed points and c_i should be read with care.
-
-    positions: (N, 3) or (R, N, 3) in r_e; L: (3,) in r_e.
-    Returns (3,) or (R, 3) in r_e.
-    """
-    x, squeeze = _batched(positions, "positions")
-    centre, _ = _centre_and_relative(x, _box(L))
-    return _out(centre, squeeze)
-
-
-def relative_positions(positions, L) -> np.ndarray:
-    """Cluster-relative positions c_i = mi(r_i - r_G), r_G the periodic centre of mass.
-
-    positions: (N, 3) or (R, N, 3) in r_e; L: (3,). Returns the same shape,
-    in r_e, with mean_i c_i = 0 (Ito & Uchida, MODEL.md "Measurements").
-    """
-    x, squeeze = _batched(positions, "positions")
-    _, c = _centre_and_relative(x, _box(L))
-    return _out(c, squeeze)
 
 
 # --------------------------------------------------------------------------- order parameters
@@ -189,10 +84,10 @@ def polar_order(velocities) -> np.ndarray:
     dimensionless, |P| <= 1; |P| = 1 for an aligned school. An agent with
     v_i = 0 has no heading and contributes 0.
     """
-    v, squeeze = _batched(velocities, "velocities")
+    v, squeeze = batched(velocities, "velocities")
     inv_speed = _safe_inverse(np.sqrt(np.einsum("rni,rni->rn", v, v)))
     P = np.einsum("rni,rn->ri", v, inv_speed) / v.shape[1]
-    return _out(P, squeeze)
+    return unbatch(P, squeeze)
 
 
 def rotational_order(c, velocities) -> np.ndarray:
@@ -204,8 +99,8 @@ def rotational_order(c, velocities) -> np.ndarray:
     counter-clockwise about +e_z (seen from above) gives M = +e_z. Agents
     with c_i = 0 or v_i = 0 contribute 0.
     """
-    c, squeeze = _batched(c, "c")
-    v, _ = _batched(velocities, "velocities")
+    c, squeeze = batched(c, "c")
+    v, _ = batched(velocities, "velocities")
     if v.shape != c.shape:
         raise ValueError(f"c {c.shape} and velocities {v.shape} differ in shape")
     weight = _safe_inverse(np.sqrt(np.einsum("rni,rni->rn", c, c) * np.einsum("rni,rni->rn", v, v)))
@@ -219,13 +114,13 @@ def rotational_order(c, velocities) -> np.ndarray:
         ],
         axis=-1,
     ) / c.shape[1]
-    return _out(M, squeeze)
+    return unbatch(M, squeeze)
 
 
 def vortex_axis(M) -> np.ndarray:
     """Unit vortex axis M/|M|, (3,) or (R, 3); e_z where |M| = 0 (axis undefined)."""
-    Mb, squeeze = _batched_vectors(M, "M")
-    return _out(_unit_axes(Mb), squeeze)
+    Mb, squeeze = batched_vectors(M, "M")
+    return unbatch(_unit_axes(Mb), squeeze)
 
 
 def outer_radius(c, M) -> np.ndarray:
@@ -235,13 +130,13 @@ def outer_radius(c, M) -> np.ndarray:
     c: (N, 3) or (R, N, 3) in r_e; M: (3,) or (R, 3). Returns () or (R,) in
     r_e (Ito & Uchida).
     """
-    c, squeeze = _batched(c, "c")
-    Mb, _ = _batched_vectors(M, "M")
+    c, squeeze = batched(c, "c")
+    Mb, _ = batched_vectors(M, "M")
     m = _unit_axes(Mb)
     along = np.einsum("rni,ri->rn", c, m)
     perp2 = np.einsum("rni,rni->rn", c, c) - along * along
     R_o = np.sqrt(np.maximum(perp2.max(axis=1), 0.0))
-    return _out(R_o, squeeze)
+    return unbatch(R_o, squeeze)
 
 
 def inertia_sizes(c) -> tuple[np.ndarray, np.ndarray]:
@@ -258,7 +153,7 @@ def inertia_sizes(c) -> tuple[np.ndarray, np.ndarray]:
     component of largest magnitude is positive. Degenerate eigenvalues
     (e.g. a sphere) leave the axes within their eigenspace arbitrary.
     """
-    c, squeeze = _batched(c, "c")
+    c, squeeze = batched(c, "c")
     second = np.matmul(c.transpose(0, 2, 1), c)  # sum_i c_mu c_nu, (R, 3, 3)
     trace = np.trace(second, axis1=1, axis2=2)
     inertia = trace[:, None, None] * np.eye(3) - second
@@ -267,7 +162,7 @@ def inertia_sizes(c) -> tuple[np.ndarray, np.ndarray]:
     biggest = np.take_along_axis(axes, np.abs(axes).argmax(axis=2)[..., None], axis=2)
     axes *= np.where(biggest < 0, -1.0, 1.0)
     sizes = np.abs(np.matmul(c, axes.transpose(0, 2, 1))).max(axis=1)
-    return _out(sizes, squeeze), _out(axes, squeeze)
+    return unbatch(sizes, squeeze), unbatch(axes, squeeze)
 
 
 def vortex_axis_angle(M) -> np.ndarray:
@@ -281,10 +176,10 @@ def vortex_axis_angle(M) -> np.ndarray:
 
     M: (3,) or (R, 3). Returns () or (R,), dimensionless.
     """
-    Mb, squeeze = _batched_vectors(M, "M")
+    Mb, squeeze = batched_vectors(M, "M")
     cos_theta = np.clip(_unit_axes(Mb)[:, 2], -1.0, 1.0)
     Theta = np.arccos(cos_theta) / np.pi - 0.5
-    return _out(Theta, squeeze)
+    return unbatch(Theta, squeeze)
 
 
 # --------------------------------------------------------------------------- clusters
@@ -513,9 +408,9 @@ def clusters(positions, L, link_distance) -> tuple[np.ndarray, np.ndarray]:
     link_distance in r_e. Returns ``(n_clusters, largest_fraction)``:
     int () or (R,), and float () or (R,) in (0, 1].
     """
-    x, squeeze = _batched(positions, "positions")
-    n_clusters, fraction = _cluster_counts(x, _box(L), _check_link(link_distance))
-    return _out(n_clusters, squeeze), _out(fraction, squeeze)
+    x, squeeze = batched(positions, "positions")
+    n_clusters, fraction = _cluster_counts(x, box_lengths(L), _check_link(link_distance))
+    return unbatch(n_clusters, squeeze), unbatch(fraction, squeeze)
 
 
 def cluster_labels(positions, L, link_distance) -> np.ndarray:
@@ -525,9 +420,9 @@ def cluster_labels(positions, L, link_distance) -> np.ndarray:
     smallest member index. positions: (N, 3) or (R, N, 3). Returns int (N,)
     or (R, N).
     """
-    x, squeeze = _batched(positions, "positions")
+    x, squeeze = batched(positions, "positions")
     R, N, _ = x.shape
-    agent_root, _, _ = _cluster_roots(x, _box(L), _check_link(link_distance))
+    agent_root, _, _ = _cluster_roots(x, box_lengths(L), _check_link(link_distance))
     labels = np.empty((R, N), dtype=np.int64)
     for r in range(R):
         roots, first, inverse, size = np.unique(agent_root[r], return_index=True, return_inverse=True,
@@ -535,7 +430,7 @@ def cluster_labels(positions, L, link_distance) -> np.ndarray:
         rank = np.empty(roots.size, dtype=np.int64)
         rank[np.lexsort((first, -size))] = np.arange(roots.size)
         labels[r] = rank[inverse.ravel()]
-    return _out(labels, squeeze)
+    return unbatch(labels, squeeze)
 
 
 # --------------------------------------------------------------------------- everything at once
@@ -570,7 +465,7 @@ Lengths are in r_e, times in tau0 (Ito & Uchida's units)."""
 
 def observe(positions, velocities, L, link_distance, attraction=None,
             neighbour_counts=None) -> dict[str, np.ndarray]:
-    """Every per-snapshot observable at once (Ito & Uchida; MODEL.md "Measurements").
+    """Every per-snapshot observable at once (Ito & Uchida; docs/model.md §6).
 
     positions: (N, 3) or (R, N, 3) in r_e, wrapped or unwrapped;
     velocities: same shape, r_e/tau0; L: (3,); link_distance for
@@ -584,15 +479,15 @@ def observe(positions, velocities, L, link_distance, attraction=None,
     "n_clusters" (R,) int, "largest_cluster_fraction" (R,), and when given
     "attraction_on_fraction" (R,) and "mean_neighbour_count" (R,).
     """
-    x, squeeze = _batched(positions, "positions")
-    v, _ = _batched(velocities, "velocities")
+    x, squeeze = batched(positions, "positions")
+    v, _ = batched(velocities, "velocities")
     if v.shape != x.shape:
         raise ValueError(f"positions {x.shape} and velocities {v.shape} differ in shape")
-    L = _box(L)
+    L = box_lengths(L)
     d = _check_link(link_distance)
     R, N, _ = x.shape
 
-    centre, c = _centre_and_relative(x, L)
+    centre, c = centre_and_relative(x, L)
     P = polar_order(v)
     M = rotational_order(c, v)
     sizes, axes = inertia_sizes(c)

@@ -1,6 +1,6 @@
 """Brute-force NumPy (float64) reference of the fish-school model.
 
-Written from ``MODEL.md`` alone, independently of the Taichi engine, so the
+Written from ``docs/model.md`` alone, independently of the Taichi engine, so the
 test-suite can check the engine against it. The model is Eq. (1) of
 
 * S. Ito and N. Uchida, "Emergence of a giant rotating cluster of fish in
@@ -28,7 +28,7 @@ Conventions fixed here (and expected of the engine):
 * Coincident agents (|r_ij| = 0 exactly): the direction r_ij/|r_ij| is taken
   as 0 and g = 1 for that pair (the pair still belongs to L_i, since
   0 <= r_e).
-* Timer rule (MODEL.md discretisation): at the start of every step, from the
+* Timer rule (docs/model.md §2.2): at the start of every step, from the
   state at the start of the step, compute |L_i|. If no attraction period is
   running (timer_i < dt/2): |L_i| < N_u switches on / renews
   (Lambda_i = lambda, timer_i = tau), otherwise Lambda_i = 0 and timer_i = 0.
@@ -57,7 +57,7 @@ TERMS = ("self_propulsion", "alignment", "repulsion", "attraction", "gravity")
 
 @dataclass(frozen=True)
 class Params:
-    """Parameters of one replica. Defaults are the paper's fixed values (MODEL.md)."""
+    """Parameters of one replica. Defaults are the paper's fixed values (docs/model.md §3)."""
 
     N_u: int = 3
     lam: float = 9.0

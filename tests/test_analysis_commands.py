@@ -15,9 +15,11 @@ import pytest
 
 h5py = pytest.importorskip("h5py")
 
-from taichi_school.analysis import commands, plots  # noqa: E402
+from taichi_school.analysis import plots  # noqa: E402
 from taichi_school.analysis.cylinder import psi  # noqa: E402
 from taichi_school.analysis.vortex import THETA_0  # noqa: E402
+from taichi_school.cli import analyze as cli_analyze  # noqa: E402
+from taichi_school.cli import plot as cli_plot  # noqa: E402
 
 
 # --------------------------------------------------------------------------- helpers
@@ -25,13 +27,13 @@ from taichi_school.analysis.vortex import THETA_0  # noqa: E402
 def main(argv) -> int:
     """Like ``taichi_school.cli.main`` for the two subcommands (parser built from this module's
     argument functions, so the test does not depend on other subcommands' modules)."""
-    from taichi_school.cli import CLIError
+    from taichi_school.errors import UsageError as CLIError
     parser = argparse.ArgumentParser(prog="taichi-school")
     sub = parser.add_subparsers(dest="command")
-    commands.add_analyze_arguments(sub.add_parser("analyze"))
-    plots.add_plot_arguments(sub.add_parser("plot"))
+    cli_analyze.add_analyze_arguments(sub.add_parser("analyze"))
+    cli_plot.add_plot_arguments(sub.add_parser("plot"))
     args = parser.parse_args(argv)
-    handler = commands.cmd_analyze if args.command == "analyze" else plots.cmd_plot
+    handler = cli_analyze.cmd_analyze if args.command == "analyze" else cli_plot.cmd_plot
     try:
         return handler(args)
     except CLIError as exc:
@@ -217,7 +219,7 @@ def test_msd_fit_swirl_and_cylinder_theory_from_analysis_h5(tmp_path, monkeypatc
 
 
 def test_cli_registers_analyze_and_plot():
-    from taichi_school import cli
+    from taichi_school.cli import app as cli
     try:
         parser = cli.build_parser()
     except ModuleNotFoundError as exc:  # another subcommand's module is not there yet
@@ -232,9 +234,9 @@ def test_cli_registers_analyze_and_plot():
 
 def test_argument_modules_do_not_import_matplotlib_or_taichi():
     import subprocess
-    code = ("import sys, argparse; from taichi_school.analysis import commands, plots; "
-            "p = argparse.ArgumentParser(); commands.add_analyze_arguments(p); "
-            "plots.add_plot_arguments(argparse.ArgumentParser()); "
+    code = ("import sys, argparse; from taichi_school.cli import analyze, plot; "
+            "p = argparse.ArgumentParser(); analyze.add_analyze_arguments(p); "
+            "plot.add_plot_arguments(argparse.ArgumentParser()); "
             "print(any(m.split('.')[0] in ('matplotlib', 'taichi') for m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
                          cwd="/")

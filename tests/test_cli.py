@@ -15,7 +15,7 @@ import pytest
 import yaml
 
 import taichi_school as ts
-from taichi_school import cli
+from taichi_school.cli import app as cli
 from taichi_school.config import list_shipped_configs
 
 SMALL = {
@@ -63,7 +63,7 @@ def test_command_table_and_register(monkeypatch, capsys):
         p.add_argument("--n", type=int, default=1)
 
     cli.register("echo-n", "print n", add, lambda args: print(f"n={args.n}") or 0)
-    cli.register("lazy", "a handler named by a string", None, "taichi_school.cli:_lazy_for_tests")
+    cli.register("lazy", "a handler named by a string", None, "taichi_school.cli.app:_lazy_for_tests")
     assert cli.main(["echo-n", "--n", "4"]) == 0
     assert "n=4" in capsys.readouterr().out
     monkeypatch.setattr(cli, "_lazy_for_tests", lambda args: 5, raising=False)

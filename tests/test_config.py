@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 import yaml
 
-from taichi_school.config import (MAX_INTERACTION_CAPACITY, ConfigError, RunConfig,
-                                  list_shipped_configs, load_config, shipped_config_text)
+from taichi_school.config import MAX_INTERACTION_CAPACITY, ConfigError, RunConfig, list_shipped_configs, load_config, shipped_config_text
 
 
 def bad(data, *patterns, overrides=None):

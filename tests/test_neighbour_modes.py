@@ -76,7 +76,7 @@ def test_mode_choice_independent_of_batch_and_of_call_split():
 
 def test_dense_school_overflows_verlet_lists_without_losing_neighbours():
     """Far more than the list capacity within r_e + skin: those agents scan cells instead."""
-    from taichi_school.simulation import CANDIDATE_CAPACITY
+    from taichi_school.engine.simulation import CANDIDATE_CAPACITY
     n_dense = CANDIDATE_CAPACITY + 32
     h = get_sim(make_cfg(n_dense, [3, 1], [9.0, 5.0], [0.5, 1.0]))
     rng = np.random.default_rng(3)
@@ -98,7 +98,7 @@ def test_dense_school_overflows_verlet_lists_without_losing_neighbours():
 def test_pairs_closing_fast_from_beyond_the_list_radius():
     """Pairs starting just beyond r_e + skin (often two cells apart) and closing at up to
     10 r_e/tau0: the lists and cells must still give the exact L_i at every stage."""
-    from taichi_school.simulation import make_grid
+    from taichi_school.engine.simulation import make_grid
     h = get_sim(make_cfg(2, 3, 0.5, 0.0, R=1))
     grid = make_grid(tuple(h.L), 1.0, 5.0, 2)
     list_radius = 1.0 + grid.skin

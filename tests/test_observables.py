@@ -1,4 +1,4 @@
-"""Per-snapshot observables (Ito & Uchida; MODEL.md "Measurements") against
+"""Per-snapshot observables (Ito & Uchida; docs/model.md §6) against
 naive loop implementations and states with known answers."""
 from __future__ import annotations
 
@@ -118,7 +118,7 @@ def ring(n, radius, centre, sense=+1.0, speed=1.0):
 @pytest.mark.parametrize("sense, theta", [(+1.0, -0.5), (-1.0, +0.5)])
 def test_rigid_ring_rotating_about_z(sense, theta):
     # Counter-clockwise seen from +z (sense +1) has c x v along +e_z, so
-    # theta_z = arccos(+1) = 0 and Theta_z = 0/pi - 1/2 = -1/2 by MODEL.md's
+    # theta_z = arccos(+1) = 0 and Theta_z = 0/pi - 1/2 = -1/2 by docs/model.md §6.6's
     # formula; clockwise gives +1/2. The ring straddles the x and y faces.
     x, v = ring(400, 6.0, centre=np.array([39.0, 0.5, 20.0]), sense=sense)
     x = np.mod(x, BOX)

@@ -18,8 +18,13 @@ pytest.importorskip("gsd.hoomd")
 
 import taichi_school as ts  # noqa: E402
 from taichi_school import run as run_mod  # noqa: E402
-from taichi_school.analysis import online  # noqa: E402
 from taichi_school.analysis.msd import direct_msd  # noqa: E402
+from taichi_school.errors import RunError  # noqa: E402
+from taichi_school.writers.defaults import default_writers  # noqa: E402
+from taichi_school.writers.analysis_h5 import ANALYSIS_FORMAT  # noqa: E402
+from taichi_school.writers.analysis_h5 import online_analysis_writer  # noqa: E402
+from taichi_school.analysis import rundata  # noqa: E402
+from taichi_school.analysis import trajectory  # noqa: E402
 
 L = np.array([10.0, 10.0, 10.0])
 #: Every online measurement on, a trajectory frame at every MSD sample.
@@ -63,13 +68,13 @@ def test_analysis_section_is_off_by_default_and_keeps_hashes():
     cfg = ts.load_config({})
     assert not cfg.analysis.enabled
     assert "analysis" not in cfg.to_dict() and "analysis" not in cfg.to_yaml()
-    assert online.online_analysis_writer(cfg, "x") is None
-    assert [w.name for w in run_mod.default_writers(cfg, "x")] == ["observables", "trajectory"]
+    assert online_analysis_writer(cfg, "x") is None
+    assert [w.name for w in default_writers(cfg, "x")] == ["observables", "trajectory"]
     on = ts.load_config(TINY)
     assert on.to_dict()["analysis"]["msd_every"] == 0.05
     assert ts.load_config(on.to_dict()) == on and on.hash8() != ts.load_config(
         {k: v for k, v in TINY.items() if k != "analysis"}).hash8()
-    w = [w for w in run_mod.default_writers(on, "x") if w.name == "analysis"][0]
+    w = [w for w in default_writers(on, "x") if w.name == "analysis"][0]
     assert w.strides == {"msd": 10, "density": 20, "swirl": 20} and w.trigger.period == 10
 
 
@@ -92,8 +97,8 @@ def test_analysis_config_errors():
 # --------------------------------------------------------------------------- analysis.h5
 
 def test_analysis_h5_layout(reference):
-    a = online.read_analysis(reference)
-    assert a["attrs"]["format"] == online.ANALYSIS_FORMAT
+    a = rundata.read_analysis(reference)
+    assert a["attrs"]["format"] == ANALYSIS_FORMAT
     assert np.array_equal(a["replicas"]["zeta"], [0.5, 0.5])
     m = a["msd"]
     assert m["msd"].shape == (2, m["lags"].size) and np.all(np.diff(m["lags"]) > 0)
@@ -123,12 +128,12 @@ def test_online_msd_equals_offline_msd_from_the_trajectory(reference):
     naive direct MSD of the block-averaged series at every level, and (c) the plain direct MSD at
     the first level's lags; beyond it, the direct MSD within the documented bias plus the noise of
     a different set of origins."""
-    on = online.read_analysis(reference)["msd"]
-    traj = online.read_trajectory(reference, 2, L)
+    on = rundata.read_analysis(reference)["msd"]
+    traj = rundata.read_trajectory(reference, 2, L)
     assert np.allclose(traj["t"], np.arange(61) * 0.05)
-    c_z = online.cluster_relative_heights(traj["positions"], L)
+    c_z = trajectory.cluster_relative_heights(traj["positions"], L)
     # (a)
-    off = online.trajectory_msd(traj["t"], c_z, method="multiple-tau", origins_from=0.5, n_per_level=8)
+    off = trajectory.trajectory_msd(traj["t"], c_z, method="multiple-tau", origins_from=0.5, n_per_level=8)
     assert np.allclose(off["lags"], on["lags"], rtol=1e-9)
     assert np.array_equal(off["counts"], on["counts"])
     assert np.allclose(off["msd"], on["msd"], rtol=1e-5, atol=0)  # float32 positions in the GSD
@@ -153,25 +158,25 @@ def test_online_msd_equals_offline_msd_from_the_trajectory(reference):
 
 
 def test_online_density_and_swirl_equal_the_trajectory_ones(reference):
-    a = online.read_analysis(reference)
-    traj = online.read_trajectory(reference, 2, L, t_min=0.5)
+    a = rundata.read_analysis(reference)
+    traj = rundata.read_trajectory(reference, 2, L, t_min=0.5)
     every = np.isclose(np.mod(np.round(traj["t"] / 0.05), 2), 0)  # density every 0.1 from 0.5
-    acc = online.trajectory_density(traj["positions"][every], traj["velocities"][every], L,
+    acc = trajectory.trajectory_density(traj["positions"][every], traj["velocities"][every], L,
                                     [-5, 5], [-4, 4], (20, 16))
     assert np.array_equal(acc.n_snapshots, a["density"]["n_snapshots"])
     # float32 GSD positions may move an agent on a bin edge: at most a couple of counts
     assert np.abs(acc.counts - a["density"]["counts"]).sum() <= 4
     assert acc.counts.sum() > 100
-    full = online.read_trajectory(reference, 2, L)
+    full = rundata.read_trajectory(reference, 2, L)
     sel = np.isclose(np.mod(np.round(full["t"] / 0.05), 2), 0)
-    w = online.trajectory_swirl(full["positions"][sel], full["velocities"][sel], L)
+    w = trajectory.trajectory_swirl(full["positions"][sel], full["velocities"][sel], L)
     assert np.allclose(w, a["swirl"]["w"], atol=1e-5)
 
 
 # --------------------------------------------------------------------------- resume
 
 def test_interrupted_and_resumed_run_equals_the_uninterrupted_one(reference, tmp_path, monkeypatch):
-    from taichi_school.simulation import Simulation
+    from taichi_school.engine.simulation import Simulation
     cfg = ts.load_config(TINY)
     # Checkpoints after every chunk (checkpoint_state refreshes the results), then SIGTERM at t ~ 1.3.
     cfg = cfg.with_overrides({"output.checkpoint_every": 1e-4})
@@ -196,7 +201,7 @@ def test_interrupted_and_resumed_run_equals_the_uninterrupted_one(reference, tmp
         n_swirl = int(ck["state_analysis__swirl_count"])
     assert {"state_analysis__msd.buffer", "state_analysis__density.counts"} <= keys
     assert 260 <= step_ck < 600 and n_analysis == step_ck // 10 + 1
-    part = online.read_analysis(folder)
+    part = rundata.read_analysis(folder)
     assert part["msd"]["t_last"] == pytest.approx(step_ck * 0.005) and part["swirl"]["t"].size == n_swirl
     # As if killed later: swirl records written after the checkpoint must be dropped.
     with h5py.File(folder / "analysis.h5", "r+") as f:
@@ -217,7 +222,7 @@ def test_interrupted_and_resumed_run_equals_the_uninterrupted_one(reference, tmp
 
 
 def test_resume_without_the_accumulator_state_is_refused(tmp_path, monkeypatch):
-    from taichi_school.simulation import Simulation
+    from taichi_school.engine.simulation import Simulation
     cfg = ts.load_config(TINY).with_overrides({"integrator.t_end": 0.5, "analysis.start": 0.0})
     original = Simulation.step
 
@@ -233,5 +238,5 @@ def test_resume_without_the_accumulator_state_is_refused(tmp_path, monkeypatch):
         kept = {k: ck[k] for k in ck.files if not k.startswith("state_analysis__")}
     np.savez(folder / "checkpoint.npz", **kept)
     monkeypatch.setattr(Simulation, "step", original)
-    with pytest.raises(run_mod.RunError, match="holds no state of the online analysis"):
+    with pytest.raises(RunError, match="holds no state of the online analysis"):
         run_mod.run(cfg, folder, resume=True, progress="none", log_result=False)

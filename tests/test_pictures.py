@@ -20,10 +20,14 @@ h5py = pytest.importorskip("h5py")
 pytest.importorskip("gsd.hoomd")
 
 import taichi_school as ts  # noqa: E402
-from taichi_school import cli  # noqa: E402
-from taichi_school import pictures  # noqa: E402,F401  (registers the movie writer)
+from taichi_school.cli import app as cli  # noqa: E402
 from taichi_school import run as run_mod  # noqa: E402
-from taichi_school.simulation import Simulation  # noqa: E402
+from taichi_school.engine.simulation import Simulation  # noqa: E402
+from taichi_school.writers.defaults import default_writers  # noqa: E402
+from taichi_school.render.camera import SteadyCamera  # noqa: E402
+from taichi_school.render.camera import parse_camera  # noqa: E402
+from taichi_school.render.camera import parse_size  # noqa: E402
+from taichi_school.writers.movie import picture_names  # noqa: E402
 
 SIZE = [160, 90]  # movie frames padded to 160x96
 
@@ -210,15 +214,15 @@ def test_figure_of_snapshots(runs, tmp_path, capsys):
 
 
 def test_steady_camera_holds_the_zoom(tmp_path):
-    from taichi_school import backend
+    from taichi_school.engine import backend
     if backend.current() is None:
         backend.init_taichi("cpu", "f64")
-    from taichi_school.render import Renderer
+    from taichi_school.render.renderer import Renderer
     r = Renderer(64, 48, legend=False)
     try:
         rng = np.random.default_rng(1)
         x = rng.normal(size=(50, 3))
-        cam = pictures.SteadyCamera()
+        cam = SteadyCamera()
         _, c0 = cam.frame(r, x, None)
         _, c1 = cam.frame(r, x + [3.0, 1.0, 0.0], None)  # moved: re-centred, same zoom
         assert c1.distance == c0.distance and c1.target is None
@@ -228,19 +232,19 @@ def test_steady_camera_holds_the_zoom(tmp_path):
         assert c3.distance > 1.5 * c0.distance
         _, c4 = cam.frame(r, 0.5 * x, None)  # much smaller: zooms in slowly
         assert c3.distance * 0.97 < c4.distance < c3.distance
-        fixed = pictures.SteadyCamera(pictures.parse_camera(["distance=30"]))
+        fixed = SteadyCamera(parse_camera(["distance=30"]))
         assert fixed.frame(r, 3 * x, None)[1].distance == 30.0
     finally:
         r.close()
 
 
 def test_names_and_camera_specs():
-    names = pictures.picture_names(2, True)
+    names = picture_names(2, True)
     assert (names["movie"], names["latest"], names["final"], names["snapshot"](2500.0)) == (
         "movie-r002.mp4", "latest-r002.png", "snapshot-final-r002.png", "snapshot-t2500-r002.png")
-    assert pictures.picture_names(0, False)["snapshot"](0.25) == "snapshot-t0.25.png"
-    cam = pictures.parse_camera(["side", "ortho", "fov=20"])
+    assert picture_names(0, False)["snapshot"](0.25) == "snapshot-t0.25.png"
+    cam = parse_camera(["side", "ortho", "fov=20"])
     assert (cam.azimuth, cam.elevation, cam.projection, cam.fov) == (-90.0, 0.0, "orthographic", 20.0)
-    assert pictures.parse_size("640x360") == (640, 360)
-    assert run_mod.default_writers(config("x"), "f")[-1].name != "movie"  # no render section: no writer
-    assert run_mod.default_writers(config("x", {"snapshot_times": [0.5]}), "f")[-1].name == "movie"
+    assert parse_size("640x360") == (640, 360)
+    assert default_writers(config("x"), "f")[-1].name != "movie"  # no render section: no writer
+    assert default_writers(config("x", {"snapshot_times": [0.5]}), "f")[-1].name == "movie"

@@ -16,7 +16,7 @@ imageio = pytest.importorskip("imageio.v2")
 
 @pytest.fixture(scope="module")
 def render():
-    from taichi_school import backend
+    from taichi_school.engine import backend
     if backend.current() is None:
         # the suite's settings, so that the engine tests' fields stay valid
         backend.init_taichi("cpu", "f64")
@@ -281,7 +281,7 @@ def test_empty_and_non_finite_states(render, renderer):
 SCRIPT = textwrap.dedent("""
     import hashlib, sys
     import numpy as np
-    from taichi_school.backend import init_taichi
+    from taichi_school.engine.backend import init_taichi
     init_taichi("cpu", "f64", threads=int(sys.argv[1]))
     from taichi_school.render import Renderer
     rng = np.random.default_rng(11)

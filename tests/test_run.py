@@ -26,9 +26,15 @@ gsd_hoomd = pytest.importorskip("gsd.hoomd")
 import gsd.fl  # noqa: E402
 
 import taichi_school as ts  # noqa: E402
-from taichi_school import cli  # noqa: E402
+from taichi_school.cli import app as cli  # noqa: E402
 from taichi_school import run as run_mod  # noqa: E402
-from taichi_school.simulation import Simulation  # noqa: E402
+from taichi_school.engine.simulation import Simulation  # noqa: E402
+from taichi_school.writers.base import Periodic  # noqa: E402
+from taichi_school.errors import RunError  # noqa: E402
+from taichi_school.run import loop as run_loop  # noqa: E402
+from taichi_school.writers.defaults import default_writers  # noqa: E402
+from taichi_school.writers.trajectory_gsd import trajectory_paths  # noqa: E402
+from taichi_school.writers.trajectory_gsd import truncate_gsd  # noqa: E402
 
 #: Two replicas of 40 agents: ~1 s of stepping after the compile.
 TINY = {
@@ -214,7 +220,7 @@ def test_observables_h5(reference):
 
 
 def test_gsd_trajectory(reference):
-    from taichi_school.initial import initial_state
+    from taichi_school.engine.initial import initial_state
     L = np.array([10.0, 10.0, 10.0])
     initial = initial_state(ts.load_config(TINY))["positions"]
     frames = []
@@ -423,11 +429,11 @@ def test_sigterm_in_process_and_second_signal(small_yaml, tmp_path, monkeypatch,
 # --------------------------------------------------------------------------- pieces
 
 def test_periodic_trigger():
-    trig = run_mod.Periodic(10, phase=3)
+    trig = Periodic(10, phase=3)
     assert [s for s in range(40) if trig(s)] == [3, 13, 23, 33]
     assert trig.next_after(0) == 3 and trig.next_after(3) == 13 and trig.next_after(12) == 13
     with pytest.raises(ValueError):
-        run_mod.Periodic(0)
+        Periodic(0)
 
 
 def test_truncate_gsd(tmp_path):
@@ -440,8 +446,8 @@ def test_truncate_gsd(tmp_path):
             f.particles.position = np.full((3, 3), k, dtype=np.float32)
             f.log["particles/x"] = np.arange(3, dtype=np.float32) + k
             traj.append(f)
-    assert run_mod.truncate_gsd(path, 7) == 5  # fewer frames than asked: untouched
-    assert run_mod.truncate_gsd(path, 3) == 5
+    assert truncate_gsd(path, 7) == 5  # fewer frames than asked: untouched
+    assert truncate_gsd(path, 3) == 5
     with gsd_hoomd.open(str(path), "r") as traj:
         assert len(traj) == 3
         assert [f.configuration.step for f in traj] == [0, 1, 2]
@@ -463,8 +469,8 @@ def test_check_state():
 def test_default_run_folder():
     cfg = ts.load_config(TINY)
     assert run_mod.default_run_folder(cfg) == Path("renders") / f"tiny-{cfg.hash8()}"
-    assert run_mod.trajectory_paths("x", 1) == [Path("x/trajectory.gsd")]
-    assert run_mod.trajectory_paths("x", 2)[1] == Path("x/trajectory-r001.gsd")
+    assert trajectory_paths("x", 1) == [Path("x/trajectory.gsd")]
+    assert trajectory_paths("x", 2)[1] == Path("x/trajectory-r001.gsd")
 
 
 def test_force_removes_only_run_files(tmp_path):
@@ -473,10 +479,10 @@ def test_force_removes_only_run_files(tmp_path):
     (folder / "notes.txt").write_text("mine")
     (folder / "observables.h5").write_text("old")
     cfg = ts.load_config(SMALL)
-    with pytest.raises(run_mod.RunError, match="no run.json"):
+    with pytest.raises(RunError, match="no run.json"):
         run_mod.run(cfg, folder)
-    job = run_mod._Run(cfg, folder, resume=False, force=True,
-                       writers=run_mod.default_writers(cfg, folder), progress="none",
+    job = run_loop._Run(cfg, folder, resume=False, force=True,
+                       writers=default_writers(cfg, folder), progress="none",
                        resume_command=None, command=None)
     assert job.prepare() is None
     job.lock.release()

@@ -2,7 +2,7 @@
 
 S. Ito and N. Uchida, "Effect of gravitational field on collective motion of
 fish" (EPL), and J. Phys. Soc. Jpn. 91, 064806 (2022), arXiv:2106.05892;
-formulas in ``MODEL.md`` "Measurements". Lengths in r_e, times in tau0.
+formulas in ``docs/model.md`` §6 "Measurements". Lengths in r_e, times in tau0.
 
 - :mod:`.averages`: window and ensemble averages, the rotating criterion and p_m;
 - :mod:`.msd`: vertical MSD (online multiple-tau and offline direct) and its power-law fit;
@@ -10,9 +10,22 @@ formulas in ``MODEL.md`` "Measurements". Lengths in r_e, times in tau0.
 - :mod:`.density`: the cross-section density map of a polarized school;
 - :mod:`.cylinder`: the rotating-cylinder theory M = w Psi(h/2a).
 """
-from .averages import (DEFAULT_WINDOW, ensemble_mean, is_rotating, kept_single_cluster,
-                       rotating_fraction, window_mask, window_mean)
-from .cylinder import mean_swirl_weight, predicted_M, psi, radial_tangential_velocities, swirl_weight
+from .averages import (
+    DEFAULT_WINDOW,
+    ensemble_mean,
+    is_rotating,
+    kept_single_cluster,
+    rotating_fraction,
+    window_mask,
+    window_mean,
+)
+from .cylinder import (
+    mean_swirl_weight,
+    predicted_M,
+    psi,
+    radial_tangential_velocities,
+    swirl_weight,
+)
 from .density import DensityMapAccumulator, polar_frame
 from .msd import MultipleTauCorrelator, PowerLawFit, direct_msd, fit_power_law
 from .vortex import THETA_0, mean_abs_theta, vortex_axis_angle

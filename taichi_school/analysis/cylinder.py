@@ -11,13 +11,14 @@ with radial and tangential speeds v_r, v_phi about its axis has
 because (c x v)/(|c||v|) averages to (v_phi/|v|) <rho/|c|> e_z over the
 cylinder (rho the distance from the axis) and <rho/sqrt(rho^2+z^2)> = Psi(b).
 Simulations are compared with h = 2 mean(S_3), a = mean(R_o) and w averaged
-over the agents (MODEL.md "Measurements").
+over the agents (docs/model.md §6.12).
 """
 from __future__ import annotations
 
 import numpy as np
 
-from ..observables import _batched, _batched_vectors, _out, _unit_axes
+from ..engine.geometry import batched, batched_vectors, unbatch
+from ..observables import _unit_axes
 
 __all__ = ["psi", "swirl_weight", "radial_tangential_velocities", "mean_swirl_weight", "predicted_M"]
 
@@ -37,7 +38,7 @@ def psi(b) -> np.ndarray:
     """Psi(b) of the rotating-cylinder theory, b = h / (2a) >= 0 (dimensionless).
 
     Evaluated as Psi(b) = [g(1/b) + 2 asinh(b)] / (3b) with
-    g(u) = [u sqrt(1+u^2) - asinh u]/u^3, which equals MODEL.md's formula
+    g(u) = [u sqrt(1+u^2) - asinh u]/u^3, which equals docs/model.md §6.12's formula
     (ln b - ln(1 + sqrt(1+b^2)) = -asinh(1/b), ln(b + sqrt(1+b^2)) = asinh b)
     without its cancellations. Limits: Psi(b) = 1 + (b^2/3)(ln b + 1/6 - ln 2)
     + O(b^4 ln b) as b -> 0, so Psi(0) = 1 (a flat disc: c is perpendicular
@@ -81,9 +82,9 @@ def radial_tangential_velocities(c, v, axis) -> tuple[np.ndarray, np.ndarray]:
     r_e/tau0; axis: (3,) or (R, 3), e.g. M (e_z if zero). Returns
     (v_r, v_phi), each (N,) or (R, N), in r_e/tau0.
     """
-    c, squeeze = _batched(c, "c")
-    v, _ = _batched(v, "v")
-    ax, _ = _batched_vectors(axis, "axis")
+    c, squeeze = batched(c, "c")
+    v, _ = batched(v, "v")
+    ax, _ = batched_vectors(axis, "axis")
     a = _unit_axes(ax)[:, None, :]
     rho = c - np.einsum("rni,rni->rn", c, np.broadcast_to(a, c.shape))[..., None] * a
     norm = np.linalg.norm(rho, axis=-1, keepdims=True)
@@ -91,7 +92,7 @@ def radial_tangential_velocities(c, v, axis) -> tuple[np.ndarray, np.ndarray]:
     e_phi = np.cross(np.broadcast_to(a, e_r.shape), e_r)
     v_r = np.einsum("rni,rni->rn", v, e_r)
     v_phi = np.einsum("rni,rni->rn", v, e_phi)
-    return _out(v_r, squeeze), _out(v_phi, squeeze)
+    return unbatch(v_r, squeeze), unbatch(v_phi, squeeze)
 
 
 def mean_swirl_weight(c, v, axis) -> np.ndarray:

@@ -1,6 +1,6 @@
 """Density f(x_P, z) on a vertical cross-section of a polarized school (Ito & Uchida, EPL).
 
-MODEL.md "Measurements": in the frame (x_P, y_P, z) with e_x^(P) the
+docs/model.md §6.11: in the frame (x_P, y_P, z) with e_x^(P) the
 normalised horizontal part of the polar order P and e_y^(P) = e_z x e_x^(P),
 count the agents in the slab |e_y^(P) . c_i| < r_e/2 at
 (x_P, z) = (e_x^(P) . c_i, c_{z,i}), histogram, time-average and normalise.
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..observables import _batched, _batched_vectors
+from ..engine.geometry import batched, batched_vectors
 
 __all__ = ["DensityMapAccumulator", "polar_frame"]
 
@@ -20,7 +20,7 @@ def polar_frame(P) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     e_x^(P) = (P_x, P_y, 0)/|(P_x, P_y)|, e_y^(P) = e_z x e_x^(P) = (-e_x,y, e_x,x, 0);
     ``valid`` is False (and the axes 0) where P has no horizontal part.
     """
-    Pb, squeeze = _batched_vectors(P, "P")
+    Pb, squeeze = batched_vectors(P, "P")
     horizontal = np.hypot(Pb[:, 0], Pb[:, 1])
     valid = horizontal > 0
     inv = np.divide(1.0, horizontal, out=np.zeros_like(horizontal), where=valid)
@@ -59,12 +59,12 @@ class DensityMapAccumulator:
         self.r_e = float(r_e)
         self._counts: np.ndarray | None = None  # (R, n_x, n_z), R = 1 when not batched
         self._n_snapshots = self._n_skipped = self._n_selected = None  # (R,)
-        self._batched: bool | None = None
+        self.batched: bool | None = None
 
     def _public(self, a):
         if a is None:
             return None
-        return a if self._batched else a[0]
+        return a if self.batched else a[0]
 
     @property
     def counts(self) -> np.ndarray | None:
@@ -97,18 +97,18 @@ class DensityMapAccumulator:
 
     def add(self, c, P) -> None:
         """Add one snapshot: c (N, 3) or (R, N, 3) cluster-relative positions in r_e, P (3,) or (R, 3)."""
-        cb, squeeze = _batched(c, "c")
-        Pb, _ = _batched_vectors(P, "P")
+        cb, squeeze = batched(c, "c")
+        Pb, _ = batched_vectors(P, "P")
         R, N, _ = cb.shape
         if Pb.shape[0] != R:
             raise ValueError(f"P has {Pb.shape[0]} replicas, c has {R}")
-        if self._batched is None:
-            self._batched = not squeeze
+        if self.batched is None:
+            self.batched = not squeeze
             self._counts = np.zeros((R, *self.shape), dtype=np.int64)
             self._n_snapshots = np.zeros(R, dtype=np.int64)
             self._n_skipped = np.zeros(R, dtype=np.int64)
             self._n_selected = np.zeros(R, dtype=np.int64)
-        if self._counts.shape[0] != R or self._batched == squeeze:
+        if self._counts.shape[0] != R or self.batched == squeeze:
             raise ValueError(f"snapshot shape {np.shape(c)} does not match earlier snapshots")
         e_x, e_y, valid = polar_frame(Pb)
         x_p = np.einsum("rni,ri->rn", cb, e_x)
@@ -151,7 +151,7 @@ class DensityMapAccumulator:
             f = np.divide(counts, snaps * self.cell_area * self.r_e, out=np.zeros_like(counts), where=snaps > 0)
         else:
             raise ValueError(f"normalization must be 'probability' or 'number_density', got {normalization!r}")
-        return f if self._batched else f[0]
+        return f if self.batched else f[0]
 
     def state_dict(self) -> dict[str, np.ndarray]:
         """Grid, counts and snapshot counters as arrays (for a checkpoint); see :meth:`from_state_dict`."""
@@ -159,7 +159,7 @@ class DensityMapAccumulator:
             raise ValueError("no snapshot was added")
         return {"x_edges": self.x_edges, "z_edges": self.z_edges, "r_e": np.array(self.r_e),
                 "counts": self._counts, "n_snapshots": self._n_snapshots, "n_skipped": self._n_skipped,
-                "n_selected": self._n_selected, "batched": np.array(self._batched)}
+                "n_selected": self._n_selected, "batched": np.array(self.batched)}
 
     @classmethod
     def from_state_dict(cls, state) -> "DensityMapAccumulator":
@@ -172,5 +172,5 @@ class DensityMapAccumulator:
         obj._n_snapshots = np.array(state["n_snapshots"], dtype=np.int64)
         obj._n_skipped = np.array(state["n_skipped"], dtype=np.int64)
         obj._n_selected = np.array(state["n_selected"], dtype=np.int64)
-        obj._batched = bool(state["batched"])
+        obj.batched = bool(state["batched"])
         return obj

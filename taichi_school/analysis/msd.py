@@ -1,6 +1,6 @@
 """Vertical mean-square displacement of the cluster-relative positions and its power-law fit.
 
-Ito & Uchida (EPL; MODEL.md "Measurements"):
+Ito & Uchida (EPL; docs/model.md §6.10):
 
     Delta_z(dt) = (1/N) sum_i (c_{z,i}(t0 + dt) - c_{z,i}(t0))^2,
 

@@ -29,32 +29,13 @@ current folder; a given .png/.pdf suffix is dropped). Needs matplotlib
 from __future__ import annotations
 
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["FIGURES", "add_plot_arguments", "cmd_plot", "make_figure", "save_figure"]
+from ..errors import UsageError
 
 FIGURES = ("pm", "order-size", "density", "msd", "axis")
-
-
-def _cli_error(message: str) -> Exception:
-    from ..cli import CLIError
-    return CLIError(message)
-
-
-def add_plot_arguments(p) -> None:
-    """Arguments of ``taichi-school plot``."""
-    from .commands import add_common_arguments
-    add_common_arguments(p)
-    p.add_argument("--figure", required=True, choices=FIGURES,
-                   help="figure type: pm (p_m vs zeta), order-size (P, M, R_o, S_a vs zeta with the "
-                        "cylinder theory), density (cross-section maps), msd (vertical MSD, log-log), "
-                        "axis (vortex axis Theta_z)")
-    p.add_argument("-o", "--out", default=None, metavar="OUT",
-                   help="write OUT.png and OUT.pdf (default: plot-<figure>)")
-    p.add_argument("--dpi", type=int, default=150, help="PNG resolution (default: 150)")
 
 
 def _matplotlib():
@@ -63,7 +44,7 @@ def _matplotlib():
         import matplotlib
         from matplotlib.figure import Figure
     except ImportError:
-        raise _cli_error("the plot command needs matplotlib: install taichi-school[plot] "
+        raise UsageError("the plot command needs matplotlib: install taichi-school[plot] "
                          "(pip install 'taichi-school[plot]')") from None
     matplotlib.rcParams.setdefault("figure.dpi", 100)
     return Figure
@@ -127,7 +108,7 @@ def _arr(groups, key):
 
 def _need_groups(groups, figure):
     if not groups:
-        raise _cli_error(f"--figure {figure}: no sample to plot")
+        raise UsageError(f"--figure {figure}: no sample to plot")
 
 
 # --------------------------------------------------------------------------- figures
@@ -222,7 +203,7 @@ def _figure_density(Figure, analysis, groups):
         f = counts / (total * dx * dz) if total > 0 else counts
         panels.append((key, f, ref, len(same)))
     if not panels:
-        raise _cli_error("--figure density: no density map in these runs; record one with "
+        raise UsageError("--figure density: no density map in these runs; record one with "
                          "analysis.density_every (analysis.h5) or keep a trajectory (output.trajectory_every)")
     n = len(panels)
     ncols = min(4, n)
@@ -282,7 +263,7 @@ def _figure_msd(Figure, analysis, groups):
             anchor = (ref[k], mean[k])
         drawn += 1
     if not drawn:
-        raise _cli_error("--figure msd: no MSD in these runs; record it online with analysis.msd_every "
+        raise UsageError("--figure msd: no MSD in these runs; record it online with analysis.msd_every "
                          "(analysis.h5) or keep a trajectory (output.trajectory_every) with 3+ frames")
     xs = np.geomspace(lag_span[0], lag_span[1], 30)
     x0, y0 = anchor
@@ -345,7 +326,7 @@ _FIGURES = {"pm": _figure_pm, "order-size": _figure_order_size, "density": _figu
 
 def make_figure(figure: str, analysis, groups=None):
     """The matplotlib Figure of type ``figure`` for an :class:`~taichi_school.analysis.commands.Analysis`."""
-    from .commands import GROUP_KEYS, group_rows
+    from .table import GROUP_KEYS, group_rows
     if figure not in _FIGURES:
         raise ValueError(f"figure must be one of {', '.join(FIGURES)}, got {figure!r}")
     Figure = _matplotlib()
@@ -365,17 +346,3 @@ def save_figure(fig, out, dpi: int = 150) -> list[Path]:
     fig.savefig(paths[0], dpi=dpi)
     fig.savefig(paths[1])
     return paths
-
-
-def cmd_plot(args) -> int:
-    """``taichi-school plot``: draw one figure type into OUT.png and OUT.pdf."""
-    from .commands import _display, collect
-    _matplotlib()  # fail early, before reading the runs
-    analysis = collect(args, want_density=args.figure == "density")
-    fig = make_figure(args.figure, analysis)
-    paths = save_figure(fig, args.out or f"plot-{args.figure}", dpi=args.dpi)
-    for note in analysis.notes:
-        if "shorter than the window" not in note:
-            print(f"taichi-school: note: {note}", file=sys.stderr)
-    print("taichi-school: wrote " + ", ".join(_display(p) for p in paths), file=sys.stderr, flush=True)
-    return 0

@@ -1,4 +1,4 @@
-"""Vortex-axis statistics (Ito & Uchida, EPL; MODEL.md "Measurements").
+"""Vortex-axis statistics (Ito & Uchida, EPL; docs/model.md §6.6, §6.13).
 
 Theta_z(t) = theta_z/pi - 1/2 with theta_z = arccos(M_z/|M|) in [0, pi] (see
 :func:`taichi_school.observables.vortex_axis_angle`). The long-time mean of

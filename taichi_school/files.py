@@ -1,4 +1,4 @@
-"""Atomic file replacement: a reader sees the old file or the new one, never half of one."""
+"""File helpers every layer uses: atomic writes (temporary file, fsync, rename) and how a path is shown."""
 from __future__ import annotations
 
 import contextlib
@@ -40,3 +40,12 @@ def atomic_write(path, mode: str = "wb", encoding: str | None = None):
             os.fsync(folder)
         finally:
             os.close(folder)
+
+
+def display_path(path) -> str:
+    """``path`` relative to the current directory when it lies below it, else absolute."""
+    path = Path(path).absolute()
+    try:
+        return str(path.relative_to(Path.cwd()))
+    except ValueError:
+        return str(path)

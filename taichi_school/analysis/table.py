@@ -7,7 +7,7 @@
 Each RUN_DIR is a run folder (it holds ``observables.h5``) or a folder of run
 folders (e.g. ``renders/``). The measurements are those of S. Ito and
 N. Uchida, "Effect of gravitational field on collective motion of fish"
-(EPL) and J. Phys. Soc. Jpn. 91, 064806 (2022), arXiv:2106.05892 (MODEL.md
+(EPL) and J. Phys. Soc. Jpn. 91, 064806 (2022), arXiv:2106.05892 (docs/model.md §6,
 "Measurements"); lengths in r_e, times in tau0.
 
 One row per replica (``PREFIX.csv``): run folder, replica, N_u, lambda, zeta,
@@ -54,21 +54,13 @@ else NaN with a note.
 """
 from __future__ import annotations
 
-import csv
-import json
-import math
 import sys
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = [
-    "ANALYZE_FORMAT", "DEFAULT_FIT_RANGE", "GROUP_KEYS", "QUANTITIES", "Analysis",
-    "add_common_arguments", "add_analyze_arguments", "cmd_analyze", "find_run_folders",
-    "resolve_window", "load_run", "analyze_runs", "group_rows", "write_outputs",
-    "format_rows", "format_groups",
-]
+from ..errors import UsageError
+from .rundata import RunData, load_run
 
 ANALYZE_FORMAT = "taichi-school-analyze-1"
 DEFAULT_WINDOW = (2500.0, 3000.0)
@@ -100,184 +92,8 @@ _REASON_INCOMPLETE = "the run did not complete"
 _REASON_NONFINITE = "non-finite observables in the window"
 
 
-def _cli_error(message: str) -> Exception:
-    from ..cli import CLIError
-    return CLIError(message)
-
-
 def _warn(message: str) -> None:
     print(f"taichi-school: warning: {message}", file=sys.stderr, flush=True)
-
-
-def _display(path) -> str:
-    path = Path(path).absolute()
-    try:
-        return str(path.relative_to(Path.cwd()))
-    except ValueError:
-        return str(path)
-
-
-# --------------------------------------------------------------------------- arguments
-
-def _window_arg(values):
-    return tuple(float(v) for v in values)
-
-
-def add_common_arguments(p) -> None:
-    """RUN_DIR..., --window, --strict-window, --fit-range, --msd-source (analyze and plot)."""
-    p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR",
-                   help="run folders (each with observables.h5), or folders of run folders")
-    p.add_argument("--window", nargs=2, type=float, metavar=("A", "B"), default=list(DEFAULT_WINDOW),
-                   help="averaging window [A, B] in tau0 (default: 2500 3000, the paper's); a run "
-                        "that ends before B falls back to its last sixth, with a warning")
-    p.add_argument("--strict-window", action="store_true",
-                   help="a run shorter than the window is an error instead of falling back")
-    p.add_argument("--fit-range", nargs=2, type=float, metavar=("A", "B"),
-                   default=list(DEFAULT_FIT_RANGE),
-                   help="lag range [A, B] in tau0 of the fit Delta_z = 2 D_z dt^gamma (default: 5 50)")
-    p.add_argument("--single-since", type=float, default=None, metavar="T",
-                   help="a sample counts for p_m if it was one cluster at every record from t = T "
-                        "on (default: from the first record, i.e. it kept a single cluster for the "
-                        "whole run; use a later T for runs that start from separate groups)")
-    p.add_argument("--msd-source", choices=("auto", "online", "trajectory", "none"), default="auto",
-                   help="MSD and swirl weight from analysis.h5 (online), the GSD trajectory, or "
-                        "auto: online when recorded, else the trajectory (default)")
-
-
-def add_analyze_arguments(p) -> None:
-    """Arguments of ``taichi-school analyze``."""
-    add_common_arguments(p)
-    p.add_argument("--group-by", default=",".join(GROUP_KEYS), metavar="KEYS",
-                   help="comma-separated control parameters to group replicas by, from N_u, lambda, "
-                        "zeta (default: N_u,lambda,zeta); 'none' for no groups")
-    p.add_argument("--out", default="analysis", metavar="PREFIX",
-                   help="write PREFIX.csv (rows), PREFIX-groups.csv and PREFIX.json (default: analysis)")
-    p.add_argument("--quiet", action="store_true", help="do not print the tables")
-
-
-def parse_group_by(text: str | None) -> tuple[str, ...]:
-    if text is None or text.strip().lower() in ("", "none"):
-        return ()
-    keys = tuple(k.strip() for k in text.split(",") if k.strip())
-    bad = [k for k in keys if k not in GROUP_KEYS]
-    if bad or len(set(keys)) != len(keys):
-        raise _cli_error(f"--group-by {text!r}: give distinct keys from {', '.join(GROUP_KEYS)} "
-                         "separated by commas, or 'none'")
-    return keys
-
-
-# --------------------------------------------------------------------------- loading
-
-def _is_run_folder(path: Path) -> bool:
-    return (path / "observables.h5").is_file()
-
-
-def find_run_folders(paths) -> list[Path]:
-    """Run folders named by ``paths``: each a run folder, or a folder whose subfolders are."""
-    out: list[Path] = []
-    for raw in paths:
-        path = Path(raw).expanduser()
-        if not path.exists():
-            raise _cli_error(f"{raw}: no such folder")
-        if path.is_file() and path.name == "observables.h5":
-            path = path.parent
-        if _is_run_folder(path):
-            found = [path]
-        elif path.is_dir():
-            found = sorted(p for p in path.iterdir() if p.is_dir() and _is_run_folder(p))
-            if not found:
-                raise _cli_error(f"{raw}: not a run folder (no observables.h5 in it or in its "
-                                 "subfolders)")
-        else:
-            raise _cli_error(f"{raw}: not a run folder")
-        for p in found:
-            if p.resolve() not in {q.resolve() for q in out}:
-                out.append(p)
-    return out
-
-
-@dataclass
-class RunData:
-    """What a run folder holds: ``obs`` the observables.h5 series (t along axis 0),
-    ``params`` N_u, lambda, zeta, seed per replica, ``meta`` run.json (or None)."""
-    folder: Path
-    label: str
-    t: np.ndarray
-    obs: dict
-    params: dict
-    meta: dict | None
-    attrs: dict
-    L: np.ndarray
-    N: int
-    R: int
-    status: str
-    online: dict | None = None
-    notes: list = field(default_factory=list)
-
-    @property
-    def completed(self) -> bool:
-        return self.status in ("completed", "unknown")
-
-
-def load_run(folder) -> RunData:
-    """Read a run folder's observables.h5, run.json and analysis.h5 (if any)."""
-    from ..run import read_run_json, RunError
-    from .online import read_analysis
-    import h5py
-    folder = Path(folder)
-    path = folder / "observables.h5"
-    try:
-        try:
-            f = h5py.File(path, "r", locking=False)
-        except TypeError:
-            f = h5py.File(path, "r")
-    except OSError as exc:
-        raise _cli_error(f"{_display(path)} cannot be read ({exc})") from None
-    with f:
-        if "t" not in f:
-            raise _cli_error(f"{_display(path)} holds no records yet")
-        obs = {k: f[k][()] for k in f if isinstance(f[k], h5py.Dataset)}
-        attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
-        params = {k: f["replicas"][k][()] for k in f["replicas"]} if "replicas" in f else {}
-    for key in ("P_abs", "M_abs", "R_o", "S", "Theta_z", "n_clusters"):
-        if key not in obs:
-            raise _cli_error(f"{_display(path)} has no {key} series (not a taichi-school "
-                             "observables file?)")
-    t = np.asarray(obs["t"], dtype=np.float64)
-    n = min(t.size, *(np.shape(v)[0] for v in obs.values()))  # a run may be half-way through a record
-    t = t[:n]
-    obs = {k: np.asarray(v)[:n] for k, v in obs.items()}
-    R = int(np.shape(obs["P_abs"])[1])
-    try:
-        meta = read_run_json(folder)
-    except RunError as exc:
-        raise _cli_error(str(exc)) from None
-    cfg = {}
-    if meta is not None and isinstance(meta.get("config"), dict):
-        cfg = meta["config"]
-    elif "config" in attrs:
-        try:
-            cfg = json.loads(attrs["config"])
-        except ValueError:
-            cfg = {}
-    L = np.asarray(cfg.get("box", {}).get("L", [np.nan] * 3), dtype=np.float64)
-    N = int(meta.get("n_agents")) if meta and meta.get("n_agents") else int(cfg.get("model", {}).get("N", 0))
-    for key in ("N_u", "lambda", "zeta"):
-        if key not in params:
-            rp = (meta or {}).get("replica_parameters", {})
-            params[key] = np.asarray(rp.get(key, [np.nan] * R))
-    if "seed" not in params:
-        params["seed"] = np.asarray((meta or {}).get("seeds", [-1] * R))
-    status = (meta or {}).get("status", "unknown")
-    run = RunData(folder=folder, label=_display(folder), t=t, obs=obs, params=params, meta=meta,
-                  attrs=attrs, L=L, N=N, R=R, status=status)
-    if meta is None:
-        run.notes.append("no run.json: taken as a completed run")
-    try:
-        run.online = read_analysis(folder)
-    except OSError as exc:
-        run.notes.append(f"analysis.h5 cannot be read ({exc}); online measurements ignored")
-    return run
 
 
 def resolve_window(t, window=DEFAULT_WINDOW, strict: bool = False, label: str = "the run"):
@@ -290,7 +106,7 @@ def resolve_window(t, window=DEFAULT_WINDOW, strict: bool = False, label: str = 
     t = np.asarray(t, dtype=np.float64)
     a, b = (float(x) for x in window)
     if not b > a:
-        raise _cli_error(f"--window {a:g} {b:g}: the end must come after the start")
+        raise UsageError(f"--window {a:g} {b:g}: the end must come after the start")
     t_first, t_last = float(t[0]), float(t[-1])
     tol = 1e-9 * max(1.0, abs(b))
     note = None
@@ -298,13 +114,13 @@ def resolve_window(t, window=DEFAULT_WINDOW, strict: bool = False, label: str = 
         what = (f"{label} ends at t = {t_last:g}, before the end of the averaging window "
                 f"[{a:g}, {b:g}] (the run is shorter than the window)")
         if strict:
-            raise _cli_error(what + "; give a --window inside the run or drop --strict-window")
+            raise UsageError(what + "; give a --window inside the run or drop --strict-window")
         a = t_first + 5.0 / 6.0 * (t_last - t_first)
         b = t_last
         note = what + f"; averaging over its last sixth [{a:.6g}, {b:.6g}] instead"
     inside = (t >= a - tol) & (t <= b + tol)
     if inside.sum() < 1 or (note is not None and inside.sum() < 2):
-        raise _cli_error(f"{label}: no record in the averaging window [{a:g}, {b:g}] (records from "
+        raise UsageError(f"{label}: no record in the averaging window [{a:g}, {b:g}] (records from "
                          f"t = {t_first:g} to {t_last:g}); choose another --window")
     return (a, b), note
 
@@ -350,8 +166,8 @@ def _trajectory(run: RunData, window, cache: dict):
     """GSD frames from the window's start (cached per run), or None with a note."""
     if "trajectory" in cache:
         return cache["trajectory"]
-    from ..run import trajectory_paths
-    from .online import read_trajectory
+    from ..writers.trajectory_gsd import trajectory_paths
+    from .rundata import read_trajectory
     traj = None
     paths = trajectory_paths(run.folder, run.R)
     if all(p.is_file() for p in paths) and np.all(np.isfinite(run.L)):
@@ -367,7 +183,7 @@ def _trajectory(run: RunData, window, cache: dict):
 
 
 def _trajectory_msd(run: RunData, window, cache: dict):
-    from .online import cluster_relative_heights, trajectory_msd
+    from .trajectory import cluster_relative_heights, trajectory_msd
     if "msd" in cache:
         return cache["msd"]
     traj = _trajectory(run, window, cache)
@@ -394,7 +210,7 @@ def _swirl(run: RunData, window, source: str, cache: dict):
     if source in ("auto", "trajectory"):
         traj = _trajectory(run, window, cache)
         if traj is not None:
-            from .online import trajectory_swirl
+            from .trajectory import trajectory_swirl
             mask = _window_mask(traj["t"], window)
             if mask.any():
                 w = trajectory_swirl(traj["positions"][mask], traj["velocities"][mask], run.L)
@@ -422,7 +238,7 @@ def _density(run: RunData, window, source: str, cache: dict):
     if source in ("auto", "trajectory"):
         traj = _trajectory(run, window, cache)
         if traj is not None:
-            from .online import trajectory_density
+            from .trajectory import trajectory_density
             mask = _window_mask(traj["t"], window)
             if mask.any():
                 a = ((run.meta or {}).get("config") or {}).get("analysis") or {}
@@ -611,170 +427,3 @@ def group_rows(rows, keys=GROUP_KEYS) -> list[dict]:
         g["M_cylinder"] = float(predicted_M(g["w"], g["S_3"], g["R_o"])) if ok else float("nan")
         out.append(g)
     return out
-
-
-# --------------------------------------------------------------------------- output
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (np.bool_, bool)):
-        return bool(x)
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        x = float(x)
-        return x if math.isfinite(x) else None
-    return x
-
-
-def _csv_value(x):
-    if x is None:
-        return ""
-    if isinstance(x, (bool, np.bool_)):
-        return "True" if x else "False"
-    if isinstance(x, (float, np.floating)):
-        return "nan" if not math.isfinite(float(x)) else format(float(x), ".10g")
-    if isinstance(x, dict):
-        return "; ".join(f"{k}: {v}" for k, v in x.items())
-    if isinstance(x, list):
-        return " ".join(str(v) for v in x)
-    return str(x)
-
-
-def _group_columns(keys) -> list[str]:
-    cols = list(keys) + ["n_samples", "n_used", "n_excluded", "n_rotating", "p_m", "p_m_err"]
-    for q, _, _ in QUANTITIES:
-        cols += [q] if q == "M_cylinder" else [q, q + "_std", q + "_n"]
-    return cols + ["excluded_reasons", "runs"]
-
-
-def write_outputs(analysis: Analysis, groups, keys, prefix) -> list[Path]:
-    """Write PREFIX.csv, PREFIX-groups.csv (when grouped) and PREFIX.json; returns the paths."""
-    prefix = Path(prefix)
-    if prefix.suffix.lower() in (".csv", ".json"):
-        prefix = prefix.with_suffix("")
-    prefix.parent.mkdir(parents=True, exist_ok=True)
-    paths = []
-    rows_path = prefix.with_name(prefix.name + ".csv")
-    with open(rows_path, "w", newline="", encoding="utf-8") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(_ROW_COLUMNS)
-        for row in analysis.rows:
-            writer.writerow([_csv_value(row.get(c)) for c in _ROW_COLUMNS])
-    paths.append(rows_path)
-    if keys:
-        groups_path = prefix.with_name(prefix.name + "-groups.csv")
-        cols = _group_columns(keys)
-        with open(groups_path, "w", newline="", encoding="utf-8") as handle:
-            writer = csv.writer(handle)
-            writer.writerow(cols)
-            for g in groups:
-                writer.writerow([_csv_value(g.get(c)) for c in cols])
-        paths.append(groups_path)
-    json_path = prefix.with_name(prefix.name + ".json")
-    doc = {
-        "format": ANALYZE_FORMAT,
-        "settings": {**analysis.settings, "group_by": list(keys)},
-        "units": {q: u for q, _, u in QUANTITIES} | {"window": "tau0", "fit_range": "tau0"},
-        "descriptions": {q: d for q, d, _ in QUANTITIES},
-        "runs": analysis.runs,
-        "rows": analysis.rows,
-        "groups": groups,
-        "notes": analysis.notes,
-        "excluded": [{"run": r["run"], "replica": r["replica"], "reason": r["excluded"]}
-                     for r in analysis.rows if not r["used"]],
-    }
-    text = json.dumps(_jsonable(doc), indent=2, allow_nan=False)
-    json_path.write_text(text + "\n", encoding="utf-8")
-    paths.append(json_path)
-    return paths
-
-
-def _fmt(x, width=8, prec=4) -> str:
-    if x is None:
-        return "-".rjust(width)
-    if isinstance(x, (bool, np.bool_)):
-        return ("yes" if x else "no").rjust(width)
-    if isinstance(x, (int, np.integer)):
-        return str(int(x)).rjust(width)
-    x = float(x)
-    if not math.isfinite(x):
-        return "nan".rjust(width)
-    return f"{x:.{prec}g}".rjust(width)
-
-
-def _table(headers, rows) -> str:
-    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(headers)]
-    lines = ["  ".join(h.rjust(w) for h, w in zip(headers, widths))]
-    lines += ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in rows]
-    return "\n".join(lines)
-
-
-def format_rows(rows) -> str:
-    """The per-replica table as text."""
-    headers = ["run", "r", "N_u", "lambda", "zeta", "P", "M", "R_o", "S_1", "S_2", "S_3", "rotating",
-               "single", "D_z", "gamma", "|Theta_z|", "w", "M_cyl"]
-    body = []
-    for r in rows:
-        body.append([r["run"], str(r["replica"]), _fmt(r["N_u"], 1), _fmt(r["lambda"], 1),
-                     _fmt(r["zeta"], 1)] + [_fmt(r[k], 1) for k in ("P", "M", "R_o", "S_1", "S_2", "S_3")]
-                    + [_fmt(r["rotating"], 1), _fmt(r["single_cluster"], 1)]
-                    + [_fmt(r[k], 1) for k in ("D_z", "gamma", "abs_Theta_z", "w", "M_cylinder")])
-    return _table(headers, body)
-
-
-def format_groups(groups, keys) -> str:
-    """The group table as text (mean +- std over used samples)."""
-    headers = list(keys) + ["n", "used", "p_m", "P", "M", "R_o", "S_3", "D_z", "gamma", "|Theta_z|",
-                            "M_cyl"]
-    body = []
-    for g in groups:
-        def pm(q):
-            if not np.isfinite(g[q]):
-                return "nan"
-            s = g[q + "_std"]
-            return f"{g[q]:.3g}" + (f"+-{s:.2g}" if np.isfinite(s) else "")
-        pmv = "nan" if not np.isfinite(g["p_m"]) else f"{g['p_m']:.3g}+-{g['p_m_err']:.2g}"
-        body.append([_fmt(g[k], 1) for k in keys] + [str(g["n_samples"]), str(g["n_used"]), pmv]
-                    + [pm(q) for q in ("P", "M", "R_o", "S_3", "D_z", "gamma", "abs_Theta_z")]
-                    + [_fmt(g["M_cylinder"], 1)])
-    return _table(headers, body)
-
-
-def collect(args, want_density: bool = False) -> Analysis:
-    """Run folders and measurements for the parsed common arguments."""
-    window = _window_arg(args.window)
-    fit_range = _window_arg(args.fit_range)
-    if not fit_range[1] > fit_range[0] > 0:
-        raise _cli_error(f"--fit-range {fit_range[0]:g} {fit_range[1]:g}: needs 0 < A < B")
-    folders = find_run_folders(args.run_dirs)
-    return analyze_runs(folders, window=window, fit_range=fit_range, strict_window=args.strict_window,
-                        msd_source=args.msd_source, want_density=want_density,
-                        single_since=args.single_since)
-
-
-def cmd_analyze(args) -> int:
-    """``taichi-school analyze``: print the tables, write CSV and JSON."""
-    keys = parse_group_by(args.group_by)
-    analysis = collect(args)
-    groups = group_rows(analysis.rows, keys)
-    paths = write_outputs(analysis, groups, keys, args.out)
-    if not args.quiet:
-        print(format_rows(analysis.rows))
-        if keys:
-            print()
-            print(format_groups(groups, keys))
-    excluded = [r for r in analysis.rows if not r["used"]]
-    for r in excluded:
-        print(f"taichi-school: excluded from p_m and the group means: {r['run']} replica {r['replica']}: "
-              f"{r['excluded']}", file=sys.stderr)
-    for note in analysis.notes:
-        if "shorter than the window" not in note:  # those were printed as warnings already
-            print(f"taichi-school: note: {note}", file=sys.stderr)
-    print("taichi-school: wrote " + ", ".join(_display(p) for p in paths), file=sys.stderr, flush=True)
-    return 0

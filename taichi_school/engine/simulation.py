@@ -13,15 +13,15 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
+from ..files import atomic_write
 from . import backend
-from .atomic import atomic_write
-from .state import SchoolState, wrap_positions
+from .geometry import wrap_positions
+from .state import SchoolState
 
 STATE_FORMAT = "taichi-school-state-1"
 TERM_NAMES = ("self_propulsion", "alignment", "repulsion", "attraction", "gravity")
@@ -102,7 +102,9 @@ class Simulation:
     """
 
     def __init__(self, cfg, initialise: bool = True):
-        from .kernels import step as step_kernels  # imported here: no Taichi work at package import
+        from ..kernels import (
+            step as step_kernels,  # imported here: no Taichi work at package import
+        )
         self._kernels = step_kernels
         self.cfg = cfg
         b = cfg.backend

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import numpy as np
 import taichi as ti
 
 
@@ -72,21 +71,6 @@ class DiagnosticFields(NamedTuple):
     neighbour_index: object  # (R, N, K) i32
     neighbour_count: object  # (R, N) i32
     shell_size: object       # (R, N) i32
-
-
-def wrap_positions(positions: np.ndarray, L: np.ndarray):
-    """Split continuous positions (..., 3) into wrapped [0, L) values and integer images."""
-    positions = np.asarray(positions, dtype=np.float64)
-    images = np.floor(positions / L).astype(np.int64)
-    wrapped = positions - images * L
-    # Rounding may give exactly L (or a hair below 0); fold once more.
-    over = wrapped >= L
-    wrapped = np.where(over, wrapped - L, wrapped)
-    images = images + over
-    under = wrapped < 0
-    wrapped = np.where(under, wrapped + L, wrapped)
-    images = images - under
-    return wrapped, images.astype(np.int32)
 
 
 class SchoolState:

@@ -1,4 +1,4 @@
-"""Initial conditions of MODEL.md, generated in NumPy (float64) per replica.
+"""Initial conditions of docs/model.md §4, generated in NumPy (float64) per replica.
 
 Each replica draws from its own generator seeded by ``cfg.replica_seeds()``,
 so replica r starts the same whether it runs alone or inside a batch, on any
@@ -26,7 +26,7 @@ def random_directions(rng: np.random.Generator, n: int) -> np.ndarray:
 
 
 def sphere(rng, n: int, radius: float, centre, heading, v0: float):
-    """MODEL.md "sphere": uniform in a ball, all moving along ``heading`` at speed v0."""
+    """docs/model.md §4.1 "sphere": uniform in a ball, all moving along ``heading`` at speed v0."""
     positions = np.asarray(centre, dtype=np.float64) + uniform_ball(rng, n, radius)
     heading = np.asarray(heading, dtype=np.float64)
     velocities = np.broadcast_to(v0 * heading / np.linalg.norm(heading), (n, 3)).copy()
@@ -34,7 +34,7 @@ def sphere(rng, n: int, radius: float, centre, heading, v0: float):
 
 
 def random_box(rng, n: int, L, v0: float):
-    """MODEL.md "random": uniform in the box, uniformly random directions, speed v0."""
+    """docs/model.md §4.2 "random": uniform in the box, uniformly random directions, speed v0."""
     positions = rng.random((n, 3)) * np.asarray(L, dtype=np.float64)
     return positions, v0 * random_directions(rng, n)
 

@@ -1,0 +1,152 @@
+"""Online measurements during a run, and their offline counterparts from a trajectory.
+
+The measurements of S. Ito and N. Uchida, "Effect of gravitational field on
+collective motion of fish" (EPL), and J. Phys. Soc. Jpn. 91, 064806 (2022),
+arXiv:2106.05892 (docs/model.md §6) that need more than the
+observables of ``observables.h5``: the vertical MSD Delta_z(dt) over lags
+up to the run length, the cross-section density map f(x_P, z) and the swirl
+weight w of the rotating-cylinder theory. A long run (t = 21500, N = 3000)
+cannot store every frame, so :class:`OnlineAnalysisWriter` computes them
+while the run goes on, switched on by the config's ``analysis`` section
+(:class:`taichi_school.config.AnalysisConfig`)::
+
+    analysis:
+      start: 2500          # MSD origins and density snapshots from t >= 2500
+      msd_every: 0.01      # a c_z sample every 0.01 (lags 0.01 .. run length)
+      density_every: 1.0   # a density-map snapshot every 1.0
+      swirl_every: 1.0     # the mean swirl weight every 1.0
+
+``analysis.h5`` (in the run folder; opened without HDF5 file locking, so it
+can be read during the run: its results are refreshed at every checkpoint):
+
+- root attributes ``format`` (= :data:`ANALYSIS_FORMAT`), ``name``, ``hash``,
+  ``dt``, ``start``, ``config`` (canonical JSON); ``replicas/N_u``,
+  ``replicas/lambda``, ``replicas/zeta``, ``replicas/seed``, each (R,);
+- ``msd/`` (analysis.msd_every set): ``lags`` (n_lags,) [tau0],
+  ``msd`` (R, n_lags) [r_e^2] = Delta_z per replica, ``counts`` (n_lags,)
+  (origin-lag pairs), ``block_widths`` (n_lags,) and ``relative_bias``
+  (n_lags,) (see :meth:`MultipleTauCorrelator.diffusive_relative_bias`);
+  attributes ``dt_sample``, ``start``, ``n_per_level``, ``levels`` (-1:
+  grown as needed), ``n_samples``, ``t_first``, ``t_last``;
+- ``density/`` (analysis.density_every set): ``counts`` (R, n_x, n_z) int64,
+  ``f`` (R, n_x, n_z) [r_e^-2] (probability density of (x_P, z), sum f dx dz
+  = 1), ``number_density`` (R, n_x, n_z) [r_e^-3], ``x_edges`` (n_x + 1,),
+  ``z_edges`` (n_z + 1,) [r_e], ``n_snapshots``, ``n_skipped``,
+  ``n_selected`` (R,); attributes ``every``, ``start``, ``slab``,
+  ``t_first``, ``t_last``. Arrays are indexed [x_P bin, z bin];
+- ``swirl/`` (analysis.swirl_every set): ``t`` (T,) [tau0], ``step`` (T,),
+  ``w`` (T, R) = (1/N) sum_i |v_phi,i| / sqrt(v_r,i^2 + v_phi,i^2) about the
+  vortex axis M/|M| through r_G, a time series (one record per
+  swirl_every, from t = 0).
+
+Interruption and resume: the writer keeps its whole state (correlator
+buffers, histogram counts, sample times) in the run's checkpoint (the
+``checkpoint_state``/``restore_state`` hooks of :class:`taichi_school.run.Writer`),
+and a resume truncates the swirl series to the checkpoint's record count,
+so the results of an interrupted and resumed run equal an uninterrupted
+run's (bit for bit on the CPU in float64).
+
+Cost: every sample computes the cluster-relative positions c_i (periodic
+centre of mass, O(RN)); the correlator does about 23 squared differences of
+(R, N) arrays per sample (p = 16). A sample also makes the run loop stop and
+copy the state from the device, so on a GPU keep ``msd_every`` at 0.01 or
+more (the run is then bounded by the copies, not by the kernels).
+
+Offline counterparts read the GSD trajectory of a run (:func:`read_trajectory`)
+and apply the same definitions: :func:`trajectory_msd` (direct over every
+origin, or the same multiple-tau correlator), :func:`trajectory_density`,
+:func:`trajectory_swirl`. With frames every ``msd_every`` from ``start``, the
+multiple-tau MSD of the trajectory equals the online one up to the float32
+rounding of GSD positions, and the direct MSD equals it exactly at the
+first level's lags and within the documented block-averaging bias beyond.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..engine.geometry import relative_positions
+from ..observables import polar_order, rotational_order
+from .cylinder import mean_swirl_weight
+from .density import DensityMapAccumulator
+from .msd import MultipleTauCorrelator, direct_msd
+
+
+def cluster_relative_heights(positions, L) -> np.ndarray:
+    """c_z of every agent: (T, R, N) for positions (T, R, N, 3) (the online writer's c_z)."""
+    x = np.asarray(positions, dtype=np.float64)
+    T, R, N, _ = x.shape
+    return relative_positions(x.reshape(T * R, N, 3), L)[..., 2].reshape(T, R, N)
+
+
+def default_lags(n_frames: int, per_decade: int = 20) -> np.ndarray:
+    """Integer lags 1 .. n_frames-1: all of them up to 100 frames, log-spaced beyond."""
+    if n_frames < 2:
+        return np.zeros(0, dtype=np.int64)
+    if n_frames <= 101:
+        return np.arange(1, n_frames, dtype=np.int64)
+    n = int(np.ceil(np.log10(n_frames - 1) * per_decade)) + 1
+    lags = np.unique(np.round(np.logspace(0, np.log10(n_frames - 1), n)).astype(np.int64))
+    return np.unique(np.concatenate([np.arange(1, 21, dtype=np.int64), lags]))
+
+
+def _spacing(t) -> float:
+    t = np.asarray(t, dtype=np.float64)
+    if t.size < 2:
+        raise ValueError("need at least two frames")
+    d = np.diff(t)
+    if not np.allclose(d, d[0], rtol=1e-6, atol=1e-9):
+        raise ValueError("trajectory frames are not evenly spaced in time")
+    return float(d[0])
+
+
+def trajectory_msd(t, c_z, lags=None, method: str = "direct", origins_from: float | None = None,
+                   n_per_level: int = 16, levels: int | None = None) -> dict:
+    """Vertical MSD Delta_z from a stored series of c_z (offline counterpart of the online MSD).
+
+    t: (T,) evenly spaced frame times [tau0]; c_z: (T, R, N) [r_e] (see
+    :func:`cluster_relative_heights`); origins_from: only frames with
+    t >= origins_from are used (None: all).
+
+    method "direct": :func:`taichi_school.analysis.direct_msd` over every
+    origin at integer frame lags ``lags`` (default :func:`default_lags`);
+    "multiple-tau": the frames fed to the same :class:`MultipleTauCorrelator`
+    as the online writer (``lags`` ignored).
+
+    Returns {"lags": (n_lags,) tau0, "msd": (R, n_lags) r_e^2, "counts":
+    (n_lags,) origins behind each lag, "dt_sample": frame spacing, "t_first"}.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    x = np.asarray(c_z, dtype=np.float64)
+    if origins_from is not None:
+        keep = t >= origins_from - 1e-9 * max(1.0, abs(origins_from))
+        t, x = t[keep], x[keep]
+    dt = _spacing(t)
+    if method == "direct":
+        lags = default_lags(t.size) if lags is None else np.asarray(lags, dtype=np.int64)
+        msd = direct_msd(x, lags)
+        counts = np.maximum(t.size - lags, 0)
+        return {"lags": lags * dt, "msd": msd, "counts": counts, "dt_sample": dt, "t_first": float(t[0])}
+    if method == "multiple-tau":
+        corr = MultipleTauCorrelator(dt, x.shape[-1], n_per_level, levels)
+        for sample in x:
+            corr.add(sample)
+        return {"lags": corr.lags(), "msd": corr.msd(), "counts": corr.counts(), "dt_sample": dt,
+                "t_first": float(t[0])}
+    raise ValueError(f"method must be 'direct' or 'multiple-tau', got {method!r}")
+
+
+def trajectory_density(positions, velocities, L, x_range, z_range, bins, r_e: float = 1.0):
+    """A :class:`DensityMapAccumulator` filled with every frame: positions, velocities (T, R, N, 3)."""
+    acc = DensityMapAccumulator(x_range, z_range, bins, r_e=r_e)
+    for x, v in zip(np.asarray(positions, dtype=np.float64), np.asarray(velocities, dtype=np.float64)):
+        acc.add(relative_positions(x, L), polar_order(v))
+    return acc
+
+
+def trajectory_swirl(positions, velocities, L) -> np.ndarray:
+    """Mean swirl weight w of every frame, (T, R), as recorded online (axis M/|M| through r_G)."""
+    out = []
+    for x, v in zip(np.asarray(positions, dtype=np.float64), np.asarray(velocities, dtype=np.float64)):
+        c = relative_positions(x, L)
+        out.append(mean_swirl_weight(c, v, rotational_order(c, v)))
+    return np.asarray(out).reshape(len(out), -1)

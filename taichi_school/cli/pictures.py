@@ -1,0 +1,129 @@
+"""``taichi-school render`` and ``taichi-school figure``: arguments and handlers."""
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from ..errors import UsageError
+from ..render.camera import parse_camera, parse_size
+from ..render.figure import snapshot_figure
+from ..render.rerender import render_run
+from ..run.meta import read_run_json
+from ..writers.movie import SUPERSAMPLE
+
+# --------------------------------------------------------------------------- command line
+
+def _camera_argument(p) -> None:
+    p.add_argument("--camera", action="append", default=[], metavar="SPEC",
+                   help="view: a preset (default, top, side, front), a projection (perspective, "
+                        "orthographic) and/or KEY=VALUE items azimuth, elevation (degrees), "
+                        "distance, fov (degrees), comma-separated or repeated, e.g. "
+                        "--camera top,orthographic or --camera azimuth=30,elevation=10; distance "
+                        "fixes the zoom (default: fitted to the cluster)")
+
+
+def _replica_value(text: str):
+    if str(text).lower() == "all":
+        return "all"
+    try:
+        r = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a replica index or 'all'") from None
+    if r < 0:
+        raise argparse.ArgumentTypeError(f"replica index {r} must be >= 0")
+    return r
+
+
+def _positive(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not x > 0 or not math.isfinite(x):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a number > 0")
+    return x
+
+
+def add_render_arguments(p) -> None:
+    """Arguments of ``taichi-school render``."""
+    p.add_argument("run_dir", metavar="RUN_DIR", help="run folder (it holds run.json and the "
+                   "trajectory GSD)")
+    _camera_argument(p)
+    p.add_argument("--every", type=_positive, metavar="T",
+                   help="movie frames at least T time units apart (default: every trajectory frame)")
+    p.add_argument("--size", metavar="WxH", help="picture size in pixels (default: the run's "
+                   "render.size, else 1280x720)")
+    p.add_argument("--replica", action="append", type=_replica_value, metavar="R",
+                   help="replica to draw (repeatable, or 'all'; default 0)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: RUN_DIR/render)")
+    p.add_argument("--state", metavar="FILE", help="draw this .npz state file (e.g. a "
+                   "checkpoint.npz) instead of the trajectory: one still")
+    p.add_argument("--times", type=float, nargs="+", default=[], metavar="T",
+                   help="also stills of the trajectory frames nearest these times")
+    p.add_argument("--no-movie", dest="movie", action="store_false",
+                   help="only the stills, no movie")
+    p.add_argument("--fps", type=_positive, help="movie frames per second (default: the run's "
+                   "render.fps, else 30)")
+    p.add_argument("--quality", type=float, help="H.264 quality 1..10 (default: the run's "
+                   "render.quality, else 7)")
+    p.add_argument("--supersample", type=int, default=SUPERSAMPLE, choices=(1, 2, 3, 4),
+                   help=f"anti-aliasing: render k x k times larger and filter down (default {SUPERSAMPLE})")
+
+
+def cmd_render(args) -> int:
+    """``taichi-school render``: re-render a run's movie and stills with another camera."""
+    camera = parse_camera(args.camera)
+    size = parse_size(args.size)
+    if args.quality is not None and not 1 <= args.quality <= 10:
+        raise UsageError(f"--quality {args.quality:g}: must be in 1..10")
+    folder = Path(args.run_dir)
+    replicas = None
+    if args.replica:
+        if "all" in args.replica:
+            meta = read_run_json(folder) if folder.is_dir() else None
+            replicas = list(range(int((meta or {}).get("n_replicas", 1))))
+        else:
+            replicas = args.replica
+    written = render_run(folder, args.out, camera=camera, every=args.every, size=size,
+                         replicas=replicas, state=Path(args.state) if args.state else None,
+                         times=args.times, movie=args.movie, fps=args.fps, quality=args.quality,
+                         supersample=args.supersample)
+    for path in written:
+        print(path)
+    return 0
+
+
+def add_figure_arguments(p) -> None:
+    """Arguments of ``taichi-school figure``."""
+    p.add_argument("kind", choices=("snapshots",),
+                   help="snapshots: the final states of several runs side by side, with the "
+                        "colour-sphere legend (the paper's Fig. 1)")
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR",
+                   help="run folders (or folders of run folders), one panel each, in this order")
+    p.add_argument("-o", "--out", default="figure-snapshots.png", metavar="PNG",
+                   help="output PNG (default: figure-snapshots.png)")
+    p.add_argument("--replica", type=int, default=0, metavar="R", help="replica to draw (default 0)")
+    p.add_argument("--panel-size", default="480x360", metavar="WxH",
+                   help="size of each panel in pixels (default 480x360)")
+    p.add_argument("--columns", type=int, metavar="C", help="panels per row (default: up to 4)")
+    _camera_argument(p)
+    p.add_argument("--title", help="a title line above the panels")
+    p.add_argument("--no-legend", dest="legend", action="store_false",
+                   help="leave out the colour-sphere panel")
+    p.add_argument("--supersample", type=int, default=SUPERSAMPLE, choices=(1, 2, 3, 4),
+                   help=f"anti-aliasing factor (default {SUPERSAMPLE})")
+
+
+def cmd_figure(args) -> int:
+    """``taichi-school figure snapshots RUN_DIR... -o fig.png``."""
+    if args.columns is not None and args.columns < 1:
+        raise UsageError("--columns must be >= 1")
+    if args.replica < 0:
+        raise UsageError("--replica must be >= 0")
+    out = snapshot_figure(args.runs, args.out, replica=args.replica,
+                          panel_size=parse_size(args.panel_size, "--panel-size"),
+                          columns=args.columns, camera=parse_camera(args.camera) if args.camera else None,
+                          supersample=args.supersample, title=args.title, legend=args.legend)
+    print(out)
+    return 0

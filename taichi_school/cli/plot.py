@@ -1,0 +1,34 @@
+"""``taichi-school plot``: arguments and handler."""
+from __future__ import annotations
+
+import sys
+
+from ..analysis.plots import FIGURES, _matplotlib, make_figure, save_figure
+from ..files import display_path
+
+
+def add_plot_arguments(p) -> None:
+    """Arguments of ``taichi-school plot``."""
+    from .analyze import add_common_arguments
+    add_common_arguments(p)
+    p.add_argument("--figure", required=True, choices=FIGURES,
+                   help="figure type: pm (p_m vs zeta), order-size (P, M, R_o, S_a vs zeta with the "
+                        "cylinder theory), density (cross-section maps), msd (vertical MSD, log-log), "
+                        "axis (vortex axis Theta_z)")
+    p.add_argument("-o", "--out", default=None, metavar="OUT",
+                   help="write OUT.png and OUT.pdf (default: plot-<figure>)")
+    p.add_argument("--dpi", type=int, default=150, help="PNG resolution (default: 150)")
+
+
+def cmd_plot(args) -> int:
+    """``taichi-school plot``: draw one figure type into OUT.png and OUT.pdf."""
+    from .analyze import collect
+    _matplotlib()  # fail early, before reading the runs
+    analysis = collect(args, want_density=args.figure == "density")
+    fig = make_figure(args.figure, analysis)
+    paths = save_figure(fig, args.out or f"plot-{args.figure}", dpi=args.dpi)
+    for note in analysis.notes:
+        if "shorter than the window" not in note:
+            print(f"taichi-school: note: {note}", file=sys.stderr)
+    print("taichi-school: wrote " + ", ".join(display_path(p) for p in paths), file=sys.stderr, flush=True)
+    return 0

@@ -1,0 +1,24 @@
+"""The project's exception types: every mistake a user can make, as one line.
+
+Library code raises these; only :mod:`taichi_school.cli` turns them into
+``taichi-school: error: ...`` lines (exit code 2). This module imports nothing
+from taichi_school, so every other module may import it.
+"""
+from __future__ import annotations
+
+__all__ = ["TaichiSchoolError", "UsageError", "RunError"]
+
+
+class TaichiSchoolError(Exception):
+    """Base of every user-facing mistake: its message is one line (or a few, each
+    naming what is wrong), printed by the CLI without a traceback."""
+
+
+class UsageError(TaichiSchoolError):
+    """A mistake in how a command or function was asked for: a missing file, a
+    bad option value, a folder that is not a run."""
+
+
+class RunError(UsageError):
+    """A mistake in how a run was asked for (existing folder, nothing to resume,
+    another process in the folder ...): one line, exit code 2."""

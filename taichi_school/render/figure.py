@@ -1,0 +1,102 @@
+"""``taichi-school figure snapshots``: labelled snapshot panels of several runs with the colour sphere."""
+from __future__ import annotations
+
+import math
+import string
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import UsageError
+from ..run.meta import read_run_json
+from ..writers.movie import SNAPSHOT_COMPRESS_LEVEL, SUPERSAMPLE, time_text
+from .camera import Camera
+from .media import write_png_atomic
+from .rerender import _expand_runs, _final_state, _init_taichi, _RunInfo
+
+
+def snapshot_figure(runs, out, *, replica: int = 0, panel_size=(480, 360), columns: int | None = None,
+                    camera: Camera | None = None, supersample: int = SUPERSAMPLE,
+                    title: str | None = None, legend: bool = True) -> Path:
+    """Compose the final states of ``runs`` (run folders) into one PNG panel figure.
+
+    Panels (a), (b), ... show each run's last state (checkpoint or last
+    trajectory frame, whichever is later) of ``replica`` with the default
+    camera fitted to the cluster, captioned with N_u, lambda, zeta and t; the
+    last panel is the colour-sphere legend (heading -> colour), like the
+    paper's Fig. 1 (a-g, h). Returns the path written.
+    """
+    from PIL import Image, ImageDraw
+
+    from .annotate import _font, colour_sphere
+    from .renderer import Renderer
+    runs = _expand_runs(runs)
+    if not runs:
+        raise UsageError("figure snapshots: give at least one run folder")
+    pw, ph = (int(x) for x in panel_size)
+    n = len(runs) + (1 if legend else 0)
+    if columns:
+        cols = int(columns)
+    else:  # up to 4 a row, rows filled evenly (5 panels: 3 + 2, not 4 + 1)
+        cols = -(-n // -(-n // 4))
+    rows = (n + cols - 1) // cols
+    pad = max(6, pw // 40)
+    cap_size = max(12, ph // 18)
+    letter_size = max(16, ph // 12)
+    cap_h = int(cap_size * 2.6) + pad  # two caption lines
+    title_h = int(letter_size * 1.8) if title else 0
+    W = cols * pw + (cols + 1) * pad
+    H = title_h + rows * (ph + cap_h) + (rows + 1) * pad
+    canvas = Image.new("RGB", (W, H), (255, 255, 255))
+    draw = ImageDraw.Draw(canvas)
+    cap_font, letter_font = _font(cap_size), _font(letter_size)
+    if title:
+        draw.text((pad, pad), title, fill=(0, 0, 0), font=letter_font)
+    letters = string.ascii_lowercase
+    _init_taichi()
+    renderer = Renderer(pw, ph, supersample=supersample, legend=False, axes=False, camera=camera)
+    bg = tuple(int(round(255 * c)) for c in renderer.background)
+
+    def origin(k):
+        r, c = divmod(k, cols)
+        return pad + c * (pw + pad), title_h + pad + r * (ph + cap_h + pad)
+
+    def caption(k, lines):
+        x, y = origin(k)
+        letter = f"({letters[k % 26]})"
+        draw.text((x + pad // 2, y + pad // 2), letter, fill=(0, 0, 0), font=letter_font)
+        for i, line in enumerate(lines):
+            font, size = cap_font, cap_size
+            while size > 8 and draw.textlength(line, font=font) > pw:  # shrink to fit the panel
+                size -= 1
+                font = _font(size)
+            draw.text((x, y + ph + pad // 2 + int(i * cap_size * 1.25)), line, fill=(0, 0, 0), font=font)
+
+    try:
+        for k, folder in enumerate(runs):
+            info = _RunInfo(folder, read_run_json(folder))
+            if replica >= info.n_replicas:
+                raise UsageError(f"--replica {replica}: {folder} has {info.n_replicas} replica(s)")
+            pos, vel, t, L = _final_state(folder, info, replica)
+            image = renderer.render(pos, vel, L)
+            canvas.paste(Image.fromarray(image), origin(k))
+            second = [f"N = {pos.shape[0]}"]
+            if math.isfinite(t):
+                second.append(f"t = {time_text(t)}")
+            if info.n_replicas > 1:
+                second.append(f"replica {replica}")
+            caption(k, [info.caption(replica), ", ".join(second) + f"   ({folder.name})"])
+        if legend:
+            k = len(runs)
+            size = int(min(pw, ph) * 0.9)
+            rgb, alpha = colour_sphere(size, camera or Camera(), axes=True)
+            panel = Image.new("RGB", (pw, ph), bg)
+            sphere = Image.fromarray(rgb)
+            panel.paste(sphere, ((pw - size) // 2, (ph - size) // 2), Image.fromarray(alpha))
+            canvas.paste(panel, origin(k))
+            caption(k, ["colour of the heading v/|v|", "hue: horizontal direction; light: up, dark: down"])
+    finally:
+        renderer.close()
+    out = Path(out)
+    write_png_atomic(out, np.asarray(canvas), compress_level=SNAPSHOT_COMPRESS_LEVEL)
+    return out

@@ -1,0 +1,142 @@
+"""``trajectory.gsd``: HOOMD-schema frames (OVITO, VMD, freud read them), the writer and the one reader."""
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import RunError
+from .base import Periodic, Writer
+
+
+def trajectory_paths(folder, n_replicas: int) -> list[Path]:
+    """``trajectory.gsd`` for one replica, ``trajectory-r000.gsd`` ... for R > 1."""
+    folder = Path(folder)
+    if n_replicas == 1:
+        return [folder / "trajectory.gsd"]
+    return [folder / f"trajectory-r{r:03d}.gsd" for r in range(n_replicas)]
+
+
+def truncate_gsd(path, n_frames: int) -> int:
+    """Keep the first ``n_frames`` frames of a GSD file (rewritten atomically,
+    chunk by chunk, when it holds more). Returns the frames it held before."""
+    import gsd.fl
+    path = Path(path)
+    with gsd.fl.open(str(path), "r") as src:
+        have = src.nframes
+        if have <= n_frames:
+            return have
+        tmp = path.with_name(path.name + ".truncate.tmp")
+        names = src.find_matching_chunk_names("")
+        with gsd.fl.open(str(tmp), "w", application=src.application, schema=src.schema,
+                         schema_version=src.schema_version) as dst:
+            for frame in range(n_frames):
+                for name in names:
+                    if src.chunk_exists(frame, name):
+                        dst.write_chunk(name, src.read_chunk(frame, name))
+                dst.end_frame()
+            dst.flush()
+    with open(tmp, "rb+") as handle:
+        os.fsync(handle.fileno())
+    os.replace(tmp, path)
+    return have
+
+
+class TrajectoryWriter(Writer):
+    """HOOMD-schema GSD frames (``gsd.hoomd``), one file per replica (see
+    :func:`trajectory_paths`), flushed after every frame. Each frame holds:
+
+    - ``configuration/step``, ``configuration/box`` = (L_x, L_y, L_z, 0, 0, 0),
+      ``configuration/dimensions`` = 3;
+    - ``particles/N``, ``particles/types`` = ["fish"];
+    - ``particles/position`` (float32): positions wrapped into the box and
+      shifted to HOOMD's [-L/2, L/2) convention (taichi-school's [0, L) minus L/2);
+    - ``particles/velocity`` (float32) and ``particles/image`` (int32), so that
+      ``position + image * L`` is the continuous position minus L/2;
+    - ``log/particles/attraction`` (float32): Lambda_i;
+      ``log/particles/neighbour_count`` (int32): |L_i|;
+      ``log/taichi_school/time`` (float64, shape (1,)): t.
+
+    Opens in OVITO and in ``gsd.hoomd.open``.
+    """
+    name = "trajectory"
+    file_patterns = ["trajectory.gsd", "trajectory-r*.gsd", "trajectory*.gsd.truncate.tmp"]
+
+    def __init__(self, cfg, folder):
+        super().__init__(Periodic(cfg.trajectory_stride))
+        self.cfg = cfg
+        self.paths = trajectory_paths(folder, cfg.n_replicas)
+        self.L = np.asarray(cfg.box.L, dtype=np.float64)
+        self._files = []
+
+    def open(self, ctx, resume_count):
+        import gsd.hoomd
+        if resume_count:
+            for path in self.paths:
+                if not path.is_file():
+                    raise RunError(f"cannot resume: {path} is missing but the checkpoint counts "
+                                   f"{resume_count} frames in it; use --force to start over")
+                try:
+                    have = truncate_gsd(path, resume_count)
+                except (OSError, RuntimeError, ValueError) as exc:
+                    raise RunError(f"cannot resume: {path} cannot be read ({exc}); use --force "
+                                   "to start over") from None
+                if have < resume_count:
+                    raise RunError(f"cannot resume: {path} holds {have} frames but the checkpoint "
+                                   f"counts {resume_count}; use --force to start over")
+            self._files = [gsd.hoomd.open(str(p), "r+") for p in self.paths]
+            self.count = resume_count
+        else:
+            self._files = [gsd.hoomd.open(str(p), "w") for p in self.paths]
+            self.count = 0
+
+    def frame(self, snap, r: int):
+        """The gsd.hoomd.Frame of replica ``r`` of ``snap``."""
+        import gsd.hoomd
+        st = snap.state
+        L32 = self.L.astype(np.float32)
+        half = L32 / np.float32(2)
+        pos = (st["wrapped_positions"][r] - self.L / 2).astype(np.float32)
+        img = st["images"][r].astype(np.int32).copy()
+        hi = pos >= half  # float32 rounding may reach +L/2: fold into the next image
+        pos = np.where(hi, pos - L32, pos)
+        img = img + hi
+        lo = pos < -half
+        pos = np.where(lo, pos + L32, pos)
+        img = img - lo
+        frame = gsd.hoomd.Frame()
+        frame.configuration.step = int(snap.step)
+        frame.configuration.box = [float(self.L[0]), float(self.L[1]), float(self.L[2]), 0.0, 0.0, 0.0]
+        frame.configuration.dimensions = 3
+        frame.particles.N = int(pos.shape[0])
+        frame.particles.types = ["fish"]
+        frame.particles.position = np.ascontiguousarray(pos, dtype=np.float32)
+        frame.particles.velocity = np.ascontiguousarray(st["velocities"][r], dtype=np.float32)
+        frame.particles.image = np.ascontiguousarray(img, dtype=np.int32)
+        frame.log["particles/attraction"] = np.ascontiguousarray(st["attraction"][r], dtype=np.float32)
+        frame.log["particles/neighbour_count"] = np.ascontiguousarray(st["neighbour_count"][r],
+                                                                      dtype=np.int32)
+        frame.log["taichi_school/time"] = np.array([snap.time], dtype=np.float64)
+        return frame
+
+    def write(self, snap):
+        t0 = time.perf_counter()
+        for r, traj in enumerate(self._files):
+            traj.append(self.frame(snap, r))
+            traj.flush()
+        self.count += 1
+        self.seconds += time.perf_counter() - t0
+
+    def flush(self):
+        for traj in self._files:
+            traj.flush()
+
+    def close(self, meta=None):
+        files, self._files = self._files, []
+        for traj in files:
+            try:
+                traj.flush()
+            finally:
+                traj.close()
