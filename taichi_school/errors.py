@@ -6,7 +6,7 @@ from taichi_school, so every other module may import it.
 """
 from __future__ import annotations
 
-__all__ = ["TaichiSchoolError", "UsageError", "RunError"]
+__all__ = ["TaichiSchoolError", "UsageError", "RunError", "ConfigError"]
 
 
 class TaichiSchoolError(Exception):
@@ -22,3 +22,22 @@ class UsageError(TaichiSchoolError):
 class RunError(UsageError):
     """A mistake in how a run was asked for (existing folder, nothing to resume,
     another process in the folder ...): one line, exit code 2."""
+
+
+class ConfigError(TaichiSchoolError, ValueError):
+    """A config mistake. ``problems`` holds one line per mistake, each naming the
+    dotted key, the bad value and what is allowed; ``source`` the file (or None)."""
+
+    def __init__(self, problems, source: str | None = None):
+        if isinstance(problems, str):
+            problems = [problems]
+        self.problems = list(problems)
+        self.source = source
+        super().__init__(self._format())
+
+    def _format(self) -> str:
+        where = f"{self.source}: " if self.source else ""
+        if len(self.problems) == 1:
+            return where + self.problems[0]
+        return (f"{where}{len(self.problems)} problems in the config:\n"
+                + "\n".join("  " + p for p in self.problems))

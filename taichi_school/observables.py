@@ -16,7 +16,9 @@ the box or unwrapped (continuous); every measurement uses minimum-image
 displacements, so both give the same answer.
 
 Everything is vectorised over replicas; the run loop calls :func:`observe` on
-host arrays at observe time.
+host arrays at observe time. :data:`OBSERVABLES` is the one table of what
+:func:`observe` returns, ``observables.h5`` records and ``taichi-school analyze``
+averages: name, function, units, formula, dims and analyze columns.
 
 Degenerate states never produce NaN: an agent with zero velocity (no heading)
 or at zero distance from the centre contributes 0 to P and M, and when
@@ -26,9 +28,13 @@ M = 0 exactly the vortex axis is undefined and e_z is used in its place
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Callable
 
 import numpy as np
 
+from .clusters import check_link_distance, cluster_counts, cluster_labels, clusters
 from .engine.geometry import (
     batched,
     batched_vectors,
@@ -42,6 +48,10 @@ from .engine.geometry import (
 
 __all__ = [
     "THETA_0",
+    "OBSERVABLES",
+    "Observable",
+    "WindowMean",
+    "SchoolState",
     "OBSERVABLE_METADATA",
     "minimum_image",
     "periodic_centre_of_mass",
@@ -182,285 +192,187 @@ def vortex_axis_angle(M) -> np.ndarray:
     return unbatch(Theta, squeeze)
 
 
-# --------------------------------------------------------------------------- clusters
-_SQRT12 = math.sqrt(12.0)
-_MAX_TABLE = 1 << 22  # entries of the padded cell lookup tables handled at once (int32, 16 MiB)
-_MAX_PAIRS = 1 << 19  # agent pairs checked per batch
-_FAR_GROUPS = 4  # the far stencil is searched in this many shells, nearest first
+# --------------------------------------------------------------------------- the table of observables
 
+class SchoolState:
+    """One recorded state of R replicas, the input of every :data:`OBSERVABLES` function.
 
-def _star_roots(parent: np.ndarray) -> np.ndarray:
-    """Pointer jumping until every node points at its root."""
-    while True:
-        grand = parent[parent]
-        if np.array_equal(grand, parent):
-            return parent
-        parent = grand
+    Attributes (R replicas of N agents; lengths in r_e, speeds in r_e/tau0):
 
+    - ``x``: positions (R, N, 3), wrapped or unwrapped; ``v``: velocities (R, N, 3);
+    - ``L``: box (3,); ``link_distance``: link distance of :func:`clusters`;
+    - ``R``, ``N``: numbers of replicas and agents;
+    - ``attraction``: Lambda_i (R, N) float64, or None when :func:`observe` was not given it;
+      ``neighbour_counts``: |L_i| (R, N) float64, or None likewise.
 
-def _union(parent: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Merge the components joined by edges (u, v) of a star forest.
+    Intermediate results, computed once on first use and shared by the observables:
 
-    ``parent`` is a star forest with parent[i] <= i (roots point at
-    themselves). Every round hooks the larger root of each cross edge onto
-    the smaller one (parent stays below the index, so no cycles can form),
-    then flattens by pointer jumping. Returns the new star forest; each root
-    is its component's smallest node.
+    - ``centre`` (R, 3) r_G and ``c`` (R, N, 3) c_i = mi(r_i - r_G) (:func:`relative_positions`);
+    - ``P`` (R, 3) and ``M`` (R, 3), the order vectors (:func:`polar_order`, :func:`rotational_order`);
+    - ``inertia``: (sizes (R, 3), axes (R, 3, 3)) of :func:`inertia_sizes`;
+    - ``clusters``: (n_clusters (R,) int, largest_fraction (R,)) of :func:`clusters`.
     """
-    while u.size:
-        pu, pv = parent[u], parent[v]
-        cross = pu != pv
-        if not cross.any():
-            break
-        u, v, pu, pv = u[cross], v[cross], pu[cross], pv[cross]
-        parent[np.maximum(pu, pv)] = np.minimum(pu, pv)
-        parent = _star_roots(parent)
-    return parent
+
+    def __init__(self, x, v, L, link_distance, attraction=None, neighbour_counts=None):
+        self.x, self.v, self.L, self.link_distance = x, v, L, link_distance
+        self.R, self.N, _ = x.shape
+        self.attraction = (None if attraction is None
+                           else np.asarray(attraction, dtype=np.float64).reshape(self.R, self.N))
+        self.neighbour_counts = (None if neighbour_counts is None
+                                 else np.asarray(neighbour_counts, dtype=np.float64).reshape(self.R, self.N))
+
+    @cached_property
+    def _centre_and_c(self):
+        return centre_and_relative(self.x, self.L)
+
+    @property
+    def centre(self) -> np.ndarray:
+        return self._centre_and_c[0]
+
+    @property
+    def c(self) -> np.ndarray:
+        return self._centre_and_c[1]
+
+    @cached_property
+    def P(self) -> np.ndarray:
+        return polar_order(self.v)
+
+    @cached_property
+    def M(self) -> np.ndarray:
+        return rotational_order(self.c, self.v)
+
+    @cached_property
+    def inertia(self) -> tuple[np.ndarray, np.ndarray]:
+        return inertia_sizes(self.c)
+
+    @cached_property
+    def clusters(self) -> tuple[np.ndarray, np.ndarray]:
+        return cluster_counts(self.x, self.L, self.link_distance)
 
 
-def _stencils(spacing: np.ndarray, d: float):
-    """Cell offsets: half of the 26 touching neighbours, and the farther ones that can hold a link.
+@dataclass(frozen=True)
+class WindowMean:
+    """How ``taichi-school analyze`` reports an observable: its mean over the averaging window.
 
-    Far offsets k (Chebyshev distance >= 2) are kept when the smallest
-    possible distance between points of the two cells,
-    |max(|k_a| - 1, 0) s_a|, is <= d; they come sorted by that distance.
+    mean X = (1/K) sum_k X(t_k) and std X = sqrt((1/K) sum_k (X(t_k) - mean X)^2) over the K
+    records in the window (docs/model.md §6.9, :func:`taichi_school.analysis.window_mean`).
+
+    - ``column``: the name of the mean in the rows (CSV and JSON) and, with ``_std`` and
+      ``_n``, of its mean, standard deviation and count over the used samples of a group;
+    - ``description``: the JSON's ``descriptions`` entry; ``units``: its ``units`` entry
+      (None: the observable's units);
+    - ``of``: ``"value"`` averages X, ``"abs"`` averages |X|;
+    - ``component``: for a vector observable ((R, 3) per record), the index of the
+      component averaged; None for a scalar one;
+    - ``std``: whether the rows also hold ``<column>_std``, the time standard deviation;
+    - ``label``: header in the printed tables (None: ``column``);
+    - ``in_group_table``: whether the printed group table shows it (as mean +- std);
+    - ``after_msd``: where its columns stand in the rows and group tables: next to P, M,
+      R_o and S_a, before the rotating/single-cluster and MSD-fit columns (False, the
+      default), or after the MSD fit, like |Theta_z| (True).
+
+    A window mean that is not finite excludes its sample from p_m and the group means
+    (docs/model.md §6.9).
     """
-    reach = int(math.ceil(d / spacing.min())) + 1
-    r = np.arange(-reach, reach + 1)
-    k = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
-    chebyshev = np.abs(k).max(axis=1)
-    gap = np.maximum(np.abs(k) - 1, 0) * spacing
-    gap2 = np.einsum("ki,ki->k", gap, gap)
-    touching = k[chebyshev == 1]
-    half_touching = touching[(touching[:, 0] > 0) | ((touching[:, 0] == 0) & (touching[:, 1] > 0))
-                             | ((touching[:, 0] == 0) & (touching[:, 1] == 0) & (touching[:, 2] > 0))]
-    far_mask = (chebyshev >= 2) & (gap2 <= d * d * (1 + 1e-9))
-    far = k[far_mask][np.argsort(gap2[far_mask], kind="stable")]
-    return half_touching, far, reach
+    column: str
+    description: str
+    units: str | None = None
+    of: str = "value"
+    component: int | None = None
+    std: bool = True
+    label: str | None = None
+    in_group_table: bool = True
+    after_msd: bool = False
+
+    def __post_init__(self):
+        if self.of not in ("value", "abs"):
+            raise ValueError(f"WindowMean.of must be 'value' or 'abs', got {self.of!r}")
 
 
-def _cluster_roots_chunk(x: np.ndarray, L: np.ndarray, d: float):
-    """Component of every agent for batched positions x (R, N, 3).
+@dataclass(frozen=True)
+class Observable:
+    """One per-snapshot measurement: a row of :data:`OBSERVABLES`.
 
-    Returns (agent_root (R*N,), cell_replica (K,), cell_root (K,)): roots are
-    compact cell indices, unique across the R replicas.
-
-    Method: a cell grid of spacing s_a = L_a/n_a <= d/sqrt(12). Two agents in
-    the same cell or in touching cells (26 neighbours) are at most
-    2 |s| <= d apart, so those occupied cells are joined without looking at
-    agents. Cells farther apart but within reach (smallest gap <= d) are
-    checked agent by agent (minimum image), nearest shells first, and only
-    where the two cells still lie in different components and one of them is
-    outside its replica's biggest component (any cross pair has such an
-    end). Components are merged by vectorised union-find (hooking + pointer
-    jumping). Neighbour cells are found in a lookup table padded with
-    periodic images, so a neighbour's key is the cell's key plus a constant
-    (by binary search among the occupied cells when that table would be
-    too big, i.e. for a link distance far below the box size).
+    - ``name``: its key in :func:`observe`'s result and its dataset in ``observables.h5``;
+    - ``compute``: ``compute(s) -> array`` for a :class:`SchoolState` ``s``, with a leading
+      replica axis: (R,) or (R, ...);
+    - ``units``, ``formula``: the dataset's ``units`` and ``formula`` attributes
+      (docs/model.md §6);
+    - ``dims``: names of the axes after the replica axis (``("component",)`` for (R, 3));
+      the dataset's ``dims`` attribute is ``"t, replica"`` followed by them;
+    - ``needs``: ``"attraction"`` or ``"neighbour_counts"`` when it needs that optional
+      input of :func:`observe` (and is left out without it); None otherwise;
+    - ``analyze``: how ``taichi-school analyze`` reports it (:class:`WindowMean`, one per
+      column; empty: not reported).
     """
-    R, N, _ = x.shape
-    n = np.maximum(np.ceil(L * _SQRT12 / d * (1 + 1e-9)), 1).astype(np.int64)
-    spacing = L / n
-    half_touching, far, pad = _stencils(spacing, d)
-    m = n + 2 * pad  # padded grid
-    wrapped = np.mod(x, L)
-    index = np.clip(np.floor(wrapped / spacing).astype(np.int64), 0, n - 1)  # (R, N, 3)
-    replica = np.arange(R, dtype=np.int64)[:, None]
-    key = ((replica * n[0] + index[..., 0]) * n[1] + index[..., 1]) * n[2] + index[..., 2]
-    cells, cell_of_agent = np.unique(key.ravel(), return_inverse=True)
-    cell_of_agent = cell_of_agent.ravel()
-    K = cells.size
-    rest, i2 = np.divmod(cells, n[2])
-    rest, i1 = np.divmod(rest, n[1])
-    cell_replica, i0 = np.divmod(rest, n[0])
-    padded_key = ((cell_replica * m[0] + i0 + pad) * m[1] + i1 + pad) * m[2] + i2 + pad
+    name: str
+    compute: Callable[[SchoolState], np.ndarray]
+    units: str
+    formula: str
+    dims: tuple[str, ...] = ()
+    needs: str | None = None
+    analyze: tuple[WindowMean, ...] = ()
 
-    if R * int(np.prod(m)) <= _MAX_TABLE:
-        table = np.full((R, n[0], n[1], n[2]), -1, dtype=np.int32)
-        table.reshape(-1)[cells] = np.arange(K, dtype=np.int32)
-        wrap = [(np.arange(m[a]) - pad) % n[a] for a in range(3)]
-        table = table[:, wrap[0]][:, :, wrap[1]][:, :, :, wrap[2]].reshape(-1)  # periodic padding
-        stride = np.array([m[1] * m[2], m[2], 1], dtype=np.int64)
-
-        def lookup(sources, offsets):
-            return table[padded_key[sources][:, None] + (offsets @ stride)[None, :]].astype(np.int64)
-    else:  # a grid too fine for a table (link distance << box): binary search in the occupied cells
-        cell_index = np.stack([i0, i1, i2], axis=-1)
-
-        def lookup(sources, offsets):
-            nb = (cell_index[sources][:, None, :] + offsets[None, :, :]) % n
-            nb_key = ((cell_replica[sources][:, None] * n[0] + nb[..., 0]) * n[1] + nb[..., 1]) * n[2] + nb[..., 2]
-            pos = np.minimum(np.searchsorted(cells, nb_key), K - 1)
-            return np.where(cells[pos] == nb_key, pos, -1)
-
-    def neighbours(sources, offsets):
-        """(source, neighbour) pairs of occupied cells at the given offsets."""
-        nb = lookup(sources, offsets)
-        src = np.broadcast_to(sources[:, None], nb.shape)
-        found = (nb >= 0) & (nb != src)  # tiny grids: an offset may wrap onto the cell itself
-        return src[found], nb[found]
-
-    parent = np.arange(K, dtype=np.int64)
-    u, v = neighbours(np.arange(K), half_touching)
-    parent = _union(parent, u, v)
-    if not far.size or K == 1:
-        return parent[cell_of_agent], cell_replica, parent
-
-    count = np.bincount(cell_of_agent, minlength=K)
-    order = np.argsort(cell_of_agent, kind="stable")
-    start = np.concatenate(([0], np.cumsum(count)[:-1]))
-    flat = wrapped.reshape(-1, 3)
-    for shell in np.array_split(far, min(_FAR_GROUPS, len(far))):
-        # Sources: cells outside their replica's biggest component (by cells).
-        size = np.bincount(parent, minlength=K)[parent]
-        biggest = np.zeros(R, dtype=np.int64)
-        np.maximum.at(biggest, cell_replica, size)
-        chosen = np.full(R, K, dtype=np.int64)
-        np.minimum.at(chosen, cell_replica, np.where(size == biggest[cell_replica], parent, K))
-        sources = np.flatnonzero(parent != chosen[cell_replica])
-        if not sources.size:
-            break
-        edges_u, edges_v = [], []
-        per_batch = max(1, _MAX_PAIRS // len(shell))
-        for lo in range(0, sources.size, per_batch):
-            a, b = neighbours(sources[lo:lo + per_batch], shell)
-            keep = parent[a] != parent[b]
-            a, b = a[keep], b[keep]
-            if not a.size:
-                continue
-            pairs = count[a] * count[b]
-            bounds = np.cumsum(pairs)
-            cuts = np.searchsorted(bounds, np.arange(_MAX_PAIRS, bounds[-1], _MAX_PAIRS), side="right")
-            for part in np.split(np.arange(a.size), cuts):
-                if not part.size:
-                    continue
-                pa, pb, pp = a[part], b[part], pairs[part]
-                pair_id = np.repeat(np.arange(part.size), pp)
-                local = np.arange(pair_id.size) - np.repeat(np.cumsum(pp) - pp, pp)
-                nb_count = count[pb][pair_id]
-                agent_a = order[start[pa][pair_id] + local // nb_count]
-                agent_b = order[start[pb][pair_id] + local % nb_count]
-                delta = flat[agent_a] - flat[agent_b]
-                delta -= L * np.round(delta / L)
-                linked = np.einsum("pi,pi->p", delta, delta) <= d * d
-                hit = np.unique(pair_id[linked])
-                edges_u.append(pa[hit])
-                edges_v.append(pb[hit])
-        if edges_u:
-            parent = _union(parent, np.concatenate(edges_u), np.concatenate(edges_v))
-    return parent[cell_of_agent], cell_replica, parent
+    @property
+    def dataset_dims(self) -> str:
+        """The ``dims`` attribute of its ``observables.h5`` dataset (T records, R replicas)."""
+        return ", ".join(("t", "replica") + tuple(self.dims))
 
 
-def _cluster_roots(x: np.ndarray, L: np.ndarray, d: float):
-    """:func:`_cluster_roots_chunk` over replicas in chunks that keep the lookup table small.
+_VECTOR = ("component",)
 
-    Returns (agent_root (R, N), n_clusters (R,), largest cluster size (R,)),
-    agent_root unique per cluster within a replica.
-    """
-    R, N, _ = x.shape
-    if not np.all(np.isfinite(x)):
-        raise ValueError("positions must be finite to find clusters")
-    n = np.maximum(np.ceil(L * _SQRT12 / d * (1 + 1e-9)), 1).astype(np.int64)
-    pad = int(math.ceil(d / (L / n).min())) + 1
-    per_replica = int(np.prod(n + 2 * pad))
-    if float(np.prod(n.astype(float))) * R >= 2.0**62:
-        raise ValueError(f"link_distance {d} is too small for a box {L}")
-    chunk = max(1, _MAX_TABLE // per_replica)
-    agent_root = np.empty((R, N), dtype=np.int64)
-    n_clusters = np.empty(R, dtype=np.int64)
-    largest = np.empty(R, dtype=np.int64)
-    for lo in range(0, R, chunk):
-        hi = min(R, lo + chunk)
-        roots, cell_replica, cell_root = _cluster_roots_chunk(x[lo:hi], L, d)
-        K = cell_root.size
-        n_clusters[lo:hi] = np.bincount(cell_replica[cell_root == np.arange(K)], minlength=hi - lo)
-        members = np.bincount(roots, minlength=K)
-        big = np.zeros(hi - lo, dtype=np.int64)
-        np.maximum.at(big, cell_replica, members)
-        largest[lo:hi] = big
-        agent_root[lo:hi] = roots.reshape(hi - lo, N)
-    return agent_root, n_clusters, largest
+OBSERVABLES: tuple[Observable, ...] = (
+    Observable("P", lambda s: s.P, "1",
+               "P = (1/N) sum_i v_i/|v_i| (polar order vector; v_i = 0 contributes 0)", _VECTOR),
+    Observable("P_abs", lambda s: np.linalg.norm(s.P, axis=-1), "1", "P = |P|",
+               analyze=(WindowMean("P", "mean polar order |P|"),)),
+    Observable("M", lambda s: s.M, "1",
+               "M = (1/N) sum_i (c_i x v_i)/(|c_i| |v_i|), c_i = mi(r_i - r_G) (rotational order vector)",
+               _VECTOR),
+    Observable("M_abs", lambda s: np.linalg.norm(s.M, axis=-1), "1", "M = |M|",
+               analyze=(WindowMean("M", "mean rotational order |M|"),)),
+    Observable("R_o", lambda s: outer_radius(s.c, s.M), "r_e",
+               "R_o = max_i |c_i - (c_i . m) m|, m = M/|M| (e_z if M = 0)",
+               analyze=(WindowMean("R_o", "mean outer radius R_o"),)),
+    Observable("S", lambda s: s.inertia[0], "r_e",
+               "S_a = max_i |c_i . u_a|, u_a eigenvectors of I = sum_i (|c_i|^2 1 - c_i c_i^T), I_1 >= I_2 >= I_3",
+               _VECTOR,
+               analyze=(WindowMean("S_1", "mean size S_1", component=0, std=False, in_group_table=False),
+                        WindowMean("S_2", "mean size S_2", component=1, std=False, in_group_table=False),
+                        WindowMean("S_3", "mean size S_3", component=2, std=False))),
+    Observable("axes", lambda s: s.inertia[1], "1",
+               "axes[a] = u_a, unit eigenvectors of the inertia tensor for I_1 >= I_2 >= I_3 "
+               "(sign: largest-magnitude component positive)", ("axis", "component")),
+    Observable("Theta_z", lambda s: vortex_axis_angle(s.M), "1",
+               "Theta_z = arccos(M_z/|M|)/pi - 1/2 in [-1/2, 1/2] (M = 0: axis e_z)",
+               analyze=(WindowMean("abs_Theta_z", "mean |Theta_z| of the vortex axis", of="abs",
+                                   label="|Theta_z|", after_msd=True),)),
+    Observable("centre_of_mass", lambda s: s.centre, "r_e",
+               "r_G with sum_i mi(r_i - r_G) = 0 (circular mean, refined), image nearest "
+               "the mean of the given coordinates", _VECTOR),
+    Observable("n_clusters", lambda s: s.clusters[0], "1",
+               "number of connected components of the graph linking |mi(r_i - r_j)| <= link_distance"),
+    Observable("largest_cluster_fraction", lambda s: s.clusters[1], "1",
+               "(agents in the largest cluster)/N"),
+    Observable("attraction_on_fraction", lambda s: np.count_nonzero(s.attraction > 0, axis=1) / s.N, "1",
+               "(1/N) #{i : Lambda_i > 0}", needs="attraction"),
+    Observable("mean_neighbour_count", lambda s: s.neighbour_counts.mean(axis=1), "1",
+               "(1/N) sum_i |L_i|", needs="neighbour_counts"),
+)
+"""The one table of per-snapshot observables (docs/model.md §6.1-6.8), in the order of
+:func:`observe`'s result and of the datasets of ``observables.h5``; the analyze columns of the
+observables come from each row's ``analyze`` (:class:`WindowMean`).
 
+A new observable is one function of a :class:`SchoolState` and one row here: it is then
+computed by :func:`observe`, recorded in ``observables.h5`` (with its units, formula and dims)
+and, with a :class:`WindowMean`, averaged by ``taichi-school analyze`` (rows, groups, CSV,
+JSON and the printed tables). Readers take this table when they are called, so a test may
+monkeypatch a row in."""
 
-def _check_link(link_distance) -> float:
-    d = float(link_distance)
-    if not (d > 0 and math.isfinite(d)):
-        raise ValueError(f"link_distance must be positive and finite, got {link_distance}")
-    return d
-
-
-def _cluster_counts(x: np.ndarray, L: np.ndarray, d: float):
-    _, n_clusters, largest = _cluster_roots(x, L, d)
-    return n_clusters, largest / x.shape[1]
-
-
-def clusters(positions, L, link_distance) -> tuple[np.ndarray, np.ndarray]:
-    """Number of clusters and the largest cluster's share of agents.
-
-    Clusters are the connected components of the graph that links agents i, j
-    with |mi(r_i - r_j)| <= link_distance (minimum image in the box L); the
-    default link distance of a run is r_a (Ito & Uchida's attraction range).
-    Pure NumPy: cell grid + vectorised union-find (see
-    :func:`_cluster_roots_chunk`); about 2 ms per replica for a school of
-    N = 3000 and 5 ms for a gas at link distance r_a = 5 in the paper's box.
-
-    positions: (N, 3) or (R, N, 3) in r_e (wrapped or not); L: (3,);
-    link_distance in r_e. Returns ``(n_clusters, largest_fraction)``:
-    int () or (R,), and float () or (R,) in (0, 1].
-    """
-    x, squeeze = batched(positions, "positions")
-    n_clusters, fraction = _cluster_counts(x, box_lengths(L), _check_link(link_distance))
-    return unbatch(n_clusters, squeeze), unbatch(fraction, squeeze)
-
-
-def cluster_labels(positions, L, link_distance) -> np.ndarray:
-    """Cluster label of every agent: 0 for the largest cluster, 1 for the next, ...
-
-    Same clusters as :func:`clusters`; ties in size are ordered by the
-    smallest member index. positions: (N, 3) or (R, N, 3). Returns int (N,)
-    or (R, N).
-    """
-    x, squeeze = batched(positions, "positions")
-    R, N, _ = x.shape
-    agent_root, _, _ = _cluster_roots(x, box_lengths(L), _check_link(link_distance))
-    labels = np.empty((R, N), dtype=np.int64)
-    for r in range(R):
-        roots, first, inverse, size = np.unique(agent_root[r], return_index=True, return_inverse=True,
-                                                return_counts=True)
-        rank = np.empty(roots.size, dtype=np.int64)
-        rank[np.lexsort((first, -size))] = np.arange(roots.size)
-        labels[r] = rank[inverse.ravel()]
-    return unbatch(labels, squeeze)
-
-
-# --------------------------------------------------------------------------- everything at once
-OBSERVABLE_METADATA: dict[str, dict[str, str]] = {
-    "P": {"units": "1", "formula": "P = (1/N) sum_i v_i/|v_i| (polar order vector; v_i = 0 contributes 0)"},
-    "P_abs": {"units": "1", "formula": "P = |P|"},
-    "M": {"units": "1",
-          "formula": "M = (1/N) sum_i (c_i x v_i)/(|c_i| |v_i|), c_i = mi(r_i - r_G) (rotational order vector)"},
-    "M_abs": {"units": "1", "formula": "M = |M|"},
-    "R_o": {"units": "r_e", "formula": "R_o = max_i |c_i - (c_i . m) m|, m = M/|M| (e_z if M = 0)"},
-    "S": {"units": "r_e",
-          "formula": "S_a = max_i |c_i . u_a|, u_a eigenvectors of I = sum_i (|c_i|^2 1 - c_i c_i^T), I_1 >= I_2 >= I_3"},
-    "axes": {"units": "1",
-             "formula": "axes[a] = u_a, unit eigenvectors of the inertia tensor for I_1 >= I_2 >= I_3 "
-                        "(sign: largest-magnitude component positive)"},
-    "Theta_z": {"units": "1",
-                "formula": "Theta_z = arccos(M_z/|M|)/pi - 1/2 in [-1/2, 1/2] (M = 0: axis e_z)"},
-    "centre_of_mass": {"units": "r_e",
-                       "formula": "r_G with sum_i mi(r_i - r_G) = 0 (circular mean, refined), image nearest "
-                                  "the mean of the given coordinates"},
-    "n_clusters": {"units": "1",
-                   "formula": "number of connected components of the graph linking |mi(r_i - r_j)| <= link_distance"},
-    "largest_cluster_fraction": {"units": "1",
-                                 "formula": "(agents in the largest cluster)/N"},
-    "attraction_on_fraction": {"units": "1", "formula": "(1/N) #{i : Lambda_i > 0}"},
-    "mean_neighbour_count": {"units": "1", "formula": "(1/N) sum_i |L_i|"},
-}
-"""Units and formula of every key of :func:`observe`, for HDF5 attributes.
-
-Lengths are in r_e, times in tau0 (Ito & Uchida's units)."""
+OBSERVABLE_METADATA: dict[str, dict[str, str]] = {o.name: {"units": o.units, "formula": o.formula}
+                                                  for o in OBSERVABLES}
+"""Units and formula of every key of :func:`observe` (from :data:`OBSERVABLES`, as it was at
+import), for HDF5 attributes. Lengths are in r_e, times in tau0 (Ito & Uchida's units)."""
 
 
 def observe(positions, velocities, L, link_distance, attraction=None,
@@ -472,45 +384,20 @@ def observe(positions, velocities, L, link_distance, attraction=None,
     :func:`clusters` (r_a by default in a run); attraction: optional
     Lambda_i, (N,) or (R, N); neighbour_counts: optional |L_i|, (N,) or (R, N).
 
-    Returns a dict (see :data:`OBSERVABLE_METADATA` for units and formulas),
-    with a leading R axis only when one was given:
-    "P" (R, 3), "P_abs" (R,), "M" (R, 3), "M_abs" (R,), "R_o" (R,),
+    Returns a dict with one entry per row of :data:`OBSERVABLES`, in its order (a row that
+    ``needs`` an optional input only when it is given), with a leading R axis only when one
+    was given: "P" (R, 3), "P_abs" (R,), "M" (R, 3), "M_abs" (R,), "R_o" (R,),
     "S" (R, 3), "axes" (R, 3, 3), "Theta_z" (R,), "centre_of_mass" (R, 3),
     "n_clusters" (R,) int, "largest_cluster_fraction" (R,), and when given
-    "attraction_on_fraction" (R,) and "mean_neighbour_count" (R,).
+    "attraction_on_fraction" (R,) and "mean_neighbour_count" (R,). Units and formulas are
+    in the table.
     """
     x, squeeze = batched(positions, "positions")
     v, _ = batched(velocities, "velocities")
     if v.shape != x.shape:
         raise ValueError(f"positions {x.shape} and velocities {v.shape} differ in shape")
-    L = box_lengths(L)
-    d = _check_link(link_distance)
-    R, N, _ = x.shape
-
-    centre, c = centre_and_relative(x, L)
-    P = polar_order(v)
-    M = rotational_order(c, v)
-    sizes, axes = inertia_sizes(c)
-    n_clusters, largest = _cluster_counts(x, L, d)
-    result = {
-        "P": P,
-        "P_abs": np.linalg.norm(P, axis=-1),
-        "M": M,
-        "M_abs": np.linalg.norm(M, axis=-1),
-        "R_o": outer_radius(c, M),
-        "S": sizes,
-        "axes": axes,
-        "Theta_z": vortex_axis_angle(M),
-        "centre_of_mass": centre,
-        "n_clusters": n_clusters,
-        "largest_cluster_fraction": largest,
-    }
-    if attraction is not None:
-        a = np.asarray(attraction, dtype=np.float64).reshape(R, N)
-        result["attraction_on_fraction"] = np.count_nonzero(a > 0, axis=1) / N
-    if neighbour_counts is not None:
-        k = np.asarray(neighbour_counts, dtype=np.float64).reshape(R, N)
-        result["mean_neighbour_count"] = k.mean(axis=1)
+    s = SchoolState(x, v, box_lengths(L), check_link_distance(link_distance), attraction, neighbour_counts)
+    result = {o.name: o.compute(s) for o in OBSERVABLES if o.needs is None or getattr(s, o.needs) is not None}
     if squeeze:
         result = {key: value[0] for key, value in result.items()}
     return result

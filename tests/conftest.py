@@ -79,6 +79,42 @@ def get_sim(cfg_dict: dict) -> SimHandle:
     return _CACHE[key]
 
 
+# --- tiny run configs (run folder, CLI and online-analysis tests) -------------
+
+#: The school every run test builds on: 40 agents in a sphere of radius 2 in a 10^3 box.
+TINY_RUN = {
+    "model": {"N": 40},
+    "box": {"L": [10, 10, 10]},
+    "integrator": {"dt": 0.005, "t_end": 1},
+    "initial": {"kind": "sphere", "radius": 2.0},
+    "backend": {"arch": "cpu", "precision": "f64"},
+    "output": {"observe_every": 0.05, "trajectory_every": 0.25},
+}
+
+
+def tiny_config(name: str = "tiny", *, N: int = 40, t_end: float = 1, replicas: int | None = None,
+                seed: int | None = None, **sections) -> dict:
+    """A fresh copy of :data:`TINY_RUN` named ``name`` with ``model.N`` and
+    ``integrator.t_end``; ``replicas``/``seed`` set ``ensemble`` (absent when
+    both are None). Each keyword section (``output={...}``, ``analysis={...}``)
+    updates that section key by key (a new section is added); ``None`` drops it
+    (``backend=None`` leaves the backend to the config defaults)."""
+    cfg = copy.deepcopy(TINY_RUN)
+    cfg["name"] = name
+    cfg["model"]["N"] = N
+    cfg["integrator"]["t_end"] = t_end
+    if replicas is not None or seed is not None:
+        cfg["ensemble"] = {k: v for k, v in (("replicas", replicas), ("seed", seed)) if v is not None}
+    for section, value in sections.items():
+        if value is None:
+            cfg.pop(section, None)
+        elif isinstance(value, dict) and isinstance(cfg.get(section), dict):
+            cfg[section].update(copy.deepcopy(value))
+        else:
+            cfg[section] = copy.deepcopy(value)
+    return cfg
+
+
 # --- the configs used across the suite ---------------------------------------
 
 #: 64 agents, two replicas with different control parameters.

@@ -359,3 +359,81 @@ def test_single_since_counts_samples_that_merged_early(tmp_path, monkeypatch, ca
     row = read_csv(tmp_path / "b.csv")[0]
     assert row["single_cluster"] in ("True", "true", "1") and not row["excluded"]
     capsys.readouterr()
+
+
+# --------------------------------------------------------------------------- the table of quantities
+
+def test_columns_come_from_the_table_in_the_historic_order():
+    """The analyze columns derived from OBSERVABLES (and the MSD and swirl quantities) are the
+    ones every earlier output had, in the same order."""
+    from taichi_school.analysis import report, table
+    assert table.row_columns() == [
+        "run", "replica", "N_u", "lambda", "zeta", "seed", "N", "status", "t_last", "window_start",
+        "window_end", "n_window", "window_note", "P", "P_std", "M", "M_std", "R_o", "R_o_std", "S_1",
+        "S_2", "S_3", "rotating", "single_cluster", "max_n_clusters", "used", "excluded", "D_z",
+        "D_z_err", "gamma", "gamma_err", "msd_points", "msd_source", "msd_note", "abs_Theta_z",
+        "abs_Theta_z_std", "w", "w_source", "M_cylinder"]
+    assert [(q.key, q.units) for q in table.quantities()] == [
+        ("P", "1"), ("M", "1"), ("R_o", "r_e"), ("S_1", "r_e"), ("S_2", "r_e"), ("S_3", "r_e"),
+        ("D_z", "r_e^2/tau0^gamma"), ("gamma", "1"), ("abs_Theta_z", "1"), ("w", "1"), ("M_cylinder", "1")]
+    assert report.group_columns(("zeta",))[:13] == [
+        "zeta", "n_samples", "n_used", "n_excluded", "n_rotating", "p_m", "p_m_err", "P", "P_std", "P_n",
+        "M", "M_std", "M_n"]
+    assert report.group_columns(("zeta",))[-3:] == ["M_cylinder", "excluded_reasons", "runs"]
+
+
+def test_a_new_observable_is_one_table_row(tmp_path, monkeypatch, capsys):
+    """A row added to OBSERVABLES (a function of the SchoolState plus its metadata, nothing
+    else) is recorded in observables.h5 with its attributes and averaged by analyze into the
+    rows, the groups, the CSV, the JSON and the printed tables."""
+    pytest.importorskip("gsd.hoomd")
+    import taichi_school as ts
+    from taichi_school import observables as ob
+    from taichi_school import run as run_mod
+    from taichi_school.analysis import table
+    monkeypatch.chdir(tmp_path)
+    before = table.row_columns()
+    speed = ob.Observable(
+        "mean_speed", lambda s: np.linalg.norm(s.v, axis=-1).mean(axis=1), "r_e/tau0", "(1/N) sum_i |v_i|",
+        analyze=(ob.WindowMean("v_mean", "mean speed (1/N) sum_i |v_i|", label="<|v|>"),))
+    monkeypatch.setattr(ob, "OBSERVABLES", ob.OBSERVABLES + (speed,))
+    cfg = ts.load_config({
+        "name": "speed", "model": {"N": 30}, "box": {"L": [10, 10, 10]},
+        "integrator": {"dt": 0.005, "t_end": 1}, "initial": {"kind": "sphere", "radius": 2.0},
+        "ensemble": {"replicas": 2, "seed": 7}, "backend": {"arch": "cpu", "precision": "f64"},
+        "output": {"observe_every": 0.1}})
+    result = run_mod.run(cfg, "runs/speed", progress="none", log_result=False)
+    assert result.status == "completed", result.message
+
+    with h5py.File(tmp_path / "runs" / "speed" / "observables.h5", "r") as f:
+        ds = f["mean_speed"]
+        assert ds.shape == (11, 2) and ds.dtype == np.float64
+        assert (ds.attrs["units"], ds.attrs["formula"], ds.attrs["dims"]) == (
+            "r_e/tau0", "(1/N) sum_i |v_i|", "t, replica")
+        series, t = ds[()], f["t"][()]
+        assert f["P_abs"].attrs["dims"] == "t, replica" and f["axes"].attrs["dims"] == "t, replica, axis, component"
+    with np.load(tmp_path / "runs" / "speed" / "checkpoint.npz") as ck:  # the last record is the final state
+        np.testing.assert_allclose(series[-1], np.linalg.norm(ck["velocities"], axis=-1).mean(axis=1),
+                                   rtol=1e-12)
+
+    capsys.readouterr()  # what the run printed
+    assert main(["analyze", "runs", "--window", "0.5", "1", "--out", "speed"]) == 0
+    out = capsys.readouterr().out
+    assert "<|v|>" in out.splitlines()[0]
+    with open(tmp_path / "speed.csv", newline="") as handle:
+        header = next(csv.reader(handle))
+    i = before.index("rotating")
+    assert header == before[:i] + ["v_mean", "v_mean_std"] + before[i:]
+    rows = read_csv(tmp_path / "speed.csv")
+    inside = (t >= 0.5 - 1e-9) & (t <= 1 + 1e-9)
+    for r, row in enumerate(rows):
+        assert float(row["v_mean"]) == pytest.approx(series[inside, r].mean(), rel=1e-9)
+        assert float(row["v_mean_std"]) == pytest.approx(series[inside, r].std(), rel=1e-6, abs=1e-12)
+    g = read_csv(tmp_path / "speed-groups.csv")[0]
+    used = [float(row["v_mean"]) for row in rows if row["used"] == "True"]
+    assert int(g["v_mean_n"]) == len(used)
+    if used:
+        assert float(g["v_mean"]) == pytest.approx(np.mean(used))
+    doc = json.loads((tmp_path / "speed.json").read_text())
+    assert doc["units"]["v_mean"] == "r_e/tau0" and doc["descriptions"]["v_mean"].startswith("mean speed")
+    assert list(doc["rows"][0]).index("v_mean") == list(doc["rows"][0]).index("S_3") + 1

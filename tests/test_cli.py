@@ -18,14 +18,9 @@ import taichi_school as ts
 from taichi_school.cli import app as cli
 from taichi_school.config import list_shipped_configs
 
-SMALL = {
-    "name": "clitest",
-    "model": {"N": 30},
-    "box": {"L": [10, 10, 10]},
-    "integrator": {"dt": 0.005, "t_end": 1},
-    "initial": {"kind": "sphere", "radius": 2.0},
-    "output": {"observe_every": 0.05, "trajectory_every": 0.25},
-}
+from conftest import tiny_config
+
+SMALL = tiny_config("clitest", N=30, backend=None)
 
 
 @pytest.fixture

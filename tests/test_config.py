@@ -429,3 +429,122 @@ def test_render_replicas_mistakes():
     bad({"render": {"replicas": [-1]}}, r"render\.replicas = \[-1\]: must be")
     bad({"render": {"replicas": [0, 2]}, "ensemble": {"replicas": 2}},
         r"render\.replicas = \[0, 2\]: replica indices must be < the number of replicas \(2\)")
+
+
+# ------------------------------------------------------------------ the config package's tables
+
+def _leaf_keys(schema, node=None, prefix=()):
+    """Dotted key parts of every value (non-section) field of the JSON schema."""
+    from taichi_school.config import messages
+    defs = schema["$defs"]
+    section = messages._section(node or schema, defs)
+    out = []
+    for key, sub in section["properties"].items():
+        inner = messages._section(sub, defs)
+        if inner is not None and "expected" not in messages._resolve(sub, defs):
+            out.extend(_leaf_keys(schema, sub, prefix + (key,)))
+        else:
+            out.append(prefix + (key,))
+    return out
+
+
+HOSTILE = [None, True, "x", "", -1, 0, 2.5, 17, 3e30, float("nan"), float("inf"), [], [0], [-1, "a"], [0, 0, 0],
+           [1, 2, 3, 4], [2, 1], {}, {"a": 1}, {"zeta": []}, {"eta": 1}, [1.5] * 1000, "first", "x" * 1000]
+
+
+def test_messages_table_covers_every_error_the_schema_raises():
+    from pydantic import BaseModel, ValidationError
+
+    from taichi_school.config import messages
+    schema = RunConfig.model_json_schema(by_alias=True)
+    leaves = _leaf_keys(schema)
+    assert ("model", "N_u") in leaves and ("ensemble", "grid") in leaves and ("render", "size") in leaves
+    seen = set()
+    for parts in leaves:
+        for value in HOSTILE:
+            data = {parts[0]: value} if len(parts) == 1 else {parts[0]: {parts[1]: value}}
+            try:  # pydantic's own errors (RunConfig.__init__ would turn them into a ConfigError)
+                BaseModel.__init__(RunConfig.model_construct(), **data)
+            except ValidationError as exc:
+                kinds = {e["type"] for e in exc.errors()}
+                assert kinds <= set(messages.MESSAGES), (parts, value, kinds - set(messages.MESSAGES))
+                seen |= kinds
+                lines = messages.problem_lines(exc, data, RunConfig)
+                assert lines and all(len(line) < 400 for line in lines), lines
+                assert all("valid value" not in line for line in lines), lines
+    assert {"int_type", "int_from_float", "float_type", "finite_number", "greater_than", "greater_than_equal",
+            "less_than_equal", "literal_error", "too_short", "too_long", "list_type", "extra_forbidden",
+            "multiple_of", "all_zero", "not_increasing", "run_name"} <= seen
+
+
+def test_field_descriptions_come_from_the_declared_constraints():
+    from taichi_school.config import messages
+    schema = RunConfig.model_json_schema(by_alias=True)
+    defs = schema["$defs"]
+
+    def text(section, key, kinds=()):
+        return messages.describe(defs[section]["properties"][key], defs, frozenset(kinds))
+    assert text("ModelConfig", "N") == "an integer >= 1"
+    assert text("ModelConfig", "N_u") == ("an integer >= 1 and <= 16 (the compiled maximum) "
+                                          "or a list of them (one per replica)")
+    assert text("ModelConfig", "zeta", {"too_short"}) == "a number >= 0 or a non-empty list of them (one per replica)"
+    assert text("IntegratorConfig", "t_end") == "a number > 0 or null"
+    assert text("BoxConfig", "L") == "a list of 3 numbers > 0"
+    assert text("InitialConfig", "heading") == "a list of 3 numbers, not all zero"
+    assert text("BackendConfig", "arch") == "one of 'cpu', 'cuda', 'vulkan', 'metal'"
+    assert text("AnalysisConfig", "density_bins") == "an integer >= 1 or a list of 2 integers >= 1 ([n_x, n_z])"
+    assert text("AnalysisConfig", "msd_per_level").startswith("an even integer >= 4 (values kept per level")
+
+
+def test_hostile_values_give_short_messages_quickly():
+    import time
+    start = time.perf_counter()
+    huge = list(range(10**6))
+    deep = [1]
+    for _ in range(100):
+        deep = [deep]
+    for data in ({"box": {"L": huge}}, {"model": {"zeta": ["x"] * 10**6}}, {"name": "n/" * 10**6},
+                 {"model": {"N": deep}}, {"ensemble": {"grid": {"zeta": huge[:10**5] + ["x"]}}},
+                 {"model": {"N_u": 10**10000}}):
+        err = bad(data)
+        assert all(len(line) < 300 for line in err.problems), err.problems
+    assert time.perf_counter() - start < 5.0
+
+
+def test_a_new_per_replica_parameter_needs_only_its_field_type():
+    """What typing model.v_a as ``PerReplica[...]`` in config/schema.py would give."""
+    from pydantic import Field
+
+    from taichi_school.config import EnsembleConfig, ModelConfig, ensemble
+    from taichi_school.config.ensemble import PerReplica
+    from taichi_school.config.fields import PosFloat
+
+    class ModelWithVa(ModelConfig):
+        v_a: PerReplica[PosFloat] = 5.0          # the one edit (here in a subclass)
+
+    class EnsembleWithVa(EnsembleConfig):        # what EnsembleConfig derives from ModelConfig
+        grid: ensemble.grid_field_type(ModelWithVa) = None
+
+    class RunWithVa(RunConfig):
+        model: ModelWithVa = Field(default_factory=ModelWithVa)
+        ensemble: EnsembleWithVa = Field(default_factory=EnsembleWithVa)
+
+    assert [p.key for p in ensemble.control_parameters(ModelConfig)] == ["N_u", "lambda", "zeta"]
+    assert [(p.key, p.dtype) for p in ensemble.control_parameters(ModelWithVa)] == [
+        ("N_u", np.int32), ("lambda", np.float64), ("zeta", np.float64), ("v_a", np.float64)]
+    # a scalar keeps the canonical JSON (and so every hash)
+    assert RunWithVa.model_validate({"name": "x"}).canonical_json() == load_config({"name": "x"}).canonical_json()
+    cfg = RunWithVa.model_validate({"model": {"v_a": [4, 6]}, "ensemble": {"replicas": 2, "grid": {"zeta": [0.1, 1]}}})
+    p = cfg.replica_parameters()
+    assert list(p) == ["N_u", "lambda", "zeta", "v_a"] and p["v_a"].dtype == np.float64
+    assert p["v_a"].tolist() == [4.0, 6.0, 4.0, 6.0] and p["zeta"].tolist() == [0.1, 0.1, 1.0, 1.0]
+    grid = RunWithVa.model_validate({"ensemble": {"grid": {"v_a": [3, 4], "N_u": [1, 2]}}})
+    assert grid.n_replicas == 4 and grid.replica_parameters()["v_a"].tolist() == [3.0, 4.0, 3.0, 4.0]
+    with pytest.raises(ConfigError) as info:
+        RunWithVa.model_validate({"model": {"v_a": [4, -1], "zeta": [1, 2]}, "ensemble": {"grid": {"eta": [1]}}})
+    assert info.value.problems == [
+        "model.v_a = [4, -1]: must be a number > 0 or a list of them (one per replica)",
+        "ensemble.grid.eta: unknown key; allowed keys: N_u, lambda, zeta, v_a"]
+    with pytest.raises(ConfigError, match=r"model\.v_a = \[4\.0, 6\.0\]: a per-replica list cannot be combined "
+                                          r"with ensemble\.grid\.v_a"):
+        RunWithVa.model_validate({"model": {"v_a": [4, 6]}, "ensemble": {"replicas": 2, "grid": {"v_a": [1]}}})

@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings, HealthCheck
 from hypothesis import strategies as st
 
+from taichi_school import clusters as cl
 from taichi_school import observables as ob
 
 BOX = np.array([40.0, 40.0, 50.0])
@@ -292,13 +293,13 @@ def test_clusters_match_brute_force(seed, n, d, box, clumped, slow_path):
         x = centres[rng.integers(0, 4, n)] + rng.normal(scale=0.4 * d, size=(n, 3)) + L * rng.integers(-2, 3, (n, 3))
     else:
         x = rng.random((n, 3)) * L
-    old = ob._MAX_TABLE
-    ob._MAX_TABLE = 0 if slow_path else old  # exercise the binary-search neighbour lookup
+    old = cl._MAX_TABLE
+    cl._MAX_TABLE = 0 if slow_path else old  # exercise the binary-search neighbour lookup
     try:
         got = ob.clusters(x, L, d)
         labels = ob.cluster_labels(x, L, d)
     finally:
-        ob._MAX_TABLE = old
+        cl._MAX_TABLE = old
     k, frac, ref_labels = naive_clusters(x, L, d)
     assert got[0] == k
     assert got[1] == pytest.approx(frac)
@@ -350,3 +351,35 @@ def test_rotating_the_system_rotates_P_and_M(seed):
     np.testing.assert_allclose(rot["M"], Q @ base["M"], atol=1e-12)
     for key in ("P_abs", "M_abs", "R_o", "S"):
         np.testing.assert_allclose(rot[key], base[key], rtol=1e-9, err_msg=key)
+
+
+def test_observe_follows_the_table():
+    """observe() returns one entry per OBSERVABLES row, in its order (optional inputs only
+    when given), and OBSERVABLE_METADATA is the table's units and formulas."""
+    rng = np.random.default_rng(8)
+    x = np.mod(ball(rng, 60, 3.0, BOX / 2), BOX)
+    v = rng.normal(size=x.shape)
+    names = [o.name for o in ob.OBSERVABLES]
+    full = ob.observe(x, v, BOX, 5.0, attraction=np.ones(60), neighbour_counts=np.zeros(60))
+    assert list(full) == names
+    assert list(ob.observe(x, v, BOX, 5.0)) == [o.name for o in ob.OBSERVABLES if o.needs is None]
+    assert list(ob.observe(x, v, BOX, 5.0, neighbour_counts=np.zeros(60)))[-1] == "mean_neighbour_count"
+    assert ob.OBSERVABLE_METADATA == {o.name: {"units": o.units, "formula": o.formula} for o in ob.OBSERVABLES}
+    for o in ob.OBSERVABLES:
+        assert np.ndim(full[o.name]) == len(o.dims), o.name
+        assert o.dataset_dims.startswith("t, replica")
+    with pytest.raises(ValueError):
+        ob.WindowMean("x", "y", of="square")
+
+
+def test_clusters_link_across_a_split_of_the_far_stencil():
+    """A link whose cell offset k and -k fell into different shells of the far stencil was
+    missed (hypothesis found it: two clusters reported for one)."""
+    rng = np.random.default_rng(370)
+    L, d = np.array([18.0, 8.0, 9.0]), 5.25
+    centres = rng.random((4, 3)) * L
+    x = centres[rng.integers(0, 4, 6)] + rng.normal(scale=0.4 * d, size=(6, 3)) + L * rng.integers(-2, 3, (6, 3))
+    k, frac, _ = naive_clusters(x, L, d)
+    assert k == 1
+    assert ob.clusters(x, L, d) == (1, 1.0)
+    assert np.all(ob.cluster_labels(x, L, d) == 0)

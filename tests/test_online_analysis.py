@@ -25,22 +25,16 @@ from taichi_school.writers.analysis_h5 import ANALYSIS_FORMAT  # noqa: E402
 from taichi_school.writers.analysis_h5 import online_analysis_writer  # noqa: E402
 from taichi_school.analysis import rundata  # noqa: E402
 from taichi_school.analysis import trajectory  # noqa: E402
+from conftest import tiny_config  # noqa: E402
 
 L = np.array([10.0, 10.0, 10.0])
 #: Every online measurement on, a trajectory frame at every MSD sample.
-TINY = {
-    "name": "online",
-    "model": {"N": 40},
-    "box": {"L": [10, 10, 10]},
-    "integrator": {"dt": 0.005, "t_end": 3},
-    "initial": {"kind": "sphere", "radius": 2.0},
-    "ensemble": {"replicas": 2, "seed": 11},
-    "backend": {"arch": "cpu", "precision": "f64"},
-    "output": {"observe_every": 0.1, "trajectory_every": 0.05, "checkpoint_every": 300},
-    "analysis": {"start": 0.5, "msd_every": 0.05, "msd_per_level": 8, "density_every": 0.1,
-                 "density_bins": [20, 16], "density_x_range": [-5, 5], "density_z_range": [-4, 4],
-                 "swirl_every": 0.1},
-}
+TINY = tiny_config(
+    "online", t_end=3, replicas=2, seed=11,
+    output={"observe_every": 0.1, "trajectory_every": 0.05, "checkpoint_every": 300},
+    analysis={"start": 0.5, "msd_every": 0.05, "msd_per_level": 8, "density_every": 0.1,
+              "density_bins": [20, 16], "density_x_range": [-5, 5], "density_z_range": [-4, 4],
+              "swirl_every": 0.1})
 
 
 def datasets(path) -> dict:

@@ -11,6 +11,8 @@ import io
 import json
 import os
 import signal
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -24,9 +26,9 @@ from taichi_school.cli import app as cli  # noqa: E402
 from taichi_school import run as run_mod  # noqa: E402
 from taichi_school.engine.simulation import Simulation  # noqa: E402
 from taichi_school.writers.defaults import default_writers  # noqa: E402
-from taichi_school.render.camera import SteadyCamera  # noqa: E402
-from taichi_school.render.camera import parse_camera  # noqa: E402
-from taichi_school.render.camera import parse_size  # noqa: E402
+from taichi_school.errors import UsageError  # noqa: E402
+from taichi_school.render import presets  # noqa: E402
+from taichi_school.render.camera import Camera, SteadyCamera, parse_camera, parse_size  # noqa: E402
 from taichi_school.writers.movie import picture_names  # noqa: E402
 
 SIZE = [160, 90]  # movie frames padded to 160x96
@@ -248,3 +250,140 @@ def test_names_and_camera_specs():
     assert parse_size("640x360") == (640, 360)
     assert default_writers(config("x"), "f")[-1].name != "movie"  # no render section: no writer
     assert default_writers(config("x", {"snapshot_times": [0.5]}), "f")[-1].name == "movie"
+
+
+# --------------------------------------------------------------------------- cameras
+
+def test_camera_specs_as_strings_and_mappings():
+    top = presets.CAMERA_PRESETS["top"]
+    assert (Camera().azimuth, Camera().elevation) == tuple(presets.CAMERA_PRESETS["default"].values())
+    assert parse_camera(None) == parse_camera([]) == parse_camera("default") == Camera()
+    assert parse_camera({"preset": "top", "distance": 30}) == parse_camera("top,distance=30") == \
+        parse_camera(["top", "dist=30"]) == Camera(**top, distance=30.0)
+    # a mapping's preset comes first, its other keys then win; strings go left to right
+    assert parse_camera({"azimuth": 10, "preset": "top"}).azimuth == 10.0
+    assert parse_camera("azimuth=10,top").azimuth == top["azimuth"]
+    cam = parse_camera({"az": -30, "el": 10, "proj": "ortho", "fov": "20"})
+    assert (cam.azimuth, cam.elevation, cam.projection, cam.fov) == (-30.0, 10.0, "orthographic", 20.0)
+    for spec, match in (("sideways", "--camera 'sideways': not a preset (default, top, side, front)"),
+                        ({"preset": "tpo"}, "preset must be one of default, top, side, front"),
+                        ({"tilt": 3}, "unknown key 'tilt'"), ({"azimuth": True}, "azimuth must be a number"),
+                        ("fov=200", "fov must be in (0, 179)"), ("distance=0", "distance must be"),
+                        ("elevation=nan", "finite"), ([3], "must be a string")):
+        with pytest.raises(UsageError) as info:
+            parse_camera(spec)
+        assert match in str(info.value) and "\n" not in str(info.value), (spec, str(info.value))
+
+
+def _help(command, capsys):
+    with pytest.raises(SystemExit):
+        cli.build_parser().parse_args([command, "--help"])
+    return " ".join(capsys.readouterr().out.split())
+
+
+def test_a_camera_preset_is_one_table_entry(monkeypatch, capsys):
+    """A new entry of CAMERA_PRESETS is all it takes: --camera, its help and errors and
+    render.camera know it."""
+    monkeypatch.setitem(presets.CAMERA_PRESETS, "below", {"azimuth": -90.0, "elevation": -90.0})
+    names = ", ".join(presets.CAMERA_PRESETS)
+    assert names.endswith("front, below")
+    cam = parse_camera(["below"])
+    assert (cam.azimuth, cam.elevation) == (-90.0, -90.0)
+    assert config("x", {"camera": "below"}).render.camera == "below"
+    for command in ("render", "figure"):
+        assert f"a preset ({names})" in _help(command, capsys)
+    with pytest.raises(UsageError, match=f"not a preset \\({names}\\)"):
+        parse_camera("sideways")
+    with pytest.raises(ts.ConfigError, match=f"\\({names}\\)"):
+        config("x", {"camera": "sideways"})
+
+
+def test_render_help_names_the_run_camera(capsys):
+    assert "Default view: the run's render.camera, else default" in _help("render", capsys)
+
+
+@pytest.mark.parametrize("value, why", [
+    ("sideways", "must be a camera preset"),
+    (3, "must be a camera preset"),
+    ({"preset": "tpo"}, "preset must be one of"),
+    ({"azimuth": "left"}, "azimuth must be a number"),
+    ({"tilt": 3}, "unknown key 'tilt'"),
+    ({"fov": 200}, "fov must be in (0, 179) degrees"),
+    ({"distance": -1}, "distance must be a finite number > 0"),
+])
+def test_bad_render_camera_is_one_line(value, why):
+    with pytest.raises(ts.ConfigError) as info:
+        config("x", {"camera": value})
+    message = str(info.value)
+    assert "\n" not in message and message.startswith("render.camera = "), message
+    assert why in message and "(default, top, side, front)" in message, message
+    assert str(value if not isinstance(value, dict) else next(iter(value))) in message, message
+
+
+def test_render_camera_values_and_hashes():
+    plain = config("x")
+    assert plain.render.camera == presets.DEFAULT_CAMERA == "default"
+    assert config("x", {"camera": " TOP "}).render.camera == "top"
+    assert config("x", {"camera": {"preset": "top"}}).render.camera == "top"
+    assert config("x", {"camera": {}}).render.camera == "default"
+    cam = config("x", {"camera": {"az": -30, "el": 10, "proj": "ortho"}}).render.camera
+    assert cam == {"azimuth": -30.0, "elevation": 10.0, "projection": "orthographic"}
+    # the default is left out of the canonical JSON: run folders of earlier configs keep their names
+    assert "camera" not in plain.to_dict()["render"]
+    assert config("x", {"camera": "default"}).hash8() == config("x", {"camera": {}}).hash8() == plain.hash8()
+    top = config("x", {"camera": "top"})
+    assert top.to_dict()["render"]["camera"] == "top" and top.hash8() != plain.hash8()
+    mapped = config("x", {"camera": {"preset": "side", "distance": 30}})
+    assert ts.load_config(mapped.to_dict()).hash8() == mapped.hash8()
+    assert ts.load_config("quickstart", {"render.camera": "{preset: top, distance: 30}"}).render.camera == \
+        {"preset": "top", "distance": 30.0}
+    shipped = {"quickstart": "ef02b8bc",
+               "paper/nu1_lambda9_zeta0.1": "d081c120", "paper/nu1_lambda9_zeta0.5": "9dd19098",
+               "paper/nu1_lambda9_zeta1.0": "9afc80e4", "paper/nu1_lambda9_zeta2.0": "53ffc733",
+               "paper/nu3_lambda9_zeta0.1": "0c2d34b9", "paper/nu3_lambda9_zeta0.5": "755e8564",
+               "paper/nu3_lambda9_zeta1.0": "e712b52f", "paper/nu3_lambda9_zeta2.0": "697c251a"}
+    assert {name: ts.load_config(name).hash8() for name in shipped} == shipped
+
+
+def test_config_checks_cameras_without_taichi():
+    code = ("import sys, taichi_school.config; "
+            "print('taichi' in sys.modules, 'PIL' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "False"], out.stderr
+    source = open(presets.__file__, encoding="utf-8").read()
+    imports = [line.split()[1] for line in source.splitlines() if line.startswith(("import ", "from "))]
+    assert imports == ["math"]  # the standard library only
+
+
+@pytest.fixture(scope="module")
+def top_run(tmp_path_factory):
+    """A run drawn with ``render.camera: top`` (movie frames every 0.25, the final still)."""
+    folder = tmp_path_factory.mktemp("camera") / "top"
+    res, _ = quiet_run(config("top", {"every": 0.25, "size": SIZE, "fps": 10, "camera": "top"}), folder)
+    assert res.status == "completed", res.message
+    return folder
+
+
+def test_run_camera_draws_the_movie_stills_and_render(top_run, tmp_path, capsys):
+    folder = top_run
+
+    def render(*args):
+        out = tmp_path / str(len(list(tmp_path.iterdir())))
+        rc = cli.main(["render", str(folder), "--out", str(out), *args])
+        assert rc == 0, capsys.readouterr().err
+        return out
+
+    # the run's final still is its last state drawn with its camera, as `render`
+    # draws that state when given no --camera
+    final = (folder / "snapshot-final.png").read_bytes()
+    assert (render("--state", str(folder / "checkpoint.npz")) / "snapshot-t1.png").read_bytes() == final
+    # the movie re-rendered from the trajectory with the run's camera is, bit for bit,
+    # the one of --camera top; its first frame is the run's first movie frame (the same
+    # state, stored in float32 by the trajectory, through H.264)
+    run_camera, top, default = render(), render("--camera", "top"), render("--camera", "default")
+    assert (run_camera / "movie.mp4").read_bytes() == (top / "movie.mp4").read_bytes()
+    assert (run_camera / "snapshot-final.png").read_bytes() == (top / "snapshot-final.png").read_bytes()
+    first = movie_frames(folder / "movie.mp4")[0].astype(float)
+    again = movie_frames(top / "movie.mp4")[0].astype(float)
+    other = movie_frames(default / "movie.mp4")[0].astype(float)
+    assert np.abs(first - again).mean() < 1.0 and np.abs(first - other).mean() > 5.0

@@ -276,6 +276,17 @@ def test_empty_and_non_finite_states(render, renderer):
     assert (~bg_mask(img, renderer)).any()
 
 
+def test_bad_renderer_settings_are_usage_errors(render, tmp_path):
+    from taichi_school.errors import UsageError
+    for kwargs, match in (({"width": 8, "height": 8}, "picture size 8x8 is too small"),
+                          ({"supersample": 5}, "supersample = 5"),
+                          ({"background": (2, 0, 0)}, "background")):
+        with pytest.raises(UsageError, match=match):
+            render.Renderer(**{"width": 32, "height": 32, **kwargs})
+    with pytest.raises(UsageError, match="movie quality 11"):
+        render.MovieWriter(tmp_path / "unused.mp4", quality=11)
+
+
 # --------------------------------------------------------------------------- determinism
 
 SCRIPT = textwrap.dedent("""

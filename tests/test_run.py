@@ -29,35 +29,19 @@ import taichi_school as ts  # noqa: E402
 from taichi_school.cli import app as cli  # noqa: E402
 from taichi_school import run as run_mod  # noqa: E402
 from taichi_school.engine.simulation import Simulation  # noqa: E402
-from taichi_school.writers.base import Periodic  # noqa: E402
+from taichi_school.writers.base import NEVER, After, AtSteps, Or, Periodic, Writer  # noqa: E402
 from taichi_school.errors import RunError  # noqa: E402
 from taichi_school.run import loop as run_loop  # noqa: E402
 from taichi_school.writers.defaults import default_writers  # noqa: E402
 from taichi_school.writers.trajectory_gsd import trajectory_paths  # noqa: E402
 from taichi_school.writers.trajectory_gsd import truncate_gsd  # noqa: E402
 
+from conftest import tiny_config  # noqa: E402
+
 #: Two replicas of 40 agents: ~1 s of stepping after the compile.
-TINY = {
-    "name": "tiny",
-    "model": {"N": 40},
-    "box": {"L": [10, 10, 10]},
-    "integrator": {"dt": 0.005, "t_end": 4},
-    "initial": {"kind": "sphere", "radius": 2.0},
-    "ensemble": {"replicas": 2, "seed": 3},
-    "backend": {"arch": "cpu", "precision": "f64"},
-    "output": {"observe_every": 0.05, "trajectory_every": 0.25, "checkpoint_every": 0.2},
-}
+TINY = tiny_config("tiny", t_end=4, replicas=2, seed=3, output={"checkpoint_every": 0.2})
 #: One replica, a short run, for the in-process tests.
-SMALL = {
-    "name": "small",
-    "model": {"N": 30},
-    "box": {"L": [10, 10, 10]},
-    "integrator": {"dt": 0.005, "t_end": 1},
-    "initial": {"kind": "sphere", "radius": 2.0},
-    "ensemble": {"replicas": 1, "seed": 5},
-    "backend": {"arch": "cpu", "precision": "f64"},
-    "output": {"observe_every": 0.05, "trajectory_every": 0.25, "checkpoint_every": 1e-3},
-}
+SMALL = tiny_config("small", N=30, replicas=1, seed=5, output={"checkpoint_every": 1e-3})
 
 SERIES = ["t", "step", "P", "P_abs", "M", "M_abs", "R_o", "S", "axes", "Theta_z", "centre_of_mass",
           "n_clusters", "largest_cluster_fraction", "attraction_on_fraction", "mean_neighbour_count"]
@@ -436,6 +420,31 @@ def test_periodic_trigger():
         Periodic(0)
 
 
+def test_trigger_composition_and_anchoring():
+    at = AtSteps([12, 3, 3, 40])
+    assert at.steps == (3, 12, 40) and [s for s in range(50) if at(s)] == [3, 12, 40]
+    assert at.next_after(0) == 3 and at.next_after(3) == 12 and at.next_after(40) == NEVER
+    late = After(25, Periodic(10))
+    assert [s for s in range(60) if late(s)] == [30, 40, 50]
+    assert late.next_after(0) == 30 and late.next_after(30) == 40
+    both = Or(Periodic(10, 5), at)
+    assert [s for s in range(50) if both(s)] == [3, 5, 12, 15, 25, 35, 40, 45]
+    assert Or().next_after(0) == NEVER and not Or()(0)
+    # next_after agrees with __call__ for every composition
+    for trig in (Periodic(10), Periodic(7, 4), at, late, both, Periodic(6) | at, Or(),
+                 After(4, Or(AtSteps([1, 9]), Periodic(5, 2)))):
+        step, got = -1, []
+        while (step := trig.next_after(step)) < 60:
+            got.append(step)
+        assert got == [s for s in range(60) if trig(s)], trig
+    # a run starting at step 7: phase-0 Periodics move there, everything else stays
+    assert Periodic(10).anchored(7) == Periodic(10, 7)
+    assert Periodic(10, 3).anchored(7) == Periodic(10, 3)
+    assert at.anchored(7) is at
+    assert Or(Periodic(10), at).anchored(7) == Or(Periodic(10, 7), at)
+    assert After(25, Periodic(10)).anchored(7) == After(25, Periodic(10, 7))
+
+
 def test_truncate_gsd(tmp_path):
     path = tmp_path / "t.gsd"
     with gsd_hoomd.open(str(path), "w") as traj:
@@ -488,3 +497,110 @@ def test_force_removes_only_run_files(tmp_path):
     job.lock.release()
     assert (folder / "notes.txt").exists() and not (folder / "observables.h5").exists()
     shutil.rmtree(folder)
+
+
+# --------------------------------------------------------------------------- a writer of one's own
+
+class Counter(Writer):
+    """A writer the run loop has never heard of: one line per record in counter.txt
+    (at steps 0, 7, 14, ... from the start, plus 3 and 101), and an accumulator (the
+    sum of the recorded steps) that must survive an interruption."""
+    name = "counter"
+    file_patterns = ["counter.txt"]
+
+    def __init__(self, folder):
+        super().__init__(Or(Periodic(7), AtSteps([3, 101])))
+        self.path = Path(folder) / "counter.txt"
+        self.total = 0
+        self.restored = None
+
+    def restore_state(self, state):
+        self.restored = {k: int(v) for k, v in state.items()}
+        self.total = self.restored["total"]
+
+    def checkpoint_state(self):
+        return {"total": np.array(self.total, dtype=np.int64)}
+
+    def open(self, ctx, resume_count):
+        if resume_count is None:
+            self.path.write_text("")
+            self.count = 0
+            return
+        lines = self.path.read_text().splitlines()
+        if len(lines) < resume_count:
+            raise RunError(f"{self.path} holds {len(lines)} records, the checkpoint counts {resume_count}")
+        self.path.write_text("".join(f"{line}\n" for line in lines[:resume_count]))
+        self.count = resume_count
+
+    def write(self, snap):
+        with open(self.path, "a") as handle:
+            handle.write(f"{snap.step}\n")
+        self.total += snap.step
+        self.count += 1
+
+    def output_paths(self):
+        return [self.path]
+
+    def session_timing(self):
+        return {"counting_s": 0.5}
+
+    def summary(self):
+        return [f"counter: {self.count} records"]
+
+
+def test_a_writer_of_ones_own_is_run_checkpointed_and_resumed(tmp_path, monkeypatch):
+    cfg = ts.load_config(SMALL)
+    folder = tmp_path / "own"
+    want = sorted(set(range(0, 201, 7)) | {3, 101})
+    original = Simulation.step
+    sent = []
+
+    def step(self, n=1):
+        original(self, n)
+        if self.step_count >= 50 and not sent:
+            sent.append(1)
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(Simulation, "step", step)
+    first = Counter(folder)
+    result = run_mod.run(cfg, folder, writers=default_writers(cfg, folder) + [first],
+                         progress="none", log_result=False)
+    assert result.status == "interrupted" and result.exit_code == 143, result.message
+    with np.load(folder / "checkpoint.npz") as ck:
+        n, total, step_ck = int(ck["records_counter"]), int(ck["state_counter__total"]), int(ck["step"])
+    done = [s for s in want if s <= step_ck]
+    assert n == len(done) == first.count and total == sum(done)
+    assert (folder / "counter.txt").read_text().split() == [str(s) for s in done]
+    with open(folder / "counter.txt", "a") as handle:  # as if killed after the checkpoint
+        handle.write("999\n")
+
+    monkeypatch.setattr(Simulation, "step", original)
+    second = Counter(folder)
+    result = run_mod.run(cfg, folder, resume=True, writers=default_writers(cfg, folder) + [second],
+                         progress="none", log_result=False)
+    assert result.status == "completed", result.message
+    assert second.restored == {"total": sum(done)}
+    assert (folder / "counter.txt").read_text().split() == [str(s) for s in want]
+    assert second.count == len(want) and second.total == sum(want)
+    assert "counter: %d records" % len(want) in result.message
+    meta = json.loads((folder / "run.json").read_text())
+    assert meta["records"]["counter"] == len(want) and meta["files"]["counter"] == ["counter.txt"]
+    assert meta["timing"]["counting_s"] == 1.0 and "counter" in meta["timing"]["writers_s"]
+    assert meta["records"]["observables"] == 21  # the default writers are untouched by it
+    # --force removes its file with the run's
+    job = run_loop._Run(cfg, folder, resume=False, force=True,
+                        writers=default_writers(cfg, folder) + [Counter(folder)], progress="none",
+                        resume_command=None, command=None)
+    assert job.prepare() is None
+    job.lock.release()
+    assert not (folder / "counter.txt").exists()
+
+
+def test_the_run_package_knows_writers_only_through_base_and_defaults():
+    import ast
+    for path in Path(run_loop.__file__).parent.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ImportFrom) and node.module and "writers" in node.module:
+                assert node.module.rsplit(".", 1)[-1] in ("base", "defaults"), (path.name, node.module)
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
+                assert node.func.id != "hasattr", path.name

@@ -8,7 +8,14 @@ formulas in ``docs/model.md`` §6 "Measurements". Lengths in r_e, times in tau0.
 - :mod:`.msd`: vertical MSD (online multiple-tau and offline direct) and its power-law fit;
 - :mod:`.vortex`: mean |Theta_z| and THETA_0;
 - :mod:`.density`: the cross-section density map of a polarized school;
-- :mod:`.cylinder`: the rotating-cylinder theory M = w Psi(h/2a).
+- :mod:`.cylinder`: the rotating-cylinder theory M = w Psi(h/2a);
+- :mod:`.trajectory`: the same measurements from a run's GSD frames.
+
+``taichi-school analyze`` and ``plot`` are built on :mod:`.rundata` (the one reader of run
+folders), :mod:`.sources` (MSD, swirl weight and density map from analysis.h5 or the
+trajectory), :mod:`.table` (rows and groups; its window means come from
+:data:`taichi_school.observables.OBSERVABLES`), :mod:`.report` (CSV, JSON, printed tables)
+and :mod:`.plots` (figures).
 """
 from .averages import (
     DEFAULT_WINDOW,

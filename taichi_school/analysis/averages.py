@@ -13,6 +13,7 @@ import numpy as np
 
 __all__ = [
     "DEFAULT_WINDOW",
+    "WINDOW_RTOL",
     "window_mask",
     "window_mean",
     "ensemble_mean",
@@ -23,12 +24,17 @@ __all__ = [
 
 #: Averaging window [t_start, t_end] of the paper, in tau0.
 DEFAULT_WINDOW = (2500.0, 3000.0)
+#: Relative tolerance ``analyze`` gives the window's ends (:func:`window_mask`'s ``rtol``):
+#: a record time t = t_0 + (step - step_0) dt carries rounding, an end should still count.
+WINDOW_RTOL = 1e-9
 
 
-def window_mask(t, window=DEFAULT_WINDOW) -> np.ndarray:
-    """Boolean mask of the samples with window[0] <= t <= window[1].
+def window_mask(t, window=DEFAULT_WINDOW, rtol: float = 0.0) -> np.ndarray:
+    """Boolean mask (T,) of the samples with window[0] - tol <= t <= window[1] + tol.
 
-    t: (T,) times in tau0. ``window=None`` selects every sample.
+    t: (T,) times in tau0. ``window=None`` selects every sample. tol =
+    rtol * max(1, |window[1]|) widens both ends (0 by default; ``analyze`` uses 1e-9,
+    so that a record time rounded below an end still counts).
     """
     t = np.asarray(t, dtype=np.float64)
     if t.ndim != 1:
@@ -38,7 +44,8 @@ def window_mask(t, window=DEFAULT_WINDOW) -> np.ndarray:
     start, end = (float(w) for w in window)
     if end < start:
         raise ValueError(f"window end {end} is before its start {start}")
-    return (t >= start) & (t <= end)
+    tol = rtol * max(1.0, abs(end))
+    return (t >= start - tol) & (t <= end + tol)
 
 
 def window_mean(t, series, window=DEFAULT_WINDOW, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:

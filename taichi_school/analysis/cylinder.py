@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..engine.geometry import batched, batched_vectors, unbatch
-from ..observables import _unit_axes
+from ..observables import vortex_axis
 
 __all__ = ["psi", "swirl_weight", "radial_tangential_velocities", "mean_swirl_weight", "predicted_M"]
 
@@ -85,7 +85,7 @@ def radial_tangential_velocities(c, v, axis) -> tuple[np.ndarray, np.ndarray]:
     c, squeeze = batched(c, "c")
     v, _ = batched(v, "v")
     ax, _ = batched_vectors(axis, "axis")
-    a = _unit_axes(ax)[:, None, :]
+    a = vortex_axis(ax)[:, None, :]  # (R, 1, 3) unit axes, e_z where |axis| = 0
     rho = c - np.einsum("rni,rni->rn", c, np.broadcast_to(a, c.shape))[..., None] * a
     norm = np.linalg.norm(rho, axis=-1, keepdims=True)
     e_r = np.divide(rho, norm, out=np.zeros_like(rho), where=norm > 0)

@@ -6,7 +6,7 @@
 The figures of S. Ito and N. Uchida, "Effect of gravitational field on
 collective motion of fish" (EPL) and J. Phys. Soc. Jpn. 91, 064806 (2022),
 arXiv:2106.05892, drawn from the measurements of
-:mod:`taichi_school.analysis.commands` (same options, same window rules):
+:mod:`taichi_school.analysis.table` (same options, same window rules):
 
 - ``pm``: p_m (rotating clusters among the single-cluster samples) against
   zeta, one line per (N_u, lambda), binomial error bars;
@@ -38,7 +38,7 @@ from ..errors import UsageError
 FIGURES = ("pm", "order-size", "density", "msd", "axis")
 
 
-def _matplotlib():
+def require_matplotlib():
     """matplotlib's Figure class, imported now (a clear message when it is missing)."""
     try:
         import matplotlib
@@ -325,11 +325,15 @@ _FIGURES = {"pm": _figure_pm, "order-size": _figure_order_size, "density": _figu
 
 
 def make_figure(figure: str, analysis, groups=None):
-    """The matplotlib Figure of type ``figure`` for an :class:`~taichi_school.analysis.commands.Analysis`."""
+    """The matplotlib Figure of type ``figure`` for an :class:`~taichi_school.analysis.table.Analysis`.
+
+    groups: :func:`~taichi_school.analysis.table.group_rows` of its rows (default: by
+    N_u, lambda, zeta). Raises :class:`~taichi_school.errors.UsageError` when there is
+    nothing to draw."""
     from .table import GROUP_KEYS, group_rows
     if figure not in _FIGURES:
         raise ValueError(f"figure must be one of {', '.join(FIGURES)}, got {figure!r}")
-    Figure = _matplotlib()
+    Figure = require_matplotlib()
     if groups is None:
         groups = group_rows(analysis.rows, GROUP_KEYS)
     _need_groups(groups, figure)

@@ -1,4 +1,9 @@
-"""The outputs of ``analyze``: CSV, JSON and the printed tables."""
+"""The outputs of ``analyze``: CSV, JSON and the printed tables.
+
+This module formats and writes what :mod:`.table` computed; every column list comes from
+:func:`.table.row_columns` and :func:`.table.quantity_blocks` (and so, for the window means,
+from :data:`taichi_school.observables.OBSERVABLES`).
+"""
 from __future__ import annotations
 
 import csv
@@ -8,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .table import _ROW_COLUMNS, ANALYZE_FORMAT, QUANTITIES, Analysis
+from .table import ANALYZE_FORMAT, Analysis, quantities, quantity_blocks, row_columns
 
 # --------------------------------------------------------------------------- output
 
@@ -43,42 +48,44 @@ def _csv_value(x):
     return str(x)
 
 
-def _group_columns(keys) -> list[str]:
+def group_columns(keys) -> list[str]:
+    """The columns of ``PREFIX-groups.csv`` for groups by ``keys``."""
     cols = list(keys) + ["n_samples", "n_used", "n_excluded", "n_rotating", "p_m", "p_m_err"]
-    for q, _, _ in QUANTITIES:
-        cols += [q] if q == "M_cylinder" else [q, q + "_std", q + "_n"]
+    for q in quantities():
+        cols += [q.key, q.key + "_std", q.key + "_n"] if q.group_stats else [q.key]
     return cols + ["excluded_reasons", "runs"]
 
 
+def _write_csv(path: Path, columns, records) -> Path:
+    with open(path, "w", newline="", encoding="utf-8") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(columns)
+        for record in records:
+            writer.writerow([_csv_value(record.get(c)) for c in columns])
+    return path
+
+
 def write_outputs(analysis: Analysis, groups, keys, prefix) -> list[Path]:
-    """Write PREFIX.csv, PREFIX-groups.csv (when grouped) and PREFIX.json; returns the paths."""
+    """Write PREFIX.csv, PREFIX-groups.csv (when grouped) and PREFIX.json; returns the paths.
+
+    analysis: :func:`.table.analyze_runs`'s result; groups: :func:`.table.group_rows` of its
+    rows by ``keys``; prefix: path prefix (a .csv/.json suffix is dropped). NaN is written as
+    ``nan`` in CSV and ``null`` in JSON.
+    """
     prefix = Path(prefix)
     if prefix.suffix.lower() in (".csv", ".json"):
         prefix = prefix.with_suffix("")
     prefix.parent.mkdir(parents=True, exist_ok=True)
     paths = []
-    rows_path = prefix.with_name(prefix.name + ".csv")
-    with open(rows_path, "w", newline="", encoding="utf-8") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(_ROW_COLUMNS)
-        for row in analysis.rows:
-            writer.writerow([_csv_value(row.get(c)) for c in _ROW_COLUMNS])
-    paths.append(rows_path)
+    paths.append(_write_csv(prefix.with_name(prefix.name + ".csv"), row_columns(), analysis.rows))
     if keys:
-        groups_path = prefix.with_name(prefix.name + "-groups.csv")
-        cols = _group_columns(keys)
-        with open(groups_path, "w", newline="", encoding="utf-8") as handle:
-            writer = csv.writer(handle)
-            writer.writerow(cols)
-            for g in groups:
-                writer.writerow([_csv_value(g.get(c)) for c in cols])
-        paths.append(groups_path)
+        paths.append(_write_csv(prefix.with_name(prefix.name + "-groups.csv"), group_columns(keys), groups))
     json_path = prefix.with_name(prefix.name + ".json")
     doc = {
         "format": ANALYZE_FORMAT,
         "settings": {**analysis.settings, "group_by": list(keys)},
-        "units": {q: u for q, _, u in QUANTITIES} | {"window": "tau0", "fit_range": "tau0"},
-        "descriptions": {q: d for q, d, _ in QUANTITIES},
+        "units": {q.key: q.units for q in quantities()} | {"window": "tau0", "fit_range": "tau0"},
+        "descriptions": {q.key: q.description for q in quantities()},
         "runs": analysis.runs,
         "rows": analysis.rows,
         "groups": groups,
@@ -113,22 +120,27 @@ def _table(headers, rows) -> str:
 
 
 def format_rows(rows) -> str:
-    """The per-replica table as text."""
-    headers = ["run", "r", "N_u", "lambda", "zeta", "P", "M", "R_o", "S_1", "S_2", "S_3", "rotating",
-               "single", "D_z", "gamma", "|Theta_z|", "w", "M_cyl"]
+    """The per-replica table as text: run, replica, control parameters, then every
+    quantity (:func:`.table.quantity_blocks`), with ``rotating`` and ``single`` after the
+    window means that come before the MSD fit."""
+    early, *later = quantity_blocks()
+    later = [q for block in later for q in block]
+    headers = (["run", "r", "N_u", "lambda", "zeta"] + [q.label for q in early] + ["rotating", "single"]
+               + [q.label for q in later])
     body = []
     for r in rows:
         body.append([r["run"], str(r["replica"]), _fmt(r["N_u"], 1), _fmt(r["lambda"], 1),
-                     _fmt(r["zeta"], 1)] + [_fmt(r[k], 1) for k in ("P", "M", "R_o", "S_1", "S_2", "S_3")]
+                     _fmt(r["zeta"], 1)] + [_fmt(r[q.key], 1) for q in early]
                     + [_fmt(r["rotating"], 1), _fmt(r["single_cluster"], 1)]
-                    + [_fmt(r[k], 1) for k in ("D_z", "gamma", "abs_Theta_z", "w", "M_cylinder")])
+                    + [_fmt(r[q.key], 1) for q in later])
     return _table(headers, body)
 
 
 def format_groups(groups, keys) -> str:
-    """The group table as text (mean +- std over used samples)."""
-    headers = list(keys) + ["n", "used", "p_m", "P", "M", "R_o", "S_3", "D_z", "gamma", "|Theta_z|",
-                            "M_cyl"]
+    """The group table as text: keys, counts, p_m +- its error, and the quantities with
+    ``in_group_table`` as mean +- std over the used samples (``M_cylinder`` as is)."""
+    shown = [q for q in quantities() if q.in_group_table]
+    headers = list(keys) + ["n", "used", "p_m"] + [q.label for q in shown]
     body = []
     for g in groups:
         def pm(q):
@@ -138,6 +150,5 @@ def format_groups(groups, keys) -> str:
             return f"{g[q]:.3g}" + (f"+-{s:.2g}" if np.isfinite(s) else "")
         pmv = "nan" if not np.isfinite(g["p_m"]) else f"{g['p_m']:.3g}+-{g['p_m_err']:.2g}"
         body.append([_fmt(g[k], 1) for k in keys] + [str(g["n_samples"]), str(g["n_used"]), pmv]
-                    + [pm(q) for q in ("P", "M", "R_o", "S_3", "D_z", "gamma", "abs_Theta_z")]
-                    + [_fmt(g["M_cylinder"], 1)])
+                    + [pm(q.key) if q.group_stats else _fmt(g[q.key], 1) for q in shown])
     return _table(headers, body)

@@ -9,8 +9,9 @@ import numpy as np
 
 from ..errors import RunError, UsageError
 from ..files import display_path
-from ..writers.analysis_h5 import _MEASUREMENTS, ANALYSIS_FILE, _open_h5
-from ..writers.trajectory_gsd import trajectory_paths
+from ..writers.analysis_h5 import _MEASUREMENTS, ANALYSIS_FILE
+from ..writers.h5 import open_h5
+from ..writers.trajectory_gsd import TrajectoryReader, trajectory_paths
 
 # --------------------------------------------------------------------------- loading
 
@@ -44,8 +45,19 @@ def find_run_folders(paths) -> list[Path]:
 
 @dataclass
 class RunData:
-    """What a run folder holds: ``obs`` the observables.h5 series (t along axis 0),
-    ``params`` N_u, lambda, zeta, seed per replica, ``meta`` run.json (or None)."""
+    """What a run folder holds (see :func:`load_run`), for T records of R replicas of N agents.
+
+    - ``folder``, ``label`` (the folder as shown to the user);
+    - ``t``: (T,) record times [tau0]; ``obs``: every observables.h5 dataset, name -> (T, R, ...)
+      (one per row of :data:`taichi_school.observables.OBSERVABLES`, plus ``t`` and ``step``),
+      cut to the records every dataset holds; ``attrs``: its root attributes;
+    - ``params``: ``N_u``, ``lambda``, ``zeta``, ``seed``, each (R,);
+    - ``meta``: run.json as a dict, or None without one; ``status``: its status ("unknown"
+      without one);
+    - ``L``: (3,) box [r_e] (NaN when unknown); ``N``, ``R``: agents and replicas;
+    - ``online``: :func:`read_analysis` (analysis.h5), or None; ``notes``: what the reader
+      noticed, for the user.
+    """
     folder: Path
     label: str
     t: np.ndarray
@@ -65,19 +77,22 @@ class RunData:
         return self.status in ("completed", "unknown")
 
 
+#: The observables.h5 series a run folder must hold: those the analysis itself uses (P_abs
+#: and M_abs for the rotating criterion, n_clusters for the single-cluster one, R_o and S for
+#: the cylinder theory, Theta_z for the axis plots). Any other series is optional: a window
+#: mean of one that a file lacks is NaN, with a note.
+REQUIRED_SERIES = ("P_abs", "M_abs", "R_o", "S", "Theta_z", "n_clusters")
+
+
 def load_run(folder) -> RunData:
     """Read a run folder's observables.h5, run.json and analysis.h5 (if any)."""
     import h5py
 
     from ..run.meta import read_run_json
-    from .rundata import read_analysis
     folder = Path(folder)
     path = folder / "observables.h5"
     try:
-        try:
-            f = h5py.File(path, "r", locking=False)
-        except TypeError:
-            f = h5py.File(path, "r")
+        f = open_h5(path, "r")
     except OSError as exc:
         raise UsageError(f"{display_path(path)} cannot be read ({exc})") from None
     with f:
@@ -86,7 +101,7 @@ def load_run(folder) -> RunData:
         obs = {k: f[k][()] for k in f if isinstance(f[k], h5py.Dataset)}
         attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
         params = {k: f["replicas"][k][()] for k in f["replicas"]} if "replicas" in f else {}
-    for key in ("P_abs", "M_abs", "R_o", "S", "Theta_z", "n_clusters"):
+    for key in REQUIRED_SERIES:
         if key not in obs:
             raise UsageError(f"{display_path(path)} has no {key} series (not a taichi-school "
                              "observables file?)")
@@ -143,7 +158,7 @@ def read_analysis(folder) -> dict | None:
     if not path.is_file():
         return None
     out: dict = {"msd": None, "density": None, "swirl": None}
-    with _open_h5(path, "r") as f:
+    with open_h5(path, "r") as f:
         out["attrs"] = {k: _plain(v) for k, v in f.attrs.items()}
         out["replicas"] = {k: f["replicas"][k][()] for k in f["replicas"]} if "replicas" in f else {}
         for name in _MEASUREMENTS:
@@ -163,6 +178,11 @@ def _plain(value):
     return value
 
 
+def has_trajectory(folder, n_replicas: int) -> bool:
+    """Whether a run folder holds the GSD trajectory of every one of its ``n_replicas`` replicas."""
+    return all(p.is_file() for p in trajectory_paths(folder, n_replicas))
+
+
 def read_trajectory(folder, n_replicas: int, L, replicas=None, t_min=None, t_max=None) -> dict:
     """Frames of a run's GSD trajectory (:class:`taichi_school.run.TrajectoryWriter`) as arrays.
 
@@ -174,9 +194,8 @@ def read_trajectory(folder, n_replicas: int, L, replicas=None, t_min=None, t_max
     continuous positions in r_e (float32 GSD values plus images, shifted back
     to [0, L)), "velocities": (T, R', N, 3) r_e/tau0, "replicas": (R',)}.
     Raises FileNotFoundError when a trajectory file is missing and
-    ValueError when the replicas' frames differ.
+    ValueError when one cannot be read or the replicas' frames differ.
     """
-    import gsd.hoomd
     L = np.asarray(L, dtype=np.float64)
     paths = trajectory_paths(folder, n_replicas)
     replicas = list(range(n_replicas)) if replicas is None else [int(r) for r in replicas]
@@ -187,19 +206,20 @@ def read_trajectory(folder, n_replicas: int, L, replicas=None, t_min=None, t_max
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no such trajectory file")
         t_r, s_r, pos_r, vel_r = [], [], [], []
-        with gsd.hoomd.open(str(path), "r") as traj:
-            for frame in traj:
-                t = frame.log.get("taichi_school/time")
-                t = float(np.asarray(t).ravel()[0]) if t is not None else float("nan")
+        try:
+            traj = TrajectoryReader(path)
+        except UsageError as exc:
+            raise ValueError(str(exc)) from None
+        with traj:
+            for i, t in enumerate(traj.times):
                 if (t_min is not None and t < t_min - 1e-9 * max(1.0, abs(t_min))) or \
                         (t_max is not None and t > t_max + 1e-9 * max(1.0, abs(t_max))):
                     continue
-                t_r.append(t)
-                s_r.append(int(frame.configuration.step))
-                p = frame.particles.position.astype(np.float64) + \
-                    frame.particles.image.astype(np.float64) * L + L / 2
-                pos_r.append(p)
-                vel_r.append(frame.particles.velocity.astype(np.float64))
+                frame = traj.frame(i, box=L)  # positions + images * L, HOOMD-centred
+                t_r.append(float(t))
+                s_r.append(frame.step)
+                pos_r.append(frame.positions + L / 2)
+                vel_r.append(frame.velocities)
         t_r = np.asarray(t_r, dtype=np.float64)
         if times is None:
             times, steps = t_r, np.asarray(s_r, dtype=np.int64)

@@ -1,4 +1,9 @@
-"""``taichi-school analyze``: the paper's measurements of run folders as a table, CSV and JSON.
+"""The rows and groups of ``taichi-school analyze``: the paper's measurements of run folders.
+
+This module computes (it returns data; :mod:`.report` writes CSV and JSON and formats the
+printed tables, :mod:`taichi_school.cli.analyze` parses the arguments and prints). The
+window means come from :data:`taichi_school.observables.OBSERVABLES` (each row's
+``analyze``), the other columns from the MSD, the swirl weight and the clusters.
 
     taichi-school analyze RUN_DIR... [--window A B] [--group-by N_u,lambda,zeta]
                           [--fit-range A B] [--msd-source auto|online|trajectory|none]
@@ -47,61 +52,130 @@ cannot be judged), and replicas with non-finite observables in the window.
 A folder without run.json is taken as complete, with a note.
 
 Sources of D_z, gamma and w (``--msd-source auto``): the online measurements
-of ``analysis.h5`` (:mod:`taichi_school.analysis.online`; MSD origins from
+of ``analysis.h5`` (:mod:`taichi_school.writers.analysis_h5`; MSD origins from
 the config's ``analysis.start``) when present, else the GSD trajectory
 (origins every frame from the window's start, frames in the window for w),
 else NaN with a note.
 """
 from __future__ import annotations
 
-import sys
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..errors import UsageError
-from .rundata import RunData, load_run
+from .averages import DEFAULT_WINDOW, WINDOW_RTOL, window_mask
+from .rundata import load_run
+from .sources import RunSources, float_or_nan
+
+__all__ = [
+    "ANALYZE_FORMAT", "DEFAULT_WINDOW", "DEFAULT_FIT_RANGE", "GROUP_KEYS", "SHORT_WINDOW",
+    "Quantity", "Analysis", "window_means", "quantity_blocks", "quantities", "row_columns",
+    "resolve_window", "observable_window_means", "analyze_runs", "group_rows",
+]
 
 ANALYZE_FORMAT = "taichi-school-analyze-1"
-DEFAULT_WINDOW = (2500.0, 3000.0)
 DEFAULT_FIT_RANGE = (5.0, 50.0)
 GROUP_KEYS = ("N_u", "lambda", "zeta")
-#: Averaged quantities: (row key, description, units).
-QUANTITIES = [
-    ("P", "mean polar order |P|", "1"),
-    ("M", "mean rotational order |M|", "1"),
-    ("R_o", "mean outer radius R_o", "r_e"),
-    ("S_1", "mean size S_1", "r_e"),
-    ("S_2", "mean size S_2", "r_e"),
-    ("S_3", "mean size S_3", "r_e"),
-    ("D_z", "vertical diffusion coefficient D_z (Delta_z = 2 D_z dt^gamma)", "r_e^2/tau0^gamma"),
-    ("gamma", "MSD exponent gamma", "1"),
-    ("abs_Theta_z", "mean |Theta_z| of the vortex axis", "1"),
-    ("w", "mean swirl weight w = |v_phi|/sqrt(v_r^2 + v_phi^2)", "1"),
-    ("M_cylinder", "rotating-cylinder prediction w Psi(S_3/R_o)", "1"),
-]
-_ROW_COLUMNS = [
-    "run", "replica", "N_u", "lambda", "zeta", "seed", "N", "status", "t_last", "window_start",
-    "window_end", "n_window", "window_note", "P", "P_std", "M", "M_std", "R_o", "R_o_std", "S_1",
-    "S_2", "S_3", "rotating", "single_cluster", "max_n_clusters", "used", "excluded", "D_z",
-    "D_z_err", "gamma", "gamma_err", "msd_points", "msd_source", "msd_note", "abs_Theta_z",
-    "abs_Theta_z_std", "w", "w_source", "M_cylinder",
-]
+#: The words in a note that says a run is shorter than the averaging window (its fallback).
+SHORT_WINDOW = "shorter than the window"
+
+
+@dataclass(frozen=True)
+class Quantity:
+    """One averaged quantity of ``analyze``: a column of the rows and of the groups.
+
+    ``key``: the column; ``description`` and ``units``: the JSON's ``descriptions`` and
+    ``units`` entries; ``label``: header in the printed tables; ``in_group_table``: shown
+    in the printed group table; ``group_stats``: groups carry ``key``, ``key_std`` and
+    ``key_n`` (mean, standard deviation with ddof = 1 and count over the used samples;
+    False for ``M_cylinder``, which a group predicts from its own means).
+    """
+    key: str
+    description: str
+    units: str
+    label: str
+    in_group_table: bool = True
+    group_stats: bool = True
+
+
+#: Quantities of the MSD fit Delta_z = 2 D_z dt^gamma (docs/model.md §6.10).
+MSD_QUANTITIES = (
+    Quantity("D_z", "vertical diffusion coefficient D_z (Delta_z = 2 D_z dt^gamma)", "r_e^2/tau0^gamma", "D_z"),
+    Quantity("gamma", "MSD exponent gamma", "1", "gamma"),
+)
+#: The swirl weight and the rotating-cylinder prediction (docs/model.md §6.12).
+SWIRL_QUANTITIES = (
+    Quantity("w", "mean swirl weight w = |v_phi|/sqrt(v_r^2 + v_phi^2)", "1", "w", in_group_table=False),
+    Quantity("M_cylinder", "rotating-cylinder prediction w Psi(S_3/R_o)", "1", "M_cyl", group_stats=False),
+)
+#: Columns of a row before the window means: the run, the replica and the window used.
+ID_COLUMNS = ("run", "replica", "N_u", "lambda", "zeta", "seed", "N", "status", "t_last", "window_start",
+              "window_end", "n_window", "window_note")
+#: The rotating and single-cluster criteria and whether the sample counts for p_m.
+CLUSTER_COLUMNS = ("rotating", "single_cluster", "max_n_clusters", "used", "excluded")
+MSD_COLUMNS = ("D_z", "D_z_err", "gamma", "gamma_err", "msd_points", "msd_source", "msd_note")
+SWIRL_COLUMNS = ("w", "w_source", "M_cylinder")
 _REASON_SPLIT = "did not keep a single cluster until the end of the run"
 _REASON_INCOMPLETE = "the run did not complete"
 _REASON_NONFINITE = "non-finite observables in the window"
 
 
-def _warn(message: str) -> None:
-    print(f"taichi-school: warning: {message}", file=sys.stderr, flush=True)
+# --------------------------------------------------------------------------- the columns
+
+def window_means(after_msd: bool | None = None) -> list:
+    """(observable, :class:`~taichi_school.observables.WindowMean`) pairs of
+    :data:`taichi_school.observables.OBSERVABLES`, in its order (all, or those with the given
+    ``after_msd``). Read from the table when called."""
+    from .. import observables
+    return [(o, m) for o in observables.OBSERVABLES for m in o.analyze
+            if after_msd is None or m.after_msd == after_msd]
+
+
+def _mean_quantity(observable, mean) -> Quantity:
+    return Quantity(mean.column, mean.description, mean.units or observable.units, mean.label or mean.column,
+                    mean.in_group_table)
+
+
+def quantity_blocks() -> tuple[list[Quantity], list[Quantity], list[Quantity], list[Quantity]]:
+    """The averaged quantities in four blocks, in the order of every output: window means
+    before the MSD fit (P, M, R_o, S_1..S_3), the MSD fit (D_z, gamma), window means after
+    it (|Theta_z|), the swirl weight and cylinder prediction (w, M_cylinder)."""
+    return ([_mean_quantity(o, m) for o, m in window_means(after_msd=False)], list(MSD_QUANTITIES),
+            [_mean_quantity(o, m) for o, m in window_means(after_msd=True)], list(SWIRL_QUANTITIES))
+
+
+def quantities() -> list[Quantity]:
+    """Every averaged quantity, in column order (the JSON's ``units`` and ``descriptions``,
+    the group columns)."""
+    return [q for block in quantity_blocks() for q in block]
+
+
+def _mean_columns(after_msd: bool) -> list[str]:
+    cols = []
+    for _, m in window_means(after_msd):
+        cols += [m.column, m.column + "_std"] if m.std else [m.column]
+    return cols
+
+
+def row_columns() -> list[str]:
+    """The columns of a row (``PREFIX.csv``), in order: :data:`ID_COLUMNS`, the window means
+    before the MSD fit (each with ``_std`` where its WindowMean says so), :data:`CLUSTER_COLUMNS`,
+    :data:`MSD_COLUMNS`, the window means after the MSD fit, :data:`SWIRL_COLUMNS`."""
+    return [*ID_COLUMNS, *_mean_columns(False), *CLUSTER_COLUMNS, *MSD_COLUMNS, *_mean_columns(True),
+            *SWIRL_COLUMNS]
 
 
 def resolve_window(t, window=DEFAULT_WINDOW, strict: bool = False, label: str = "the run"):
     """The averaging window for a run recorded at times ``t``: (window, note).
 
-    ``window`` when the run reaches its end; otherwise (the run is shorter than
-    the window) the last sixth of the recorded run, with a note saying so, or
-    an error with ``strict``. Raises when the window holds no record.
+    t: (T,) record times [tau0]; window: (start, end) [tau0]; label: the run's name in
+    messages. Returns ((start, end), note): ``window`` when the run reaches its end, note
+    None; otherwise (the run is shorter than the window) the last sixth of the recorded
+    run, [t_first + 5/6 (t_last - t_first), t_last], with a note saying so (docs/model.md
+    §6.9), or a :class:`~taichi_school.errors.UsageError` with ``strict``. Raises
+    UsageError when the window holds no record.
     """
     t = np.asarray(t, dtype=np.float64)
     a, b = (float(x) for x in window)
@@ -112,7 +186,7 @@ def resolve_window(t, window=DEFAULT_WINDOW, strict: bool = False, label: str = 
     note = None
     if t_last + tol < b:
         what = (f"{label} ends at t = {t_last:g}, before the end of the averaging window "
-                f"[{a:g}, {b:g}] (the run is shorter than the window)")
+                f"[{a:g}, {b:g}] (the run is {SHORT_WINDOW})")
         if strict:
             raise UsageError(what + "; give a --window inside the run or drop --strict-window")
         a = t_first + 5.0 / 6.0 * (t_last - t_first)
@@ -125,19 +199,24 @@ def resolve_window(t, window=DEFAULT_WINDOW, strict: bool = False, label: str = 
     return (a, b), note
 
 
-def _window_mask(t, window):
-    a, b = window
-    tol = 1e-9 * max(1.0, abs(b))
-    return (t >= a - tol) & (t <= b + tol)
+def _window_mask(t, window) -> np.ndarray:
+    """Records of ``t`` in ``window``, ends included within :data:`WINDOW_RTOL`."""
+    return window_mask(t, window, rtol=WINDOW_RTOL)
 
 
 # --------------------------------------------------------------------------- analysis
 
 @dataclass
 class Analysis:
-    """Result of :func:`analyze_runs`: ``rows`` (one dict per replica), ``runs`` (one
-    dict per folder), ``curves`` (per row: MSD lags and values, Theta_z series,
-    density map) and ``notes``; ``settings`` the options used."""
+    """Result of :func:`analyze_runs`.
+
+    - ``rows``: one dict per replica, keys :func:`row_columns` (the JSON's ``rows``);
+    - ``runs``: one dict per run folder (status, window used and requested, sources, notes);
+    - ``curves``: per row, ``theta_t`` (T,) [tau0] and ``theta`` (T,) the Theta_z series,
+      ``msd_lags`` (n_lags,) [tau0] and ``msd`` (n_lags,) [r_e^2] or None, ``density``
+      (counts (n_x, n_z), x_edges, z_edges [r_e], source, t_first, t_last) or None;
+    - ``notes``: every note, ``"<run>: <note>"``; ``settings``: the options used.
+    """
     rows: list
     runs: list
     curves: list
@@ -145,129 +224,57 @@ class Analysis:
     settings: dict
 
 
-def _float(x) -> float:
-    try:
-        x = float(x)
-    except (TypeError, ValueError):
-        return float("nan")
-    return x
+def observable_window_means(t, obs: dict, window, R: int) -> tuple[dict, list]:
+    """The window means of every :class:`~taichi_school.observables.WindowMean` of the table.
+
+    t: (T,) record times [tau0]; obs: observables.h5 series, name -> (T, R, ...); window:
+    (start, end) selecting the records averaged (see :func:`used_window_exact`); R: replicas.
+    Returns ({column: (R,) mean, and column + "_std": (R,) time standard deviation where the
+    WindowMean has ``std``}, [columns whose series obs lacks: NaN]). Each series is averaged
+    once (:func:`~taichi_school.analysis.window_mean` over the whole (T, R, ...) array) and
+    its component taken after.
+    """
+    from .averages import window_mean
+    out, missing, done = {}, [], {}
+    for o, m in window_means():
+        if o.name not in obs:
+            missing.append(m.column)
+            mean = std = np.full(R, np.nan)
+        else:
+            if (o.name, m.of) not in done:
+                series = np.asarray(obs[o.name], dtype=np.float64)
+                done[o.name, m.of] = window_mean(t, np.abs(series) if m.of == "abs" else series, window)
+            mean, std = done[o.name, m.of]
+            if m.component is not None:
+                mean, std = mean[..., m.component], std[..., m.component]
+        out[m.column] = mean
+        if m.std:
+            out[m.column + "_std"] = std
+    return out, missing
 
 
-def _online_msd(run: RunData):
-    on = run.online or {}
-    m = on.get("msd")
-    if not m or "msd" not in m or not int(m.get("n_samples", 0)):
-        return None
-    return {"lags": np.asarray(m["lags"], dtype=np.float64), "msd": np.asarray(m["msd"], dtype=np.float64),
-            "origins_from": _float(m.get("t_first")), "source": "online"}
-
-
-def _trajectory(run: RunData, window, cache: dict):
-    """GSD frames from the window's start (cached per run), or None with a note."""
-    if "trajectory" in cache:
-        return cache["trajectory"]
-    from ..writers.trajectory_gsd import trajectory_paths
-    from .rundata import read_trajectory
-    traj = None
-    paths = trajectory_paths(run.folder, run.R)
-    if all(p.is_file() for p in paths) and np.all(np.isfinite(run.L)):
-        try:
-            traj = read_trajectory(run.folder, run.R, run.L, t_min=window[0])
-        except (OSError, ValueError, RuntimeError) as exc:
-            run.notes.append(f"the trajectory cannot be read ({exc})")
-            traj = None
-        if traj is not None and traj["t"].size == 0:
-            traj = None
-    cache["trajectory"] = traj
-    return traj
-
-
-def _trajectory_msd(run: RunData, window, cache: dict):
-    from .trajectory import cluster_relative_heights, trajectory_msd
-    if "msd" in cache:
-        return cache["msd"]
-    traj = _trajectory(run, window, cache)
-    out = None
-    if traj is not None and traj["t"].size >= 3:
-        try:
-            c_z = cluster_relative_heights(traj["positions"], run.L)
-            m = trajectory_msd(traj["t"], c_z, method="direct")
-            out = {"lags": m["lags"], "msd": m["msd"], "origins_from": m["t_first"], "source": "trajectory"}
-        except ValueError as exc:
-            run.notes.append(f"no MSD from the trajectory: {exc}")
-    cache["msd"] = out
-    return out
-
-
-def _swirl(run: RunData, window, source: str, cache: dict):
-    """(w per replica (R,), source) averaged over the window."""
-    on = (run.online or {}).get("swirl")
-    if source in ("auto", "online") and on and np.size(on.get("t", [])):
-        t = np.asarray(on["t"], dtype=np.float64)
-        mask = _window_mask(t, window)
-        if mask.any():
-            return np.asarray(on["w"], dtype=np.float64)[mask].mean(axis=0), "online"
-    if source in ("auto", "trajectory"):
-        traj = _trajectory(run, window, cache)
-        if traj is not None:
-            from .trajectory import trajectory_swirl
-            mask = _window_mask(traj["t"], window)
-            if mask.any():
-                w = trajectory_swirl(traj["positions"][mask], traj["velocities"][mask], run.L)
-                return w.mean(axis=0), "trajectory"
-    return np.full(run.R, np.nan), "none"
-
-
-def _msd(run: RunData, window, source: str, cache: dict):
-    if source in ("auto", "online"):
-        m = _online_msd(run)
-        if m is not None:
-            return m
-    if source in ("auto", "trajectory"):
-        return _trajectory_msd(run, window, cache)
-    return None
-
-
-def _density(run: RunData, window, source: str, cache: dict):
-    """Per replica density counts (R, n_x, n_z) with edges and source, or None."""
-    on = (run.online or {}).get("density")
-    if source in ("auto", "online") and on and "counts" in on:
-        return {"counts": np.asarray(on["counts"]), "x_edges": np.asarray(on["x_edges"]),
-                "z_edges": np.asarray(on["z_edges"]), "source": "online",
-                "t_first": _float(on.get("t_first")), "t_last": _float(on.get("t_last"))}
-    if source in ("auto", "trajectory"):
-        traj = _trajectory(run, window, cache)
-        if traj is not None:
-            from .trajectory import trajectory_density
-            mask = _window_mask(traj["t"], window)
-            if mask.any():
-                a = ((run.meta or {}).get("config") or {}).get("analysis") or {}
-                bins = a.get("density_bins", [60, 60])
-                xr = a.get("density_x_range", [-15.0, 15.0])
-                zr = a.get("density_z_range", [-15.0, 15.0])
-                r_e = float(((run.meta or {}).get("config") or {}).get("model", {}).get("r_e", 1.0))
-                acc = trajectory_density(traj["positions"][mask], traj["velocities"][mask], run.L,
-                                         xr, zr, tuple(bins), r_e=r_e)
-                return {"counts": acc.counts, "x_edges": acc.x_edges, "z_edges": acc.z_edges,
-                        "source": "trajectory", "t_first": float(traj["t"][mask][0]),
-                        "t_last": float(traj["t"][mask][-1])}
-    return None
+def _warn(message: str) -> None:
+    """The default ``warn`` of :func:`analyze_runs`: a :class:`UserWarning`."""
+    warnings.warn(message, stacklevel=3)
 
 
 def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, strict_window: bool = False,
-                 msd_source: str = "auto", want_density: bool = False, warn=_warn,
+                 msd_source: str = "auto", want_density: bool = False, warn=None,
                  single_since: float | None = None) -> Analysis:
     """The per-replica measurements of run folders (see the module docstring).
 
-    folders: run folders (see :func:`find_run_folders`); window, fit_range in
-    tau0; msd_source "auto", "online", "trajectory" or "none"; want_density:
-    also collect the density maps (for plots). ``warn`` receives every note
-    about a shortened window.
+    folders: run folders (see :func:`~taichi_school.analysis.rundata.find_run_folders`);
+    window, fit_range in tau0; msd_source "auto", "online", "trajectory" or "none";
+    want_density: also collect the density maps (for plots); single_since: the
+    single-cluster condition is checked from this time on (None: every record).
+    ``warn(message)`` receives every note about a shortened window or MSD origins that
+    differ from the window's start (default: :func:`warnings.warn`); the CLI prints them.
+    Raises :class:`~taichi_school.errors.UsageError` for a window without records.
     """
-    from .averages import is_rotating, kept_single_cluster, window_mean
+    from .averages import is_rotating, kept_single_cluster
     from .cylinder import predicted_M
     from .msd import fit_power_law
-    from .vortex import mean_abs_theta
+    warn = _warn if warn is None else warn
     rows, runs, curves, notes = [], [], [], []
     for folder in folders:
         run = load_run(folder)
@@ -276,11 +283,11 @@ def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, st
             warn(wnote)
             run.notes.append(wnote)
         mask = _window_mask(run.t, used_window)
-        cache: dict = {}
-        msd = _msd(run, used_window, msd_source, cache) if msd_source != "none" else None
-        w, w_source = (_swirl(run, used_window, msd_source, cache) if msd_source != "none"
+        sources = RunSources(run, used_window)
+        msd = sources.msd(msd_source) if msd_source != "none" else None
+        w, w_source = (sources.swirl(msd_source) if msd_source != "none"
                        else (np.full(run.R, np.nan), "none"))
-        dens = _density(run, used_window, msd_source, cache) if want_density else None
+        dens = sources.density(msd_source) if want_density else None
         msd_note = None
         if msd is None:
             msd_note = "no MSD: neither analysis.h5 (analysis.msd_every) nor a trajectory with 3+ frames"
@@ -294,12 +301,12 @@ def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, st
             run.notes.append(f"D_z and gamma are NaN: {msd_note}")
         obs = run.obs
         t = run.t
-        P, P_std = window_mean(t, obs["P_abs"], used_window_exact(t, mask))
-        M, M_std = window_mean(t, obs["M_abs"], used_window_exact(t, mask))
-        R_o, R_o_std = window_mean(t, obs["R_o"], used_window_exact(t, mask))
-        S, _ = window_mean(t, obs["S"], used_window_exact(t, mask))
-        th, th_std = mean_abs_theta(t, obs["Theta_z"], used_window_exact(t, mask))
-        rotating = is_rotating(M, P)
+        means, missing = observable_window_means(t, obs, used_window_exact(t, mask), run.R)
+        for column in missing:
+            run.notes.append(f"{column} is NaN: observables.h5 has no series for it")
+        early, late = _mean_columns(False), _mean_columns(True)
+        finite_columns = [m.column for _, m in window_means() if m.column not in missing]
+        rotating = is_rotating(means["M"], means["P"])
         n_cl = np.asarray(obs["n_clusters"])
         checked = np.ones(t.shape, dtype=bool) if single_since is None else t >= single_since
         single = kept_single_cluster(n_cl, t, since=single_since)
@@ -312,7 +319,7 @@ def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, st
         t_last = float(t[-1])
         run_entry = {"run": run.label, "folder": str(run.folder.absolute()), "status": run.status,
                      "t_first": float(t[0]), "t_last": t_last,
-                     "t_end": _float((run.meta or {}).get("t_end")), "n_records": int(t.size),
+                     "t_end": float_or_nan((run.meta or {}).get("t_end")), "n_records": int(t.size),
                      "replicas": run.R, "N": run.N, "window": list(used_window),
                      "window_requested": [float(x) for x in window], "window_note": wnote,
                      "msd_source": None if msd is None else msd["source"],
@@ -322,19 +329,17 @@ def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, st
         for r in range(run.R):
             row = {
                 "run": run.label, "replica": r, "N_u": int(run.params["N_u"][r])
-                if np.isfinite(_float(run.params["N_u"][r])) else None,
-                "lambda": _float(run.params["lambda"][r]), "zeta": _float(run.params["zeta"][r]),
+                if np.isfinite(float_or_nan(run.params["N_u"][r])) else None,
+                "lambda": float_or_nan(run.params["lambda"][r]), "zeta": float_or_nan(run.params["zeta"][r]),
                 "seed": int(run.params["seed"][r]), "N": run.N, "status": run.status, "t_last": t_last,
                 "window_start": used_window[0], "window_end": used_window[1], "n_window": int(mask.sum()),
                 "window_note": wnote,
-                "P": float(P[r]), "P_std": float(P_std[r]), "M": float(M[r]), "M_std": float(M_std[r]),
-                "R_o": float(R_o[r]), "R_o_std": float(R_o_std[r]),
-                "S_1": float(S[r, 0]), "S_2": float(S[r, 1]), "S_3": float(S[r, 2]),
-                "rotating": bool(rotating[r]), "single_cluster": bool(single[r]),
-                "max_n_clusters": int(n_cl[checked, r].max()) if checked.any() else 0,
-                "abs_Theta_z": float(th[r]), "abs_Theta_z_std": float(th_std[r]),
-                "w": float(w[r]), "w_source": w_source,
             }
+            row.update({c: float(means[c][r]) for c in early})
+            row.update({"rotating": bool(rotating[r]), "single_cluster": bool(single[r]),
+                        "max_n_clusters": int(n_cl[checked, r].max()) if checked.any() else 0})
+            row.update({c: float(means[c][r]) for c in late})
+            row.update({"w": float(w[r]), "w_source": w_source})
             curve = {"theta_t": t, "theta": np.asarray(obs["Theta_z"])[:, r], "msd_lags": None, "msd": None,
                      "density": None}
             if msd is not None:
@@ -359,8 +364,7 @@ def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, st
                 first = int(np.argmax(checked & (n_cl[:, r] != 1)))
                 reasons.append(f"{_REASON_SPLIT} ({row['max_n_clusters']} clusters at most, first at "
                                f"t = {float(t[first]):g})")
-            finite = all(np.isfinite(row[k]) for k in ("P", "M", "R_o", "S_1", "S_2", "S_3", "abs_Theta_z"))
-            if not finite:
+            if not all(np.isfinite(row[c]) for c in finite_columns):
                 reasons.append(_REASON_NONFINITE)
             row["used"] = not reasons
             row["excluded"] = "; ".join(reasons) if reasons else None
@@ -374,7 +378,10 @@ def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, st
 
 
 def used_window_exact(t, mask):
-    """A (start, end) window selecting exactly the records of ``mask`` (for window_mean)."""
+    """A (start, end) window selecting exactly the records of ``mask`` (for window_mean).
+
+    t: (T,) [tau0]; mask: (T,) bool with at least one True. Returns (t of the first
+    selected record, t of the last)."""
     sel = np.asarray(t, dtype=np.float64)[mask]
     return (float(sel[0]), float(sel[-1]))
 
@@ -387,11 +394,21 @@ def _reason_kind(text: str) -> str:
 
 
 def group_rows(rows, keys=GROUP_KEYS) -> list[dict]:
-    """Per group of equal ``keys``: counts, exclusions, p_m and mean/std over used samples."""
+    """Per group of equal ``keys``: counts, exclusions, p_m and mean/std over used samples.
+
+    rows: :attr:`Analysis.rows`; keys: control parameters from :data:`GROUP_KEYS` (empty: no
+    groups). Returns one dict per group, sorted by its keys: the keys, ``n_samples``,
+    ``n_used``, ``n_excluded``, ``n_rotating``, ``p_m`` = n_rotating/n_used and ``p_m_err`` =
+    sqrt(p_m (1 - p_m)/n_used) (docs/model.md §6.9), ``excluded_reasons`` (reason -> count),
+    ``excluded``, ``runs``, then for every :func:`quantities` entry with ``group_stats`` its
+    mean, ``_std`` (ddof = 1) and ``_n`` over the used samples, and ``M_cylinder`` =
+    w Psi(S_3/R_o) from the group means.
+    """
     from .averages import ensemble_mean, rotating_fraction
     from .cylinder import predicted_M
     if not keys:
         return []
+    stats = [q.key for q in quantities() if q.group_stats]
     groups: dict = {}
     for i, row in enumerate(rows):
         groups.setdefault(tuple(row[k] for k in keys), []).append(i)
@@ -414,9 +431,7 @@ def group_rows(rows, keys=GROUP_KEYS) -> list[dict]:
                  n_rotating=pm["n_rotating"], p_m=pm["p_m"], p_m_err=pm["p_m_err"],
                  excluded_reasons=reasons, excluded=excluded,
                  runs=sorted({m["run"] for m in members}))
-        for q, _, _ in QUANTITIES:
-            if q == "M_cylinder":
-                continue
+        for q in stats:
             values = np.array([m[q] for m in members if m["used"]], dtype=np.float64)
             if values.size:
                 mean, std, count = ensemble_mean(values)

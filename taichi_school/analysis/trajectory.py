@@ -6,7 +6,8 @@ arXiv:2106.05892 (docs/model.md §6) that need more than the
 observables of ``observables.h5``: the vertical MSD Delta_z(dt) over lags
 up to the run length, the cross-section density map f(x_P, z) and the swirl
 weight w of the rotating-cylinder theory. A long run (t = 21500, N = 3000)
-cannot store every frame, so :class:`OnlineAnalysisWriter` computes them
+cannot store every frame, so
+:class:`~taichi_school.writers.analysis_h5.OnlineAnalysisWriter` computes them
 while the run goes on, switched on by the config's ``analysis`` section
 (:class:`taichi_school.config.AnalysisConfig`)::
 
@@ -52,7 +53,8 @@ centre of mass, O(RN)); the correlator does about 23 squared differences of
 copy the state from the device, so on a GPU keep ``msd_every`` at 0.01 or
 more (the run is then bounded by the copies, not by the kernels).
 
-Offline counterparts read the GSD trajectory of a run (:func:`read_trajectory`)
+Offline counterparts read the GSD trajectory of a run
+(:func:`taichi_school.analysis.rundata.read_trajectory`)
 and apply the same definitions: :func:`trajectory_msd` (direct over every
 origin, or the same multiple-tau correlator), :func:`trajectory_density`,
 :func:`trajectory_swirl`. With frames every ``msd_every`` from ``start``, the
@@ -72,7 +74,10 @@ from .msd import MultipleTauCorrelator, direct_msd
 
 
 def cluster_relative_heights(positions, L) -> np.ndarray:
-    """c_z of every agent: (T, R, N) for positions (T, R, N, 3) (the online writer's c_z)."""
+    """c_z of every agent: (T, R, N) [r_e] for positions (T, R, N, 3) (the online writer's c_z).
+
+    c_i = mi(r_i - r_G) per frame and replica (docs/model.md §6.1); L: (3,) box.
+    """
     x = np.asarray(positions, dtype=np.float64)
     T, R, N, _ = x.shape
     return relative_positions(x.reshape(T * R, N, 3), L)[..., 2].reshape(T, R, N)
@@ -136,7 +141,12 @@ def trajectory_msd(t, c_z, lags=None, method: str = "direct", origins_from: floa
 
 
 def trajectory_density(positions, velocities, L, x_range, z_range, bins, r_e: float = 1.0):
-    """A :class:`DensityMapAccumulator` filled with every frame: positions, velocities (T, R, N, 3)."""
+    """A :class:`DensityMapAccumulator` filled with every frame (docs/model.md §6.11).
+
+    positions (T, R, N, 3) [r_e] and velocities (T, R, N, 3) [r_e/tau0] of T frames;
+    x_range, z_range: (lo, hi) [r_e] about r_G; bins: (n_x, n_z); r_e: the slab's unit.
+    Each frame adds its cluster-relative positions c_i in the frame of its polar order P.
+    """
     acc = DensityMapAccumulator(x_range, z_range, bins, r_e=r_e)
     for x, v in zip(np.asarray(positions, dtype=np.float64), np.asarray(velocities, dtype=np.float64)):
         acc.add(relative_positions(x, L), polar_order(v))
@@ -144,7 +154,11 @@ def trajectory_density(positions, velocities, L, x_range, z_range, bins, r_e: fl
 
 
 def trajectory_swirl(positions, velocities, L) -> np.ndarray:
-    """Mean swirl weight w of every frame, (T, R), as recorded online (axis M/|M| through r_G)."""
+    """Mean swirl weight w of every frame, (T, R), dimensionless, as recorded online.
+
+    w = (1/N) sum_i |v_phi,i| / sqrt(v_rad,i^2 + v_phi,i^2) about the axis M/|M| through r_G
+    (docs/model.md §6.12); positions, velocities (T, R, N, 3) in r_e and r_e/tau0.
+    """
     out = []
     for x, v in zip(np.asarray(positions, dtype=np.float64), np.asarray(velocities, dtype=np.float64)):
         c = relative_positions(x, L)

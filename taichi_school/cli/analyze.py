@@ -1,4 +1,9 @@
-"""``taichi-school analyze``: arguments and handler."""
+"""``taichi-school analyze``: arguments and handler (and the pieces ``plot`` shares).
+
+The handler parses, calls :mod:`taichi_school.analysis.table` (rows and groups) and
+:mod:`taichi_school.analysis.report` (files and text), and prints: the tables on stdout,
+warnings, exclusions, notes and the files written on stderr, each line ``taichi-school: ...``.
+"""
 from __future__ import annotations
 
 import sys
@@ -9,12 +14,14 @@ from ..analysis.table import (
     DEFAULT_FIT_RANGE,
     DEFAULT_WINDOW,
     GROUP_KEYS,
+    SHORT_WINDOW,
     Analysis,
     analyze_runs,
     group_rows,
 )
 from ..errors import UsageError
 from ..files import display_path
+from .common import PROG
 
 # --------------------------------------------------------------------------- arguments
 
@@ -65,6 +72,24 @@ def parse_group_by(text: str | None) -> tuple[str, ...]:
     return keys
 
 
+def print_warning(message: str) -> None:
+    """A warning of the analysis, on stderr: ``taichi-school: warning: ...``."""
+    print(f"{PROG}: warning: {message}", file=sys.stderr, flush=True)
+
+
+def print_notes(analysis: Analysis) -> None:
+    """The analysis's notes on stderr, except those already printed as warnings (a run
+    shorter than the window)."""
+    for note in analysis.notes:
+        if SHORT_WINDOW not in note:
+            print(f"{PROG}: note: {note}", file=sys.stderr)
+
+
+def print_written(paths) -> None:
+    """The files written, on stderr: ``taichi-school: wrote a.csv, b.json``."""
+    print(f"{PROG}: wrote " + ", ".join(display_path(p) for p in paths), file=sys.stderr, flush=True)
+
+
 def collect(args, want_density: bool = False) -> Analysis:
     """Run folders and measurements for the parsed common arguments."""
     window = _window_arg(args.window)
@@ -73,7 +98,7 @@ def collect(args, want_density: bool = False) -> Analysis:
         raise UsageError(f"--fit-range {fit_range[0]:g} {fit_range[1]:g}: needs 0 < A < B")
     folders = find_run_folders(args.run_dirs)
     return analyze_runs(folders, window=window, fit_range=fit_range, strict_window=args.strict_window,
-                        msd_source=args.msd_source, want_density=want_density,
+                        msd_source=args.msd_source, want_density=want_density, warn=print_warning,
                         single_since=args.single_since)
 
 
@@ -90,10 +115,8 @@ def cmd_analyze(args) -> int:
             print(format_groups(groups, keys))
     excluded = [r for r in analysis.rows if not r["used"]]
     for r in excluded:
-        print(f"taichi-school: excluded from p_m and the group means: {r['run']} replica {r['replica']}: "
+        print(f"{PROG}: excluded from p_m and the group means: {r['run']} replica {r['replica']}: "
               f"{r['excluded']}", file=sys.stderr)
-    for note in analysis.notes:
-        if "shorter than the window" not in note:  # those were printed as warnings already
-            print(f"taichi-school: note: {note}", file=sys.stderr)
-    print("taichi-school: wrote " + ", ".join(display_path(p) for p in paths), file=sys.stderr, flush=True)
+    print_notes(analysis)
+    print_written(paths)
     return 0

@@ -28,7 +28,7 @@ import sys
 from dataclasses import dataclass
 from typing import Callable, Union
 
-from ..errors import UsageError
+from ..errors import ConfigError, TaichiSchoolError, UsageError
 from .analyze import add_analyze_arguments, cmd_analyze
 from .common import PROG
 from .configs import _add_configs_arguments, cmd_configs
@@ -123,8 +123,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     """Entry point of ``taichi-school`` and ``python -m taichi_school``; returns the exit code."""
-    from ..config import ConfigError
-    from ..errors import RunError
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
@@ -135,8 +133,9 @@ def main(argv=None) -> int:
         return 2
     try:
         return int(cmd.resolve()(args) or 0)
-    except (UsageError, ConfigError, RunError) as exc:
-        text = " ".join(str(exc).split("\n")) if isinstance(exc, (UsageError, RunError)) else str(exc)
+    except TaichiSchoolError as exc:
+        # A config error may list several problems, one per line; the others are one line.
+        text = str(exc) if isinstance(exc, ConfigError) else " ".join(str(exc).split("\n"))
         print(f"{PROG}: error: {text}", file=sys.stderr, flush=True)
         return 2
     except KeyboardInterrupt:

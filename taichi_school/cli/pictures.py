@@ -7,6 +7,7 @@ from pathlib import Path
 
 from ..errors import UsageError
 from ..render.camera import parse_camera, parse_size
+from ..render.presets import DEFAULT_CAMERA, preset_names
 from ..render.figure import snapshot_figure
 from ..render.rerender import render_run
 from ..run.meta import read_run_json
@@ -14,13 +15,13 @@ from ..writers.movie import SUPERSAMPLE
 
 # --------------------------------------------------------------------------- command line
 
-def _camera_argument(p) -> None:
+def _camera_argument(p, default: str) -> None:
     p.add_argument("--camera", action="append", default=[], metavar="SPEC",
-                   help="view: a preset (default, top, side, front), a projection (perspective, "
+                   help=f"view: a preset ({preset_names()}), a projection (perspective, "
                         "orthographic) and/or KEY=VALUE items azimuth, elevation (degrees), "
                         "distance, fov (degrees), comma-separated or repeated, e.g. "
                         "--camera top,orthographic or --camera azimuth=30,elevation=10; distance "
-                        "fixes the zoom (default: fitted to the cluster)")
+                        f"fixes the zoom (default: fitted to the cluster). Default view: {default}")
 
 
 def _replica_value(text: str):
@@ -49,7 +50,7 @@ def add_render_arguments(p) -> None:
     """Arguments of ``taichi-school render``."""
     p.add_argument("run_dir", metavar="RUN_DIR", help="run folder (it holds run.json and the "
                    "trajectory GSD)")
-    _camera_argument(p)
+    _camera_argument(p, "the run's render.camera, else " + DEFAULT_CAMERA)
     p.add_argument("--every", type=_positive, metavar="T",
                    help="movie frames at least T time units apart (default: every trajectory frame)")
     p.add_argument("--size", metavar="WxH", help="picture size in pixels (default: the run's "
@@ -73,7 +74,7 @@ def add_render_arguments(p) -> None:
 
 def cmd_render(args) -> int:
     """``taichi-school render``: re-render a run's movie and stills with another camera."""
-    camera = parse_camera(args.camera)
+    camera = parse_camera(args.camera) if args.camera else None  # None: the run's render.camera
     size = parse_size(args.size)
     if args.quality is not None and not 1 <= args.quality <= 10:
         raise UsageError(f"--quality {args.quality:g}: must be in 1..10")
@@ -107,7 +108,7 @@ def add_figure_arguments(p) -> None:
     p.add_argument("--panel-size", default="480x360", metavar="WxH",
                    help="size of each panel in pixels (default 480x360)")
     p.add_argument("--columns", type=int, metavar="C", help="panels per row (default: up to 4)")
-    _camera_argument(p)
+    _camera_argument(p, DEFAULT_CAMERA)
     p.add_argument("--title", help="a title line above the panels")
     p.add_argument("--no-legend", dest="legend", action="store_false",
                    help="leave out the colour-sphere panel")

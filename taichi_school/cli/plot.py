@@ -1,10 +1,7 @@
 """``taichi-school plot``: arguments and handler."""
 from __future__ import annotations
 
-import sys
-
-from ..analysis.plots import FIGURES, _matplotlib, make_figure, save_figure
-from ..files import display_path
+from ..analysis.plots import FIGURES, make_figure, require_matplotlib, save_figure
 
 
 def add_plot_arguments(p) -> None:
@@ -22,13 +19,11 @@ def add_plot_arguments(p) -> None:
 
 def cmd_plot(args) -> int:
     """``taichi-school plot``: draw one figure type into OUT.png and OUT.pdf."""
-    from .analyze import collect
-    _matplotlib()  # fail early, before reading the runs
+    from .analyze import collect, print_notes, print_written
+    require_matplotlib()  # fail early, before reading the runs
     analysis = collect(args, want_density=args.figure == "density")
     fig = make_figure(args.figure, analysis)
     paths = save_figure(fig, args.out or f"plot-{args.figure}", dpi=args.dpi)
-    for note in analysis.notes:
-        if "shorter than the window" not in note:
-            print(f"taichi-school: note: {note}", file=sys.stderr)
-    print("taichi-school: wrote " + ", ".join(display_path(p) for p in paths), file=sys.stderr, flush=True)
+    print_notes(analysis)
+    print_written(paths)
     return 0

@@ -11,6 +11,8 @@ All arrays are NumPy; vectors are (R, N, 3) for R replicas of N agents (an
 """
 from __future__ import annotations
 
+import collections
+import functools
 import json
 import math
 from pathlib import Path
@@ -21,7 +23,8 @@ import numpy as np
 from ..files import atomic_write
 from . import backend
 from .geometry import wrap_positions
-from .state import SchoolState
+from .state import SchoolState, replica_field_name
+from .statefile import read_state_file
 
 STATE_FORMAT = "taichi-school-state-1"
 TERM_NAMES = ("self_propulsion", "alignment", "repulsion", "attraction", "gravity")
@@ -43,17 +46,22 @@ class Grid(NamedTuple):
     move_limit2: float
 
 
-class ModelConstants(NamedTuple):
-    """Fixed parameters of Eq. (1) and the step, baked into the kernels."""
-    r_e: float
-    r_b: float
-    r_a: float
-    v0: float
-    v_r: float
-    v_a: float
-    tau: float
-    tau0: float
-    dt: float
+def model_constants(model, per_replica, dt: float):
+    """The fixed parameters of Eq. (1) and the step, baked into the kernels (``model.<name>``):
+    every float of the model section (``cfg.model``, by YAML key) that is not a per-replica
+    control parameter (a key of ``per_replica``), in the section's order, then ``dt``.
+    Today r_e, r_b, r_a, v0, v_r, v_a, tau, tau0 and dt; a parameter made per-replica
+    leaves this tuple by itself (kernels then read it as ``replica.<name>[r]``)."""
+    section = model.model_dump(by_alias=True)
+    values = {replica_field_name(k): v for k, v in section.items()
+              if isinstance(v, float) and k not in per_replica}
+    values["dt"] = float(dt)
+    return _model_constants_type(tuple(values))(**values)
+
+
+@functools.lru_cache(maxsize=None)
+def _model_constants_type(names: tuple):
+    return collections.namedtuple("ModelConstants", names)
 
 
 #: Neighbour skin S, in r_e. Cells are at least r_e + S wide and Verlet lists hold
@@ -97,7 +105,8 @@ class Simulation:
     """R replicas of N agents of Ito & Uchida's model, advanced by RK4 on Taichi.
 
     Parameters come from a validated :class:`~taichi_school.config.RunConfig`;
-    replica r uses ``cfg.replica_parameters()`` N_u[r], lambda[r], zeta[r].
+    replica r uses entry r of every array of ``cfg.replica_parameters()`` (today
+    N_u, lambda, zeta), kept as :attr:`replica_parameters`.
     Unless ``initialise=False``, the state starts from ``cfg.initial``.
     """
 
@@ -112,20 +121,22 @@ class Simulation:
         self.real_numpy = backend.numpy_real(b.precision)
         m = cfg.model
         self.n_agents = int(m.N)
-        params = cfg.replica_parameters()
-        self.n_replicas = int(len(params["N_u"]))
+        params = {k: np.array(v) for k, v in cfg.replica_parameters().items()}
+        for values in params.values():
+            values.flags.writeable = False
+        #: The per-replica control parameters this batch runs with (name -> (R,) array,
+        #: read-only): ``cfg.replica_parameters()``, computed once.
+        self.replica_parameters = params
+        self.n_replicas = int(cfg.n_replicas)
         self.box = np.asarray(cfg.box.L, dtype=np.float64)
         self.dt = float(cfg.integrator.dt)
         self.grid = make_grid(tuple(self.box), m.r_e, m.r_a, self.n_agents)
-        self.model = ModelConstants(r_e=m.r_e, r_b=m.r_b, r_a=m.r_a, v0=m.v0, v_r=m.v_r,
-                                    v_a=m.v_a, tau=m.tau, tau0=m.tau0, dt=self.dt)
+        self.model = model_constants(m, params, self.dt)
         self.capacity = int(np.max(params["N_u"]))
+        # One Taichi field per control parameter (state.replica_fields); kernels read replica.<name>[r].
         self._school = SchoolState(self.n_replicas, self.n_agents, self.grid.n_cells,
                                    self.grid.n[0], self.capacity, CANDIDATE_CAPACITY,
-                                   backend.real_dtype(b.precision))
-        self._school.replica.N_u.from_numpy(params["N_u"].astype(np.int32))
-        self._school.replica.lambda_.from_numpy(params["lambda"].astype(self.real_numpy))
-        self._school.replica.zeta.from_numpy(params["zeta"].astype(self.real_numpy))
+                                   backend.real_dtype(b.precision), params)
         self.step_count = 0
         #: (step, replica) pairs that outran the Verlet skin and ran in exact mode.
         self.exact_steps_taken = 0
@@ -337,7 +348,7 @@ class Simulation:
 
     def load_state(self, path):
         """Load a state file written by :meth:`save_state` (or any .npz with positions, velocities)."""
-        with np.load(path) as data:
+        with read_state_file(path) as data:
             if "wrapped_positions" in data and "images" in data:
                 self.set_state(data["wrapped_positions"], data["velocities"], data["attraction"],
                                data["timer"], images=data["images"],

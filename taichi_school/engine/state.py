@@ -17,8 +17,12 @@ to state files, so a run continued from a file is bit-for-bit the same.
 """
 from __future__ import annotations
 
-from typing import NamedTuple
+import collections
+import functools
+import keyword
+from typing import Mapping, NamedTuple
 
+import numpy as np
 import taichi as ti
 
 
@@ -56,14 +60,61 @@ class CandidateFields(NamedTuple):
     origin: object  # (R, N) vec3: wrapped position at the last build
 
 
-class ReplicaFields(NamedTuple):
-    """Per-replica values, shape (R,): the control parameters and the neighbour-search mode."""
-    N_u: object
-    lambda_: object
-    zeta: object
-    exact: object      # i32: 1 = bin at every stage this step (set by the host)
-    violation: object  # i32: first step of the chunk where an agent moved skin/4 or more
-    rebuild: object    # i32: 1 = rebuild the Verlet lists at the next step start
+#: Per-replica fields the engine keeps besides the control parameters: i32, shape (R,).
+#: ``exact``: 1 = bin at every stage this step (set by the host); ``violation``: first step
+#: of the chunk where an agent moved skin/4 or more; ``rebuild``: 1 = rebuild the Verlet
+#: lists at the next step start.
+ENGINE_REPLICA_FIELDS = ("exact", "violation", "rebuild")
+
+
+def replica_field_name(parameter: str) -> str:
+    """The ``ReplicaFields`` attribute (and kernel name, ``replica.<name>[r]``) of a
+    control parameter: the parameter's own name, with a trailing underscore when it
+    is a Python keyword (``lambda`` -> ``lambda_``)."""
+    return parameter + "_" if keyword.iskeyword(parameter) else parameter
+
+
+@functools.lru_cache(maxsize=None)
+def _replica_fields_type(names: tuple):
+    return collections.namedtuple("ReplicaFields", names)
+
+
+def replica_fields(parameters: Mapping[str, np.ndarray], n_replicas: int, real):
+    """Per-replica Taichi fields, shape (R,), filled from ``parameters``.
+
+    ``parameters`` is ``cfg.replica_parameters()`` (name -> (R,) array): one field
+    per entry, in its order, named by :func:`replica_field_name`; an integer array
+    becomes ``ti.i32``, a float array the real type ``real``. The engine's own
+    fields (:data:`ENGINE_REPLICA_FIELDS`) follow. Returns a ``ReplicaFields``
+    named tuple, passed to the kernels as a template (they read
+    ``replica.<name>[r]``), so a new control parameter needs no edit here.
+    """
+    R = int(n_replicas)
+    names, fields = [], []
+    for parameter, values in parameters.items():
+        name = replica_field_name(parameter)
+        if not name.isidentifier() or name in ENGINE_REPLICA_FIELDS or name in names:
+            raise ValueError(f"replica parameter {parameter!r} cannot be a field name "
+                             f"(reserved or not an identifier)")
+        a = np.asarray(values)
+        if a.shape != (R,):
+            raise ValueError(f"replica parameter {parameter!r} has shape {a.shape}; expected ({R},)")
+        if a.dtype.kind in "iu":
+            if a.size and (a.min() < np.iinfo(np.int32).min or a.max() > np.iinfo(np.int32).max):
+                raise ValueError(f"replica parameter {parameter!r} does not fit in int32")
+            field, host = ti.field(ti.i32, shape=R), a.astype(np.int32)
+        elif a.dtype.kind == "f":
+            field, host = ti.field(real, shape=R), a.astype(np.float64 if real == ti.f64 else np.float32)
+        else:
+            raise TypeError(f"replica parameter {parameter!r} has dtype {a.dtype}; "
+                            "expected an integer or float array")
+        field.from_numpy(np.ascontiguousarray(host))
+        names.append(name)
+        fields.append(field)
+    for name in ENGINE_REPLICA_FIELDS:
+        names.append(name)
+        fields.append(ti.field(ti.i32, shape=R))
+    return _replica_fields_type(tuple(names))(*fields)
 
 
 class DiagnosticFields(NamedTuple):
@@ -77,7 +128,8 @@ class SchoolState:
     """Owns the Taichi fields of one batch of R replicas x N agents (see module doc)."""
 
     def __init__(self, n_replicas: int, n_agents: int, n_cells: int, n_slabs: int,
-                 capacity: int, candidate_capacity: int, real):
+                 capacity: int, candidate_capacity: int, real,
+                 parameters: Mapping[str, np.ndarray]):
         R, N = n_replicas, n_agents
         vec = ti.types.vector(3, real)
         ivec = ti.types.vector(3, ti.i32)
@@ -112,14 +164,8 @@ class SchoolState:
             agent_cell=ti.field(ti.i32, shape=(R, N)),
             slab_offset=ti.field(ti.i32, shape=(R, n_slabs)),
         )
-        self.replica = ReplicaFields(
-            N_u=ti.field(ti.i32, shape=R),
-            lambda_=ti.field(real, shape=R),
-            zeta=ti.field(real, shape=R),
-            exact=ti.field(ti.i32, shape=R),
-            violation=ti.field(ti.i32, shape=R),
-            rebuild=ti.field(ti.i32, shape=R),
-        )
+        #: Control parameters (one field per entry of ``parameters``) and the engine's flags.
+        self.replica = replica_fields(parameters, R, real)
         self._diagnostics: DiagnosticFields | None = None
 
     @property

@@ -1,4 +1,10 @@
-"""Colours and text on pictures: the heading colour sphere, labels, alpha blending."""
+"""Colours and text on pictures: the heading colour sphere, labels, alpha blending.
+
+Patches are pairs (rgb, alpha) of uint8 arrays, shapes (h, w, 3) and (h, w);
+:func:`premultiply` turns one into the float form that :func:`blend_patch`
+lays onto an (H, W, 3) uint8 picture. Pillow is imported when text or the
+sphere's outline is drawn, not at import time.
+"""
 from __future__ import annotations
 
 import math
@@ -25,27 +31,32 @@ def heading_colour(v, saturation: float = DEFAULT_SATURATION) -> np.ndarray:
     """
     v = np.asarray(v, dtype=np.float64)
     norm = np.sqrt(np.sum(v * v, axis=-1))
-    ok = norm > 1e-30
-    safe = np.where(ok, norm, 1.0)
-    uz = np.clip(v[..., 2] / safe, -1.0, 1.0)
-    h12 = np.arctan2(v[..., 1], v[..., 0]) * (6.0 / math.pi)
-    h12 = h12 - 12.0 * np.floor(h12 / 12.0)
-    lum = 0.5 * (1.0 + uz)
-    a = saturation * np.minimum(lum, 1.0 - lum)
+    moving = norm > 1e-30
+    safe_norm = np.where(moving, norm, 1.0)
+    up = np.clip(v[..., 2] / safe_norm, -1.0, 1.0)  # v_z / |v|
+    # hue in twelfths of a turn, in [0, 12)
+    hue = np.arctan2(v[..., 1], v[..., 0]) * (6.0 / math.pi)
+    hue = hue - 12.0 * np.floor(hue / 12.0)
+    lightness = 0.5 * (1.0 + up)
+    chroma = saturation * np.minimum(lightness, 1.0 - lightness)
 
-    def channel(n):
-        k = (n + h12) % 12.0
-        return lum - a * np.clip(np.minimum(k - 3.0, 9.0 - k), -1.0, 1.0)
+    def channel(offset):
+        k = (offset + hue) % 12.0
+        return lightness - chroma * np.clip(np.minimum(k - 3.0, 9.0 - k), -1.0, 1.0)
 
     rgb = np.stack([channel(0.0), channel(8.0), channel(4.0)], axis=-1)
-    rgb[~ok] = 0.5
+    rgb[~moving] = 0.5
     return rgb
 
 
 # --------------------------------------------------------------------------- text and legend
 
 def format_label(t=None, N_u=None, lam=None, zeta=None, N=None, extra: str | None = None) -> str:
-    """A one-line label such as ``t = 100.0   N_u = 8   lambda = 0.5   zeta = 1``."""
+    """A one-line label such as ``t = 100.0   N_u = 8   lambda = 0.5   zeta = 1``.
+
+    ``t``: time (tau0); ``N_u``, ``lam`` (lambda), ``zeta``, ``N``: the paper's
+    parameters; ``extra``: appended as it is (e.g. ``replica 1``); None parts are left out.
+    """
     parts = []
     if t is not None:
         parts.append(f"t = {float(t):.1f}")
@@ -62,7 +73,8 @@ def format_label(t=None, N_u=None, lam=None, zeta=None, N=None, extra: str | Non
     return "   ".join(parts)
 
 
-def _font(size: int):
+def load_font(size: int):
+    """Pillow's default font at ``size`` pixels (a fixed bitmap font on Pillow < 10.1)."""
     from PIL import ImageFont
     try:
         return ImageFont.load_default(size=size)
@@ -70,59 +82,65 @@ def _font(size: int):
         return ImageFont.load_default()
 
 
-def _text_patch(text: str, size: int, colour=(20, 20, 20)):
-    """(rgb uint8, alpha uint8) patch with ``text`` on a translucent white plate."""
+def text_patch(text: str, size: int, colour=(20, 20, 20)):
+    """(rgb, alpha) uint8 patch, shapes (h, w, 3) and (h, w), with ``text`` (lines split at
+    ``\n``) in ``colour`` at ``size`` pixels on a translucent white plate."""
     from PIL import Image, ImageDraw
-    font = _font(size)
+    font = load_font(size)
     lines = text.split("\n")
     probe = ImageDraw.Draw(Image.new("L", (1, 1)))
-    boxes = [probe.textbbox((0, 0), ln or " ", font=font) for ln in lines]
-    line_h = max(b[3] for b in boxes) + max(2, size // 5)
+    boxes = [probe.textbbox((0, 0), line or " ", font=font) for line in lines]
+    line_gap = max(2, size // 5)
+    line_height = max(box[3] for box in boxes) + line_gap
     pad = max(3, size // 3)
-    w = max(b[2] for b in boxes) + 2 * pad
-    h = line_h * len(lines) + 2 * pad - max(2, size // 5)
-    mask = Image.new("L", (w, h), 0)
-    d = ImageDraw.Draw(mask)
-    for i, ln in enumerate(lines):
-        d.text((pad, pad + i * line_h), ln, font=font, fill=255)
-    text_a = np.asarray(mask, dtype=np.float32) / 255.0
+    width = max(box[2] for box in boxes) + 2 * pad
+    height = line_height * len(lines) + 2 * pad - line_gap
+    mask = Image.new("L", (width, height), 0)
+    draw = ImageDraw.Draw(mask)
+    for i, line in enumerate(lines):
+        draw.text((pad, pad + i * line_height), line, font=font, fill=255)
+    text_alpha = np.asarray(mask, dtype=np.float32) / 255.0
     plate = 0.6
-    alpha = np.maximum(text_a, plate)
+    alpha = np.maximum(text_alpha, plate)
     # premultiplied mix: white plate under the text
-    rgb = (text_a[..., None] * np.asarray(colour, np.float32)
-           + (1 - text_a[..., None]) * plate * 255.0) / np.maximum(alpha[..., None], 1e-6)
+    rgb = (text_alpha[..., None] * np.asarray(colour, np.float32)
+           + (1 - text_alpha[..., None]) * plate * 255.0) / np.maximum(alpha[..., None], 1e-6)
     return np.clip(rgb + 0.5, 0, 255).astype(np.uint8), np.clip(alpha * 255 + 0.5, 0, 255).astype(np.uint8)
 
 
-def _premultiply(patch_rgb: np.ndarray, patch_a: np.ndarray):
-    """(premultiplied rgb + 0.5, 1 - alpha) float32 arrays of a patch, for :func:`_blend`."""
-    a = patch_a[..., None].astype(np.float32) / 255.0
-    return patch_rgb.astype(np.float32) * a + 0.5, 1.0 - a
+def premultiply(patch_rgb: np.ndarray, patch_alpha: np.ndarray):
+    """(premultiplied rgb + 0.5, 1 - alpha): float32 arrays (h, w, 3) and (h, w, 1) of a
+    (rgb, alpha) uint8 patch, for :func:`blend_patch`."""
+    alpha = patch_alpha[..., None].astype(np.float32) / 255.0
+    return patch_rgb.astype(np.float32) * alpha + 0.5, 1.0 - alpha
 
 
-def _blend(image: np.ndarray, patch, x: int, y: int) -> None:
-    """Alpha-blend a premultiplied patch into ``image`` at top-left (x, y), clipped."""
-    pre, inv_a = patch
+def blend_patch(image: np.ndarray, patch, x: int, y: int) -> None:
+    """Alpha-blend a :func:`premultiply`'d patch into ``image`` ((H, W, 3) uint8, in place)
+    with its top-left corner at pixel (x, y), clipped to the picture."""
+    premultiplied, transparency = patch
     H, W = image.shape[:2]
-    h, w = inv_a.shape[:2]
+    h, w = transparency.shape[:2]
     x0, y0 = max(x, 0), max(y, 0)
     x1, y1 = min(x + w, W), min(y + h, H)
     if x1 <= x0 or y1 <= y0:
         return
     region = image[y0:y1, x0:x1]
-    out = region * inv_a[y0 - y:y1 - y, x0 - x:x1 - x]
-    out += pre[y0 - y:y1 - y, x0 - x:x1 - x]
+    out = region * transparency[y0 - y:y1 - y, x0 - x:x1 - x]
+    out += premultiplied[y0 - y:y1 - y, x0 - x:x1 - x]
     np.minimum(out, 255.0, out=out)
     region[...] = out.astype(np.uint8)
 
 
 def colour_sphere(size: int, camera: Camera | None = None, axes: bool = True,
                   saturation: float = DEFAULT_SATURATION, oversample: int = 3):
-    """The colour-sphere legend seen from ``camera``'s direction: (rgb, alpha) uint8 patches.
+    """The colour-sphere legend seen from ``camera``'s direction: (rgb, alpha) uint8
+    patches of shapes (size, size, 3) and (size, size).
 
     Each point of the sphere is painted with the colour of the heading that
     points there (so the picture's arrows take the colour of the sphere point
     they point to, as seen on screen); ``axes`` adds x, y, z axes with labels.
+    ``oversample`` k: k x k samples a pixel, box-filtered.
     """
     from PIL import Image, ImageDraw
     camera = camera or Camera()
@@ -130,9 +148,9 @@ def colour_sphere(size: int, camera: Camera | None = None, axes: bool = True,
     label_room = int(round(0.2 * size)) if axes else 2
     radius = (size - 2 * label_room) / 2.0
     k = oversample
-    n = size * k
-    c = (np.arange(n) + 0.5) / k - size / 2.0
-    X, Y = np.meshgrid(c / radius, -c / radius)
+    # sample centres, in pixels from the patch centre
+    offsets = (np.arange(size * k) + 0.5) / k - size / 2.0
+    X, Y = np.meshgrid(offsets / radius, -offsets / radius)
     r2 = X * X + Y * Y
     Z = np.sqrt(np.clip(1.0 - r2, 0.0, None))
     normal = X[..., None] * right + Y[..., None] * up + Z[..., None] * back
@@ -140,36 +158,38 @@ def colour_sphere(size: int, camera: Camera | None = None, axes: bool = True,
     inside = (r2 <= 1.0).astype(np.float64)
     # box-filter the oversampled sphere
     rgb = (rgb * inside[..., None]).reshape(size, k, size, k, 3).mean(axis=(1, 3))
-    cov = inside.reshape(size, k, size, k).mean(axis=(1, 3))
-    rgb = rgb / np.maximum(cov[..., None], 1e-9)
-    img = Image.fromarray(np.clip(rgb * 255 + 0.5, 0, 255).astype(np.uint8), "RGB")
-    alpha = Image.fromarray(np.clip(cov * 255 + 0.5, 0, 255).astype(np.uint8), "L")
-    img.putalpha(alpha)
-    d = ImageDraw.Draw(img)
+    coverage = inside.reshape(size, k, size, k).mean(axis=(1, 3))
+    rgb = rgb / np.maximum(coverage[..., None], 1e-9)
+    picture = Image.fromarray(np.clip(rgb * 255 + 0.5, 0, 255).astype(np.uint8), "RGB")
+    alpha = Image.fromarray(np.clip(coverage * 255 + 0.5, 0, 255).astype(np.uint8), "L")
+    picture.putalpha(alpha)
+    draw = ImageDraw.Draw(picture)
     cx = cy = size / 2.0
-    d.ellipse([cx - radius, cy - radius, cx + radius, cy + radius], outline=(90, 90, 90, 255),
-              width=max(1, size // 120))
+    draw.ellipse([cx - radius, cy - radius, cx + radius, cy + radius], outline=(90, 90, 90, 255),
+                 width=max(1, size // 120))
     if axes:
-        font = _font(max(9, int(size * 0.11)))
-        for name, e in (("x", (1.0, 0.0, 0.0)), ("y", (0.0, 1.0, 0.0)), ("z", (0.0, 0.0, 1.0))):
-            e = np.asarray(e)
-            sx, sy, sz = float(e @ right), float(-(e @ up)), float(e @ back)
+        font = load_font(max(9, int(size * 0.11)))
+        for name, axis in (("x", (1.0, 0.0, 0.0)), ("y", (0.0, 1.0, 0.0)), ("z", (0.0, 0.0, 1.0))):
+            axis = np.asarray(axis)
+            # on screen: right, down, towards the viewer
+            sx, sy, sz = float(axis @ right), float(-(axis @ up)), float(axis @ back)
             if sx * sx + sy * sy < 1e-6:
                 continue
             front = sz >= -1e-9
-            col = (20, 20, 20, 255) if front else (20, 20, 20, 150)
+            colour = (20, 20, 20, 255) if front else (20, 20, 20, 150)
             ux, uy = sx / math.hypot(sx, sy), sy / math.hypot(sx, sy)
             # an axis towards the viewer is drawn from the centre across the
             # sphere, one pointing away only where it shows beyond the rim
-            r0 = 0.0 if front else 1.0
-            r1 = 1.22
-            d.line([cx + r0 * ux * radius, cy + r0 * uy * radius,
-                    cx + r1 * ux * radius, cy + r1 * uy * radius], fill=col, width=max(1, size // 60))
-            lx = cx + (r1 * radius + 0.45 * label_room) * ux
-            ly = cy + (r1 * radius + 0.45 * label_room) * uy
+            r_start = 0.0 if front else 1.0
+            r_end = 1.22
+            draw.line([cx + r_start * ux * radius, cy + r_start * uy * radius,
+                       cx + r_end * ux * radius, cy + r_end * uy * radius], fill=colour,
+                      width=max(1, size // 60))
+            label_x = cx + (r_end * radius + 0.45 * label_room) * ux
+            label_y = cy + (r_end * radius + 0.45 * label_room) * uy
             try:
-                d.text((lx, ly), name, font=font, fill=col, anchor="mm")
+                draw.text((label_x, label_y), name, font=font, fill=colour, anchor="mm")
             except (ValueError, TypeError):  # bitmap fonts have no anchors
-                d.text((lx - 3, ly - 5), name, font=font, fill=col)
-    arr = np.asarray(img)
-    return np.ascontiguousarray(arr[..., :3]), np.ascontiguousarray(arr[..., 3])
+                draw.text((label_x - 3, label_y - 5), name, font=font, fill=colour)
+    rgba = np.asarray(picture)
+    return np.ascontiguousarray(rgba[..., :3]), np.ascontiguousarray(rgba[..., 3])

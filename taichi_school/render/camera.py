@@ -1,4 +1,7 @@
-"""Cameras: :class:`Camera` (view and projection), the named presets, parsing, the steady movie camera."""
+"""Cameras: :class:`Camera` (view and projection), :class:`SteadyCamera` (the movie's held
+zoom) and :func:`parse_camera`, which makes a Camera of a spec such as ``top``,
+``distance=30`` or ``{preset: top, distance: 30}``; the named views and the spec
+grammar are in :mod:`.presets`."""
 from __future__ import annotations
 
 import math
@@ -7,132 +10,34 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..errors import UsageError
+from .presets import (
+    CAMERA_PRESETS,
+    DEFAULT_CAMERA,
+    FOV_RANGE,
+    PROJECTIONS,
+    CameraSpecError,
+    camera_settings,
+)
 
 #: SteadyCamera: zoom in (slowly) only when the cluster needs less than this
 #: fraction of the held camera distance, by at most ZOOM_IN_RATE per frame.
 ZOOM_IN_BELOW = 0.6
 ZOOM_IN_RATE = 0.02
 
-#: Named views for ``--camera`` (azimuth, elevation in degrees).
-CAMERA_PRESETS = {
-    "default": {"azimuth": -60.0, "elevation": 25.0},
-    "top": {"azimuth": -90.0, "elevation": 90.0},     # looking down: +x right, +y up
-    "side": {"azimuth": -90.0, "elevation": 0.0},     # along +y: +x right, +z up
-    "front": {"azimuth": 0.0, "elevation": 0.0},      # along -x: +y right, +z up
-}
-
-
-# --------------------------------------------------------------------------- camera
-
-class SteadyCamera:
-    """A movie camera whose zoom is fitted once and then held, re-centred every frame.
-
-    ``camera``: the view (azimuth, elevation, projection, fov); with an explicit
-    ``distance`` that distance is used for every frame, else it is fitted to the
-    first frame and then kept, except that it grows at once when the cluster
-    would leave the picture and shrinks by at most :data:`ZOOM_IN_RATE` per
-    frame when the cluster needs less than :data:`ZOOM_IN_BELOW` of it.
-    ``distance`` (optional) restores a held zoom (a resumed run).
-    """
-
-    def __init__(self, camera: Camera | None = None, distance: float | None = None):
-        self.camera = replace(camera or Camera(), target=None)
-        self.fixed = self.camera.distance is not None
-        self.distance = float(self.camera.distance) if self.fixed else (
-            None if distance is None or not math.isfinite(distance) else float(distance))
-
-    def frame(self, renderer, positions, L):
-        """(relative positions, camera) for one frame: pass both to ``renderer.render``
-        with ``L=None`` (the positions are already unwrapped and centred)."""
-        free = replace(self.camera, distance=None)
-        rel, fitted = renderer.prepare(positions, None, L, free)
-        if not self.fixed:
-            need = float(fitted.distance)
-            if self.distance is None or need > self.distance:
-                self.distance = need
-            elif need < ZOOM_IN_BELOW * self.distance:
-                self.distance = max(need / ZOOM_IN_BELOW, self.distance * (1.0 - ZOOM_IN_RATE))
-        return rel, replace(self.camera, distance=self.distance)
-
-
-def parse_camera(specs) -> Camera:
-    """A :class:`Camera` from ``--camera`` values: presets (``default``, ``top``,
-    ``side``, ``front``), projections (``perspective``, ``orthographic``/``ortho``)
-    and ``key=value`` items (``azimuth``, ``elevation``, ``projection``,
-    ``distance``, ``fov``), separated by commas or given as several values."""
-    items = []
-    for spec in specs or []:
-        items.extend(x.strip() for x in str(spec).split(",") if x.strip())
-    kw: dict = {}
-    aliases = {"az": "azimuth", "azimuth": "azimuth", "el": "elevation", "elev": "elevation",
-               "elevation": "elevation", "proj": "projection", "projection": "projection",
-               "dist": "distance", "distance": "distance", "fov": "fov"}
-    projections = {"perspective": "perspective", "persp": "perspective",
-                   "orthographic": "orthographic", "ortho": "orthographic"}
-    for item in items:
-        key, sep, value = item.partition("=")
-        key = key.strip().lower()
-        if not sep:
-            if key in CAMERA_PRESETS:
-                kw.update(CAMERA_PRESETS[key])
-            elif key in projections:
-                kw["projection"] = projections[key]
-            else:
-                raise UsageError(f"--camera {item!r}: not a view ({', '.join(CAMERA_PRESETS)}), "
-                                 "a projection (perspective, orthographic) or KEY=VALUE with KEY "
-                                 "one of azimuth, elevation, projection, distance, fov")
-            continue
-        name = aliases.get(key)
-        if name is None:
-            raise UsageError(f"--camera {item!r}: unknown key {key!r} (azimuth, elevation, "
-                             "projection, distance, fov)")
-        value = value.strip()
-        if name == "projection":
-            if value.lower() not in projections:
-                raise UsageError(f"--camera {item!r}: projection must be perspective or orthographic")
-            kw[name] = projections[value.lower()]
-            continue
-        try:
-            number = float(value)
-        except ValueError:
-            raise UsageError(f"--camera {item!r}: {name} must be a number") from None
-        if not math.isfinite(number) or (name == "distance" and number <= 0):
-            raise UsageError(f"--camera {item!r}: {name} must be a finite number"
-                             + (" > 0" if name == "distance" else ""))
-        kw[name] = number
-    try:
-        return Camera(**kw)
-    except ValueError as exc:
-        raise UsageError(f"--camera: {exc}") from None
-
-
-def parse_size(text, option: str = "--size") -> tuple[int, int] | None:
-    """``"640x360"`` -> (640, 360); None stays None."""
-    if text is None:
-        return None
-    w, sep, h = str(text).lower().partition("x")
-    try:
-        size = (int(w), int(h))
-    except ValueError:
-        size = None
-    if not sep or size is None or min(size) < 16 or max(size) > 16384:
-        raise UsageError(f"{option} {text!r}: expected WIDTHxHEIGHT in pixels, e.g. 1280x720 "
-                         "(each 16..16384)")
-    return size
-
-
-
-
 
 # --------------------------------------------------------------------------- camera
 
 @dataclass(frozen=True)
 class Camera:
-    """Orbit camera around ``target`` (world +z is up).
+    """Orbit camera around ``target`` (world +z is up; lengths in r_e, angles in degrees).
 
-    ``azimuth``: degrees around +z from +x to the eye; ``elevation``: degrees
-    of the eye above the xy plane; ``distance``: eye-target distance; ``fov``:
-    vertical field of view in degrees. An orthographic camera shows a view of
+    ``projection``: "perspective" or "orthographic"; ``azimuth``: degrees
+    around +z from +x to the eye; ``elevation``: degrees of the eye above the
+    xy plane; ``distance``: eye-target distance; ``fov``: vertical field of
+    view in degrees; ``target``: the (x, y, z) looked at; ``margin``: the
+    fitted frame's room to spare (1.06: 6 %). The defaults are the
+    ``default`` preset of :data:`~taichi_school.render.presets.CAMERA_PRESETS`.
+    An orthographic camera shows a view of
     half-height ``distance * tan(fov/2)``, so one set of numbers frames both
     projections alike. ``target`` or ``distance`` left ``None`` are filled in
     by :meth:`auto_fit` (the renderer does that for every frame).
@@ -140,33 +45,35 @@ class Camera:
     elevation 90 looks down with +x right, +y up (for azimuth -90).
     """
     projection: str = "perspective"
-    azimuth: float = -60.0
-    elevation: float = 25.0
+    azimuth: float = CAMERA_PRESETS[DEFAULT_CAMERA]["azimuth"]
+    elevation: float = CAMERA_PRESETS[DEFAULT_CAMERA]["elevation"]
     distance: float | None = None
     fov: float = 30.0
     target: tuple[float, float, float] | None = None
     margin: float = 1.06
 
     def __post_init__(self):
-        if self.projection not in ("perspective", "orthographic"):
+        if self.projection not in PROJECTIONS.values():
             raise ValueError(f"camera projection {self.projection!r} is not 'perspective' or 'orthographic'")
-        if not 0.0 < self.fov < 179.0:
-            raise ValueError(f"camera fov {self.fov} must be in (0, 179) degrees")
+        if not FOV_RANGE[0] < self.fov < FOV_RANGE[1]:
+            raise ValueError(f"camera fov {self.fov} must be in ({FOV_RANGE[0]:g}, {FOV_RANGE[1]:g}) degrees")
 
     @property
     def orthographic(self) -> bool:
         return self.projection == "orthographic"
 
     def basis(self):
-        """(right, up, back) unit vectors; the camera looks along -back."""
+        """(right, up, back): three (3,) unit vectors in world coordinates; the camera looks along -back."""
         phi = math.radians(self.azimuth)
-        th = math.radians(self.elevation)
-        back = np.array([math.cos(th) * math.cos(phi), math.cos(th) * math.sin(phi), math.sin(th)])
+        theta = math.radians(self.elevation)
+        back = np.array([math.cos(theta) * math.cos(phi), math.cos(theta) * math.sin(phi),
+                         math.sin(theta)])
         right = np.array([-math.sin(phi), math.cos(phi), 0.0])
         up = np.cross(back, right)
         return right, up, back
 
     def eye(self) -> np.ndarray:
+        """The (3,) world position of the eye: ``distance`` from ``target`` along back."""
         if self.target is None or self.distance is None:
             raise ValueError("camera has no target/distance yet; call auto_fit first")
         return np.asarray(self.target, dtype=np.float64) + self.distance * self.basis()[2]
@@ -181,15 +88,16 @@ class Camera:
         return V
 
     def half_height(self) -> float:
+        """Half the height of the view (world units) at the target's depth."""
         return float(self.distance) * math.tan(math.radians(self.fov) / 2.0)
 
     def projection_matrix(self, aspect: float, near: float = 0.01, far: float = 1000.0) -> np.ndarray:
         """OpenGL-style 4x4 projection (camera -> clip) for width/height ``aspect``."""
         P = np.zeros((4, 4))
         if self.orthographic:
-            hh = self.half_height()
-            P[0, 0] = 1.0 / (hh * aspect)
-            P[1, 1] = 1.0 / hh
+            half_height = self.half_height()
+            P[0, 0] = 1.0 / (half_height * aspect)
+            P[1, 1] = 1.0 / half_height
             P[2, 2] = -2.0 / (far - near)
             P[2, 3] = -(far + near) / (far - near)
             P[3, 3] = 1.0
@@ -231,8 +139,9 @@ class Camera:
     def auto_fit(self, points, aspect: float, pad: float = 0.0, force: bool = False) -> "Camera":
         """A copy with ``target``/``distance`` (those None, or all if ``force``) framing ``points``.
 
-        The frame holds every point with ``pad`` world units to spare
-        (the arrows' reach), times ``margin``.
+        ``points``: (N, 3) world positions (non-finite rows are ignored);
+        ``aspect``: picture width / height. The frame holds every point with
+        ``pad`` world units to spare (the arrows' reach), times ``margin``.
         """
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         if not np.isfinite(pts).all():
@@ -255,9 +164,10 @@ class Camera:
         if self.orthographic:
             if fit_target:
                 mid = 0.5 * (lo + hi)
-            hh = max(float(np.max(np.abs(c[1] - mid[1]))) + pad,
-                     (float(np.max(np.abs(c[0] - mid[0]))) + pad) / aspect, 1e-6) * self.margin
-            distance = hh / t_half if fit_distance else float(self.distance)
+            half_height = max(float(np.max(np.abs(c[1] - mid[1]))) + pad,
+                              (float(np.max(np.abs(c[0] - mid[0]))) + pad) / aspect,
+                              1e-6) * self.margin
+            distance = half_height / t_half if fit_distance else float(self.distance)
         else:
             # the eye at camera-axis depth z_e sees a point (x, y, z) with
             # |x - m_x| + pad <= tx (z_e - z) (same for y): four linear bounds,
@@ -278,3 +188,65 @@ class Camera:
                 distance = float(self.distance)
         target = tuple(float(t) for t in R.T @ mid) if fit_target else self.target
         return replace(self, target=target, distance=float(distance))
+
+
+# --------------------------------------------------------------------------- the movie camera
+
+class SteadyCamera:
+    """A movie camera whose zoom is fitted once and then held, re-centred every frame.
+
+    ``camera``: the view (azimuth, elevation, projection, fov); with an explicit
+    ``distance`` that distance is used for every frame, else it is fitted to the
+    first frame and then kept, except that it grows at once when the cluster
+    would leave the picture and shrinks by at most :data:`ZOOM_IN_RATE` per
+    frame when the cluster needs less than :data:`ZOOM_IN_BELOW` of it.
+    ``distance`` (optional) restores a held zoom (a resumed run).
+    """
+
+    def __init__(self, camera: Camera | None = None, distance: float | None = None):
+        self.camera = replace(camera or Camera(), target=None)
+        self.fixed = self.camera.distance is not None
+        self.distance = float(self.camera.distance) if self.fixed else (
+            None if distance is None or not math.isfinite(distance) else float(distance))
+
+    def frame(self, renderer, positions, L):
+        """(relative positions (N, 3), camera) for one frame of ``positions`` (N, 3) in
+        the periodic box of side ``L``: pass both to ``renderer.render`` with
+        ``L=None`` (the positions are already unwrapped and centred)."""
+        free = replace(self.camera, distance=None)
+        relative, fitted = renderer.prepare(positions, None, L, free)
+        if not self.fixed:
+            need = float(fitted.distance)
+            if self.distance is None or need > self.distance:
+                self.distance = need
+            elif need < ZOOM_IN_BELOW * self.distance:
+                self.distance = max(need / ZOOM_IN_BELOW, self.distance * (1.0 - ZOOM_IN_RATE))
+        return relative, replace(self.camera, distance=self.distance)
+
+
+# --------------------------------------------------------------------------- parsing
+
+def parse_camera(spec, option: str = "--camera") -> Camera:
+    """A :class:`Camera` of a camera spec: ``--camera`` values (a string or a list of
+    them: presets, projections, ``KEY=VALUE`` items) or a ``render.camera`` mapping;
+    see :mod:`.presets`. None gives the default view. A bad spec raises
+    :class:`~taichi_school.errors.UsageError` naming ``option`` and the item."""
+    try:
+        return Camera(**camera_settings(spec))
+    except CameraSpecError as exc:
+        raise UsageError(f"{option} {exc.item!r}: {exc.reason}") from None
+
+
+def parse_size(text, option: str = "--size") -> tuple[int, int] | None:
+    """``"640x360"`` -> (640, 360); None stays None."""
+    if text is None:
+        return None
+    w, sep, h = str(text).lower().partition("x")
+    try:
+        size = (int(w), int(h))
+    except ValueError:
+        size = None
+    if not sep or size is None or min(size) < 16 or max(size) > 16384:
+        raise UsageError(f"{option} {text!r}: expected WIDTHxHEIGHT in pixels, e.g. 1280x720 "
+                         "(each 16..16384)")
+    return size

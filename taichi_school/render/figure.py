@@ -28,7 +28,7 @@ def snapshot_figure(runs, out, *, replica: int = 0, panel_size=(480, 360), colum
     """
     from PIL import Image, ImageDraw
 
-    from .annotate import _font, colour_sphere
+    from .annotate import colour_sphere, load_font
     from .renderer import Renderer
     runs = _expand_runs(runs)
     if not runs:
@@ -49,7 +49,7 @@ def snapshot_figure(runs, out, *, replica: int = 0, panel_size=(480, 360), colum
     H = title_h + rows * (ph + cap_h) + (rows + 1) * pad
     canvas = Image.new("RGB", (W, H), (255, 255, 255))
     draw = ImageDraw.Draw(canvas)
-    cap_font, letter_font = _font(cap_size), _font(letter_size)
+    cap_font, letter_font = load_font(cap_size), load_font(letter_size)
     if title:
         draw.text((pad, pad), title, fill=(0, 0, 0), font=letter_font)
     letters = string.ascii_lowercase
@@ -69,7 +69,7 @@ def snapshot_figure(runs, out, *, replica: int = 0, panel_size=(480, 360), colum
             font, size = cap_font, cap_size
             while size > 8 and draw.textlength(line, font=font) > pw:  # shrink to fit the panel
                 size -= 1
-                font = _font(size)
+                font = load_font(size)
             draw.text((x, y + ph + pad // 2 + int(i * cap_size * 1.25)), line, fill=(0, 0, 0), font=font)
 
     try:

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import UsageError
+
 # --------------------------------------------------------------------------- files
 
 def write_png_atomic(path, image: np.ndarray, compress_level: int = 3) -> Path:
@@ -80,7 +82,7 @@ class MovieWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.fps = float(fps)
         if quality is not None and not 1 <= float(quality) <= 10:
-            raise ValueError(f"movie quality {quality} must be in 1..10")
+            raise UsageError(f"movie quality {quality} must be in 1..10")
         self.quality = None if quality is None else float(quality)
         self.codec = codec
         self.preset = preset

@@ -9,6 +9,7 @@ import numpy as np
 
 from ..run.checkpoint import CHECKPOINT
 from ..run.meta import RUN_JSON
+from ..engine.statefile import read_state_file
 from ..errors import UsageError
 from ..run.meta import read_run_json
 from ..writers.movie import (
@@ -19,8 +20,8 @@ from ..writers.movie import (
     picture_names,
     time_text,
 )
-from ..writers.trajectory_gsd import trajectory_paths
-from .camera import Camera, SteadyCamera
+from ..writers.trajectory_gsd import TrajectoryReader, trajectory_paths
+from .camera import Camera, SteadyCamera, parse_camera
 from .media import MovieWriter, write_png_atomic
 
 # --------------------------------------------------------------------------- reading runs
@@ -52,58 +53,18 @@ class _RunInfo:
 
 def _load_state_file(path: Path, L=None):
     """(wrapped or continuous positions (R, N, 3), velocities (R, N, 3), time, L) of an .npz state."""
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            pos = data["wrapped_positions"] if "wrapped_positions" in data.files else data["positions"]
-            pos = np.asarray(pos, dtype=np.float64)
-            vel = np.asarray(data["velocities"], dtype=np.float64)
-            t = float(data["time"]) if "time" in data.files else float("nan")
-            if "box" in data.files:
-                L = np.asarray(data["box"], dtype=np.float64)
-    except (OSError, KeyError, ValueError) as exc:
-        raise UsageError(f"{path}: not a readable state file with positions and velocities ({exc})") from None
+    data = read_state_file(path)
+    pos = data["wrapped_positions"] if "wrapped_positions" in data else data["positions"]
+    pos = np.asarray(pos, dtype=np.float64)
+    vel = np.asarray(data["velocities"], dtype=np.float64)
+    t = float(data["time"]) if "time" in data else float("nan")
+    if "box" in data:
+        L = np.asarray(data["box"], dtype=np.float64)
     if pos.ndim == 2:
         pos, vel = pos[None], vel[None]
     if pos.shape != vel.shape or pos.ndim != 3 or pos.shape[-1] != 3:
         raise UsageError(f"{path}: positions {pos.shape} and velocities {vel.shape} are not (R, N, 3)")
     return pos, vel, t, L
-
-
-class _Trajectory:
-    """Frames of one replica's GSD file: times, and (positions, velocities, L) by index."""
-
-    def __init__(self, path: Path, dt: float | None):
-        import gsd.hoomd
-        self.path = path
-        try:
-            self.traj = gsd.hoomd.open(str(path), "r")
-        except Exception as exc:  # noqa: BLE001
-            raise UsageError(f"{path}: cannot be read as a GSD trajectory ({exc})") from None
-        f = self.traj.file
-        times = []
-        for i in range(len(self.traj)):
-            if f.chunk_exists(frame=i, name="log/taichi_school/time"):
-                times.append(float(f.read_chunk(frame=i, name="log/taichi_school/time")[0]))
-            else:
-                step = f.read_chunk(frame=i, name="configuration/step") if \
-                    f.chunk_exists(frame=i, name="configuration/step") else [i]
-                times.append(float(step[0]) * (dt or 1.0))
-        self.times = np.asarray(times)
-
-    def __len__(self):
-        return len(self.traj)
-
-    def state(self, i: int):
-        frame = self.traj[int(i)]
-        L = np.asarray(frame.configuration.box[:3], dtype=np.float64)
-        pos = np.asarray(frame.particles.position, dtype=np.float64)
-        img = frame.particles.image
-        if img is not None and len(img) == len(pos):
-            pos = pos + np.asarray(img, dtype=np.float64) * L
-        return pos, np.asarray(frame.particles.velocity, dtype=np.float64), L
-
-    def close(self):
-        self.traj.close()
 
 
 def _select_frames(times: np.ndarray, every: float | None) -> list[int]:
@@ -136,10 +97,10 @@ def _final_state(folder: Path, info: _RunInfo, replica: int):
         best = (pos[replica], vel[replica], t, L)
     paths = trajectory_paths(folder, info.n_replicas)
     if paths[replica].is_file():
-        traj = _Trajectory(paths[replica], info.meta.get("dt"))
+        traj = TrajectoryReader(paths[replica], dt=info.meta.get("dt") or 1.0)
         try:
             if len(traj) and (best is None or not traj.times[-1] <= best[2]):
-                pos, vel, L = traj.state(len(traj) - 1)
+                _, _, pos, vel, L = traj.frame(len(traj) - 1)
                 best = (pos, vel, float(traj.times[-1]), L)
         finally:
             traj.close()
@@ -160,7 +121,9 @@ def render_run(folder, out=None, *, camera: Camera | None = None, every: float |
     ``times``. From ``state`` (an .npz state file), or from ``checkpoint.npz``
     when the run has no trajectory: one still, ``snapshot-t<time>.png``.
     ``replicas``: indices (default [0]); names get ``-r<index>`` unless just
-    replica 0 is drawn. Taichi is initialised (CPU, f32) unless it already is.
+    replica 0 is drawn. ``camera``: None for the run's ``render.camera`` (the
+    default view when it has none). Taichi is initialised (CPU, f32) unless it
+    already is.
     """
     from .renderer import Renderer
     folder = Path(folder)
@@ -172,6 +135,8 @@ def render_run(folder, out=None, *, camera: Camera | None = None, every: float |
     replicas = [0] if replicas is None else sorted(set(int(r) for r in replicas))
     out = Path(out) if out is not None else folder / "render"
     rs = info.render
+    if camera is None:
+        camera = parse_camera(rs.get("camera"), "render.camera")
     size = tuple(size) if size else tuple(rs.get("size") or (1280, 720))
     fps = float(fps or rs.get("fps") or 30)
     quality = float(quality or rs.get("quality") or 7)
@@ -210,7 +175,7 @@ def render_run(folder, out=None, *, camera: Camera | None = None, every: float |
             return written
         for r in replicas:
             names = picture_names(r, suffixed)
-            traj = _Trajectory(sources[r], info.meta.get("dt"))
+            traj = TrajectoryReader(sources[r], dt=info.meta.get("dt") or 1.0)
             try:
                 if not len(traj):
                     raise UsageError(f"{sources[r]}: the trajectory holds no frame")
@@ -222,7 +187,7 @@ def render_run(folder, out=None, *, camera: Camera | None = None, every: float |
                     t0 = time.perf_counter()
                     with MovieWriter(tmp, fps=fps, quality=quality, size=size) as mw:
                         for i in picks:
-                            pos, vel, L = traj.state(i)
+                            _, _, pos, vel, L = traj.frame(i)
                             rel, cam = steady.frame(renderer, pos, L)
                             mw.append(renderer.render(rel, vel, None, camera=cam,
                                                       label=info.label(r, traj.times[i])))
@@ -232,10 +197,10 @@ def render_run(folder, out=None, *, camera: Camera | None = None, every: float |
                         f"{time_text(traj.times[picks[-1]])}, {time.perf_counter() - t0:.1f} s)")
                 for t_want in times or ():
                     i = int(np.argmin(np.abs(traj.times - float(t_want))))
-                    pos, vel, L = traj.state(i)
+                    _, _, pos, vel, L = traj.frame(i)
                     still(names["snapshot"](traj.times[i]), pos, vel, L, traj.times[i], r)
                 last = len(traj) - 1
-                pos, vel, L = traj.state(last)
+                _, _, pos, vel, L = traj.frame(last)
                 still(names["final"], pos, vel, L, traj.times[last], r)
             finally:
                 traj.close()

@@ -1,4 +1,87 @@
-"""``checkpoint.npz``: the full state plus each writer's record count and accumulator state."""
+"""``checkpoint.npz``: the full state plus each writer's record count and accumulator state.
+
+A checkpoint is a state file of :meth:`Simulation.save_state` (read back through
+:func:`taichi_school.engine.statefile.read_state_file`) with, beside the state arrays:
+
+- ``run_format``, ``run_start_step``, ``run_end_step``: the run it belongs to;
+- for every writer, in the run's order: ``records_<name>`` (the records it had written)
+  and ``state_<name>__<key>`` for each array of its ``checkpoint_state()``.
+
+It is written atomically, so a run killed at any moment leaves the previous one whole.
+A resume truncates every writer's files to the stored record counts.
+"""
 from __future__ import annotations
 
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..engine.statefile import read_state_file
+from ..errors import RunError, UsageError
+from .meta import RUN_FORMAT, _now
+
 CHECKPOINT = "checkpoint.npz"
+
+
+def save_checkpoint(folder, sim, writers, start_step: int, end_step: int) -> dict:
+    """Write ``<folder>/checkpoint.npz``; returns its run.json ``checkpoint`` entry."""
+    payload = {}
+    payload["run_format"] = np.array(RUN_FORMAT)
+    payload["run_start_step"] = np.array(start_step, dtype=np.int64)
+    payload["run_end_step"] = np.array(end_step, dtype=np.int64)
+    for w in writers:
+        payload[f"records_{w.name}"] = np.array(w.count, dtype=np.int64)
+        for key, value in w.checkpoint_state().items():  # accumulator state for a resume
+            payload[f"state_{w.name}__{key}"] = np.asarray(value)
+    sim.save_state(Path(folder) / CHECKPOINT, extra=payload)
+    step = sim.step_count
+    return {"file": CHECKPOINT, "step": step, "t": float(sim.time_at(step)), "written": _now(),
+            "records": {w.name: w.count for w in writers}}
+
+
+@dataclass
+class Resume:
+    """What :func:`load_checkpoint` found: the simulation at the checkpoint, the run's
+    start and end steps, every writer's record count and the run.json ``checkpoint`` entry."""
+    sim: object
+    start_step: int
+    end_step: int
+    counts: dict
+    entry: dict
+
+
+def load_checkpoint(path, cfg, writers) -> Resume:
+    """Read the checkpoint ``path`` of a run of ``cfg``: check it, hand every writer
+    its stored state (:meth:`~taichi_school.writers.base.Writer.restore_state`) and
+    make the :class:`Simulation` that continues from it.
+
+    Raises :class:`RunError` when it cannot be read or belongs to another run."""
+    from ..engine.simulation import Simulation
+    path = Path(path)
+    try:
+        data = read_state_file(path)
+    except UsageError as exc:
+        raise RunError(f"cannot resume: {path} cannot be read ({exc.__cause__ or exc}); use "
+                       "--force to start over") from None
+    stored = str(data.get("config", ""))
+    if stored and stored != cfg.canonical_json():
+        raise RunError(f"cannot resume: {path} was written for another config; use --force to "
+                       "start over")
+    counts = {}
+    for w in writers:
+        key = f"records_{w.name}"
+        if key not in data:
+            raise RunError(f"cannot resume: {path} has no record count for writer {w.name!r}; "
+                           "use --force to start over")
+        counts[w.name] = int(data[key])
+    for w in writers:
+        prefix = f"state_{w.name}__"
+        w.restore_state({k[len(prefix):]: v for k, v in data.items() if k.startswith(prefix)})
+    if "run_start_step" not in data or "run_end_step" not in data:
+        raise RunError(f"cannot resume: {path} is not a run checkpoint; use --force to start over")
+    sim = Simulation.from_state(path, cfg)
+    step = sim.step_count
+    entry = {"file": CHECKPOINT, "step": step, "t": float(sim.time_at(step)), "written": None,
+             "records": counts}
+    return Resume(sim, int(data["run_start_step"]), int(data["run_end_step"]), counts, entry)

@@ -5,12 +5,15 @@ import datetime as _dt
 import sys
 import time
 
-# --------------------------------------------------------------------------- progress
 
 class _Progress:
-    """A tqdm bar on a terminal, else a plain log line every ~5 % of the run."""
+    """A tqdm bar on a terminal, else a plain log line every ~5 % of the run.
+
+    ``mode``: "bar", "log", "none" or "auto" (a bar when stderr is a terminal, else log)."""
 
     def __init__(self, run, mode: str):
+        if mode == "auto":
+            mode = "bar" if sys.stderr.isatty() else "log"
         self.run = run
         self.mode = mode
         self.bar = None

@@ -14,19 +14,11 @@ from ..engine.geometry import relative_positions
 from ..errors import RunError
 from ..observables import polar_order, rotational_order
 from .base import Periodic, Writer
-from .h5 import write_replica_table
+from .h5 import open_h5, write_replica_table
 
 ANALYSIS_FORMAT = "taichi-school-analysis-1"
 ANALYSIS_FILE = "analysis.h5"
 _MEASUREMENTS = ("msd", "density", "swirl")
-
-
-def _open_h5(path, mode):
-    import h5py
-    try:
-        return h5py.File(path, mode, locking=False)
-    except TypeError:  # h5py without the locking option
-        return h5py.File(path, mode)
 
 
 def _put(group, name: str, value) -> None:
@@ -137,7 +129,7 @@ class OnlineAnalysisWriter(Writer):
                 raise RunError(f"cannot resume: {self.path} is missing but the checkpoint counts "
                                f"{resume_count} records in it; use --force to start over")
             try:
-                f = _open_h5(self.path, "r+")
+                f = open_h5(self.path, "r+")
             except OSError as exc:
                 raise RunError(f"cannot resume: {self.path} cannot be opened ({exc}); use --force "
                                "to start over") from None
@@ -155,7 +147,7 @@ class OnlineAnalysisWriter(Writer):
             return
         self._reset()
         self.count = 0
-        self._file = f = _open_h5(self.path, "w")
+        self._file = f = open_h5(self.path, "w")
         cfg = self.cfg
         f.attrs["format"] = ANALYSIS_FORMAT
         f.attrs["name"] = cfg.name or ""
@@ -251,6 +243,9 @@ class OnlineAnalysisWriter(Writer):
             self._write_results()
             self._file.flush()
 
+    def output_paths(self):
+        return [self.path]
+
     def close(self, meta=None):
         if self._file is None:
             return
@@ -264,7 +259,7 @@ class OnlineAnalysisWriter(Writer):
 
 def online_analysis_writer(cfg, folder):
     """The :class:`OnlineAnalysisWriter` of ``cfg``, or None when its analysis section is off
-    (registered in :data:`taichi_school.run.WRITER_FACTORIES`)."""
+    (one of :data:`taichi_school.writers.defaults.DEFAULT_WRITERS`)."""
     analysis = getattr(cfg, "analysis", None)
     if analysis is None or not analysis.enabled:
         return None

@@ -1,18 +1,50 @@
-"""The writer framework: :class:`Writer`, the :class:`Snapshot` it is handed, and triggers.
+"""The writer framework: triggers, :class:`Writer`, and what the loop hands a writer.
 
-As in HOOMD-blue's ``hoomd.write``: every output of a run is a writer on a trigger of the step number.
+As in HOOMD-blue's ``hoomd.write``: every output of a run is a writer on a trigger of
+the step number. The run loop (:mod:`taichi_school.run.loop`) knows writers only through
+this module and the list in :mod:`taichi_school.writers.defaults`.
 """
 from __future__ import annotations
 
+import bisect
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-# --------------------------------------------------------------------------- triggers and writers
+#: What ``next_after`` returns for a trigger that never fires again.
+NEVER = sys.maxsize
+
+# --------------------------------------------------------------------------- triggers
+
+
+class Trigger:
+    """A rule on the step number (as ``hoomd.trigger.Trigger``).
+
+    ``trigger(step)`` says whether it fires at ``step``; ``trigger.next_after(step)`` is
+    the first step > ``step`` at which it fires (:data:`NEVER` when none), so the loop
+    can step straight there. ``trigger.anchored(start)`` is the trigger a run starting
+    at step ``start`` uses: the same, except that rules relative to the run's start (a
+    :class:`Periodic` with phase 0) are moved to it. ``a | b`` is ``Or(a, b)``.
+    """
+
+    def __call__(self, step: int) -> bool:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def next_after(self, step: int) -> int:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def anchored(self, start_step: int) -> "Trigger":
+        return self
+
+    def __or__(self, other: "Trigger") -> "Or":
+        return Or(self, other)
+
 
 @dataclass(frozen=True)
-class Periodic:
+class Periodic(Trigger):
     """Fires at steps ``phase + k * period`` (k = 0, 1, ...), like HOOMD's
-    ``hoomd.trigger.Periodic``."""
+    ``hoomd.trigger.Periodic``. Phase 0 means "from the run's first step":
+    :meth:`anchored` moves it there (records at ``t = 0, every, 2 every, ...``)."""
     period: int
     phase: int = 0
 
@@ -29,6 +61,73 @@ class Periodic:
             return self.phase
         return step + self.period - (step - self.phase) % self.period
 
+    def anchored(self, start_step: int) -> "Periodic":
+        return Periodic(self.period, int(start_step)) if self.phase == 0 else self
+
+
+@dataclass(frozen=True, init=False)
+class AtSteps(Trigger):
+    """Fires at the listed (absolute) steps."""
+    steps: tuple
+
+    def __init__(self, steps=()):
+        object.__setattr__(self, "steps", tuple(sorted({int(s) for s in steps})))
+
+    def __call__(self, step: int) -> bool:
+        i = bisect.bisect_left(self.steps, step)
+        return i < len(self.steps) and self.steps[i] == step
+
+    def next_after(self, step: int) -> int:
+        i = bisect.bisect_right(self.steps, step)
+        return self.steps[i] if i < len(self.steps) else NEVER
+
+
+@dataclass(frozen=True)
+class After(Trigger):
+    """Fires where ``trigger`` fires, from step ``step`` on (``step`` included)."""
+    step: int
+    trigger: Trigger
+
+    def __call__(self, step: int) -> bool:
+        return step >= self.step and self.trigger(step)
+
+    def next_after(self, step: int) -> int:
+        return self.trigger.next_after(max(step, self.step - 1))
+
+    def anchored(self, start_step: int) -> "After":
+        return After(self.step, self.trigger.anchored(start_step))
+
+
+@dataclass(frozen=True, init=False)
+class Or(Trigger):
+    """Fires where any of ``triggers`` fires."""
+    triggers: tuple
+
+    def __init__(self, *triggers: Trigger):
+        object.__setattr__(self, "triggers", tuple(triggers))
+
+    def __call__(self, step: int) -> bool:
+        return any(t(step) for t in self.triggers)
+
+    def next_after(self, step: int) -> int:
+        return min((t.next_after(step) for t in self.triggers), default=NEVER)
+
+    def anchored(self, start_step: int) -> "Or":
+        return Or(*(t.anchored(start_step) for t in self.triggers))
+
+
+# --------------------------------------------------------------------------- what a writer is handed
+
+@dataclass
+class RunContext:
+    """What :meth:`Writer.open` is handed: the config, the run folder, the
+    :class:`~taichi_school.engine.simulation.Simulation` and ``meta`` (run.json as a
+    dict, which the writer may extend; it is written after every writer opened)."""
+    cfg: object
+    folder: Path
+    sim: object
+    meta: dict
+
 
 @dataclass
 class Snapshot:
@@ -38,7 +137,9 @@ class Snapshot:
     ``time`` is the simulated time (``t = t_origin + (step - step_origin) dt``,
     from integer steps, so a resumed run records the same values).
     ``state["neighbour_count"]`` is |L_i| at the start of the step that led
-    here (for the first record: of the initial state itself).
+    here (for the first record: of the initial state itself). ``cache`` lets
+    writers share work done on this snapshot (the observables writer leaves
+    its values in ``cache["observables"]``).
     """
     step: int
     time: float
@@ -48,56 +149,67 @@ class Snapshot:
     cache: dict = field(default_factory=dict)
 
 
+# --------------------------------------------------------------------------- writers
+
 class Writer:
     """Base class of everything a run writes on a trigger.
 
-    Subclasses set ``name`` (the checkpoint stores ``records_<name>``),
-    ``trigger`` (a :class:`Periodic`) and ``file_patterns`` (globs relative to
-    the run folder that ``--force`` removes), and implement:
+    A subclass sets the class attributes ``name`` (unique in a run: the checkpoint
+    stores ``records_<name>`` and run.json ``records.<name>``, ``files.<name>`` and
+    ``timing.writers_s.<name>``) and ``file_patterns`` (globs relative to the run
+    folder: the files ``--force`` removes and whose presence without a run.json makes
+    a folder refuse a new run), passes its :class:`Trigger` to ``__init__`` and
+    implements ``open`` and ``write``; everything else has a default.
 
-    - ``open(ctx, resume_count)``: ``resume_count`` None starts new files;
-      an int means "continue: keep exactly that many records" (truncate the
-      rest) or raise :class:`RunError` if fewer exist;
-    - ``write(snap)``: write one record for :class:`Snapshot` ``snap`` and
-      increment ``count``;
-    - ``flush()`` and ``close(meta)``: ``meta`` is the final run.json dict;
-    - optionally ``checkpoint_state() -> dict[str, ndarray]`` and
-      ``restore_state(state)``: a writer that accumulates (the online MSD
-      correlator, the density map) returns its whole state with the record
-      count; the checkpoint stores it as ``state_<name>__<key>``, and a
-      resume hands it back to ``restore_state`` before ``open`` (an empty
-      dict when the checkpoint holds none).
+    The loop calls, in this order:
 
-    ``ctx`` has ``cfg``, ``folder``, ``sim`` and ``meta`` (run.json as a dict).
-    A trigger other than :class:`Periodic` needs ``__call__(step) -> bool`` and
-    ``next_after(step) -> int`` (a Periodic with phase 0 is moved to the run's
-    first step).
-    ``seconds`` accumulates the wall time spent in ``write`` (reported in
-    run.json ``timing.writers_s``). A movie writer, for example::
+    1. ``restore_state(state)`` (resume only): the arrays ``checkpoint_state``
+       returned when the checkpoint was written (an empty dict when it holds none);
+    2. ``open(ctx, resume_count)`` with a :class:`RunContext`, after ``trigger`` was
+       replaced by ``trigger.anchored(run start step)``: ``resume_count`` None starts
+       new files; an int means "continue: keep exactly that many records" (truncate the
+       rest) or raise :class:`~taichi_school.errors.RunError` if fewer exist;
+    3. ``write(snap)`` at every step where ``trigger`` fires: write one record of the
+       :class:`Snapshot`, increment ``count`` and add the wall time spent to ``seconds``;
+    4. ``checkpoint_state()`` with every checkpoint: arrays (``dict[str, ndarray]``)
+       that a resume must hand back (an accumulator's state), stored beside
+       ``records_<name>`` as ``state_<name>__<key>``; ``flush()`` before the last one;
+    5. ``close(meta)`` with the final run.json dict (also after a failure);
+    6. ``summary()`` after a completed run: lines for the user.
 
-        class MovieFrames(Writer):
-            name, file_patterns = "movie", ["movie*.mp4", "latest.png"]
-            def __init__(self, cfg, folder):
-                super().__init__(Periodic(cfg.render_stride))
-                ...
-            def open(self, ctx, resume_count):   # a movie cannot be truncated:
-                ...                             # on resume start the next part
+    Reported in run.json: ``output_paths()`` (``files.<name>``, relative to the
+    run folder; a writer may also set ``meta["files"][name]`` itself in ``open``),
+    ``seconds`` (``timing.writers_s.<name>``) and ``session_timing()`` (seconds added
+    to ``timing``, summed over writers and sessions, e.g. ``observing_s``).
+
+    A new writer is one module with its class and a factory
+    ``f(cfg, folder) -> Writer | None`` (None: off for this config), plus one entry in
+    :data:`taichi_school.writers.defaults.DEFAULT_WRITERS`::
+
+        class Counter(Writer):
+            name, file_patterns = "counter", ["counter.txt"]
+            def __init__(self, folder):
+                super().__init__(Periodic(100))
+                self.path = Path(folder) / "counter.txt"
+            def open(self, ctx, resume_count):
+                ...                             # create, or keep resume_count records
             def write(self, snap):
-                ...                             # render snap.state, append the frame
+                ...                             # append a line for snap.step
                 self.count += 1
 
-        WRITER_FACTORIES.append(
-            lambda cfg, folder: MovieFrames(cfg, folder) if cfg.render_stride else None)
+        def counter_writer(cfg, folder):
+            return Counter(folder)
     """
     name = "writer"
     file_patterns: list[str] = []
 
-    def __init__(self, trigger: Periodic):
+    def __init__(self, trigger: Trigger):
         self.trigger = trigger
         self.count = 0
         self.seconds = 0.0
 
-    def open(self, ctx, resume_count: int | None) -> None:  # pragma: no cover - interface
+    # ------------------------------------------------------------ lifecycle
+    def open(self, ctx: RunContext, resume_count: int | None) -> None:  # pragma: no cover
         raise NotImplementedError
 
     def write(self, snap: Snapshot) -> None:  # pragma: no cover - interface
@@ -109,9 +221,37 @@ class Writer:
     def close(self, meta: dict | None = None) -> None:
         pass
 
-    def files(self, folder: Path) -> list[Path]:
-        """The files of this writer that exist in ``folder``."""
+    # ------------------------------------------------------------ checkpoints
+    def checkpoint_state(self) -> dict:
+        """Arrays a resume needs besides ``count`` (default: none)."""
+        return {}
+
+    def restore_state(self, state: dict) -> None:
+        """Take the arrays of :meth:`checkpoint_state` back (before :meth:`open`)."""
+
+    # ------------------------------------------------------------ reporting
+    def output_paths(self) -> list[Path]:
+        """The files this writer writes in this session (run.json ``files.<name>``)."""
+        return []
+
+    def session_timing(self) -> dict:
+        """Seconds of this session to add to run.json ``timing`` (default: none)."""
+        return {}
+
+    def summary(self) -> list[str]:
+        """Lines for the user at the end of a completed run (default: none)."""
+        return []
+
+    def files(self, folder) -> list[Path]:
+        """The files of this writer that exist in ``folder`` (by ``file_patterns``)."""
         out = []
         for pattern in self.file_patterns:
             out.extend(sorted(Path(folder).glob(pattern)))
         return out
+
+
+def check_names(writers) -> None:
+    """Raise ValueError unless the writers' names are unique (they key the checkpoint)."""
+    names = [w.name for w in writers]
+    if len(set(names)) != len(names):
+        raise ValueError(f"writer names must be unique, got {names}")

@@ -1,46 +1,36 @@
-"""The writers a run makes by default: one list of factories ``f(cfg, folder) -> Writer | None``."""
+"""The writers a run makes by default: one declarative list of factories.
+
+Each entry is a factory ``f(cfg, folder) -> Writer | None`` defined beside its writer
+(None: that output is off for this config). Adding a writer to every run is one new
+module plus one entry here; a single run can also get extra writers through
+``taichi_school.run.run(cfg, out, writers=default_writers(cfg, out) + [mine])``.
+"""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Callable
 
-from .base import Writer
-from .observables_h5 import ObservablesWriter
-from .trajectory_gsd import TrajectoryWriter
+from .analysis_h5 import online_analysis_writer
+from .base import Writer, check_names
+from .movie import movie_writer
+from .observables_h5 import observables_writer
+from .trajectory_gsd import trajectory_writer
 
-#: Extra writers: factories ``f(cfg, folder) -> Writer | None`` called by
-#: :func:`default_writers` after the observables and trajectory writers (the
-#: movie writer of the renderer goes here).
-WRITER_FACTORIES: list[Callable] = []
-
-
-def _online_analysis_writer(cfg, folder):
-    """The online measurements of the ``analysis`` config section (None when all are off)."""
-    from .analysis_h5 import online_analysis_writer
-    return online_analysis_writer(cfg, folder)
-
-
-def _movie_writer(cfg, folder):
-    """Movie, latest.png and snapshots of the ``render`` config section (None when off)."""
-    from .movie import movie_writer
-    return movie_writer(cfg, folder)
+#: In this order: ``observables.h5``, the GSD trajectory (unless ``output.trajectory_every``
+#: is null), ``analysis.h5`` (when the ``analysis`` section switches a measurement on) and
+#: the movie, ``latest.png`` and snapshots (when ``render.every`` or
+#: ``render.snapshot_times`` is set).
+DEFAULT_WRITERS = (
+    observables_writer,
+    trajectory_writer,
+    online_analysis_writer,
+    movie_writer,
+)
 
 
-WRITER_FACTORIES.extend([_online_analysis_writer, _movie_writer])
-
-
-def default_writers(cfg, folder) -> list[Writer]:
-    """The writers of a run: observables, trajectory (unless
-    ``output.trajectory_every`` is null), then those of :data:`WRITER_FACTORIES`."""
+def default_writers(cfg, folder, factories=DEFAULT_WRITERS) -> list[Writer]:
+    """The writers the ``factories`` (default :data:`DEFAULT_WRITERS`) make for ``cfg``
+    in ``folder``, in order, without the None ones; their names must be unique."""
     folder = Path(folder)
-    writers: list[Writer] = [ObservablesWriter(cfg, folder)]
-    if cfg.trajectory_stride is not None:
-        writers.append(TrajectoryWriter(cfg, folder))
-    for factory in WRITER_FACTORIES:
-        w = factory(cfg, folder)
-        if w is not None:
-            writers.append(w)
-    names = [w.name for w in writers]
-    if len(set(names)) != len(names):
-        raise ValueError(f"writer names must be unique, got {names}")
+    writers = [w for w in (factory(cfg, folder) for factory in factories) if w is not None]
+    check_names(writers)
     return writers

@@ -4,6 +4,17 @@ from __future__ import annotations
 import numpy as np
 
 
+def open_h5(path, mode: str = "r"):
+    """``h5py.File(path, mode)`` without HDF5 file locking, so that a file a run is
+    writing can be read at the same time (up to its last flush); h5py versions
+    without the ``locking`` option open it with their default."""
+    import h5py
+    try:
+        return h5py.File(path, mode, locking=False)
+    except TypeError:  # h5py without the locking option
+        return h5py.File(path, mode)
+
+
 def _chunk_rows(row_bytes: int) -> int:
     """Records per HDF5 chunk: about 16 KiB, between 16 and 4096."""
     return int(min(4096, max(16, 16384 // max(1, row_bytes))))

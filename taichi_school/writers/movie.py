@@ -10,7 +10,7 @@ periodic box (docs/model.md §7).
 During a run (``render.every`` or ``render.snapshot_times`` set)
 -----------------------------------------------------------------
 :class:`MovieFrames` is the run loop's ``movie`` writer (made by :func:`movie_writer`,
-one of :data:`taichi_school.run.WRITER_FACTORIES`). In the
+one of :data:`taichi_school.writers.defaults.DEFAULT_WRITERS`). In the
 run folder it writes:
 
 ``movie.mp4``
@@ -37,9 +37,14 @@ run folder it writes:
     and at the run's end (only when it reaches ``t_end``), framed tightly
     around the cluster (a fresh camera fit, unlike the movie's steady zoom).
 
-Camera: the default orbit camera (azimuth -60, elevation 25, perspective).
-The movie's zoom is fitted at its first frame and then held, re-centred on
-the cluster every frame (:class:`SteadyCamera`): it zooms out at once when
+Camera: ``render.camera``, a preset of
+:data:`taichi_school.render.presets.CAMERA_PRESETS` (default ``default``: the
+orbit camera from the front left, a little above, perspective) or a mapping
+such as ``{preset: top, distance: 30}``
+(:func:`~taichi_school.render.camera.parse_camera`); the movie and the stills
+use it, and so does ``taichi-school render`` unless given ``--camera``. Unless
+the camera fixes ``distance``, the movie's zoom is fitted at its first frame
+and then held, re-centred on the cluster every frame (:class:`SteadyCamera`): it zooms out at once when
 arrows would leave the picture and zooms in slowly (2 % per frame) only when
 the cluster fills less than 60 % of it, so it never jitters. A resumed run
 continues with the zoom stored in the checkpoint.
@@ -75,10 +80,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..render.camera import SteadyCamera
+from ..errors import RunError
+from ..render.camera import SteadyCamera, parse_camera
 from ..render.media import MovieWriter, next_movie_path, write_png_atomic
-from ..run.loop import RunError
-from .base import Periodic, Writer
+from .base import AtSteps, Or, Periodic, Writer
 
 MOVIE = "movie.mp4"
 LATEST = "latest.png"
@@ -129,28 +134,6 @@ def _label(params: dict | None, r: int, t: float, n_replicas: int) -> dict:
 
 # --------------------------------------------------------------------------- the run's writer
 
-class _Trigger:
-    """Fires at movie frames (``phase + k * period``, when ``period``) and at ``extra`` steps."""
-
-    def __init__(self, period: int | None, phase: int, extra=()):
-        self.period = None if not period else int(period)
-        self.phase = int(phase)
-        self.extra = sorted(set(int(s) for s in extra))
-
-    def frame(self, step: int) -> bool:
-        return self.period is not None and step >= self.phase and \
-            (step - self.phase) % self.period == 0
-
-    def __call__(self, step: int) -> bool:
-        return self.frame(step) or step in self.extra
-
-    def next_after(self, step: int) -> int:
-        cands = [s for s in self.extra if s > step][:1]
-        if self.period is not None:
-            cands.append(Periodic(self.period, self.phase).next_after(step))
-        return min(cands) if cands else sys.maxsize
-
-
 class MovieFrames(Writer):
     """The run loop's ``movie`` writer: movie frames, ``latest.png`` and snapshots
     (see the module docstring for the files). ``count`` is the number of movie
@@ -178,7 +161,9 @@ class MovieFrames(Writer):
         self.paths += [self.folder / self.names[r]["latest"] for r in self.replicas] if stride else []
         self.renderer = None
         self.movies: dict = {}
-        self.cameras = {r: SteadyCamera() for r in self.replicas}
+        # the run's view (render.camera) for the movie and the stills
+        self.camera = parse_camera(cfg.render.camera, "render.camera")
+        self.cameras = {r: SteadyCamera(self.camera) for r in self.replicas}
         self.parts: list = []  # this session's entries of run.json movie.parts
         self._restored: dict = {}
         self._latest: dict = {}  # replica -> (image, time) not yet in latest.png
@@ -217,7 +202,10 @@ class MovieFrames(Writer):
         self.snapshot_steps = {}
         for t in self.cfg.render.snapshot_times:
             self.snapshot_steps.setdefault(start + int(round(float(t) / self.dt)), float(t))
-        self.trigger = _Trigger(self.stride, start, list(self.snapshot_steps) + [self.end_step])
+        # movie frames every render.every from the start; stills at the snapshot times and the end
+        self.frame_trigger = Periodic(self.stride, start) if self.stride else None
+        stills = AtSteps(list(self.snapshot_steps) + [self.end_step])
+        self.trigger = stills if self.frame_trigger is None else Or(self.frame_trigger, stills)
         info = meta.get("movie") if isinstance(meta.get("movie"), dict) else None
         if resume_count is None:  # a new run (or one restarted from t = 0): no old pictures
             self._remove_stale()
@@ -228,7 +216,7 @@ class MovieFrames(Writer):
             st = self._restored
             if "replicas" in st and [int(x) for x in np.ravel(st["replicas"])] == self.replicas:
                 for r, d in zip(self.replicas, np.ravel(st.get("distance", []))):
-                    self.cameras[r] = SteadyCamera(distance=float(d))
+                    self.cameras[r] = SteadyCamera(self.camera, distance=float(d))
         if info is None:
             info = {"replicas": self.replicas, "every": self.cfg.render.every,
                     "size": list(self.size), "fps": self.cfg.render.fps,
@@ -245,7 +233,8 @@ class MovieFrames(Writer):
                 raise RunError(f"render.every is set but no ffmpeg was found for the movie ({exc}); "
                                "install imageio-ffmpeg, or set render.every to null") from None
         try:
-            self.renderer = Renderer(self.size[0], self.size[1], supersample=SUPERSAMPLE)
+            self.renderer = Renderer(self.size[0], self.size[1], supersample=SUPERSAMPLE,
+                                     camera=self.camera)
         except Exception as exc:  # noqa: BLE001
             raise RunError(f"cannot start the renderer: {exc}") from None
         session = max(len(meta.get("sessions", [])), 1)
@@ -335,7 +324,7 @@ class MovieFrames(Writer):
     def write(self, snap) -> None:
         t_start = time.perf_counter()
         st = snap.state
-        is_frame = self.trigger.frame(snap.step)
+        is_frame = self.frame_trigger is not None and self.frame_trigger(snap.step)
         stills = []
         if snap.step in self.snapshot_steps:
             stills.append("snapshot")

@@ -9,7 +9,7 @@ import numpy as np
 
 from ..errors import RunError
 from .base import Periodic, Writer
-from .h5 import _chunk_rows, write_replica_table
+from .h5 import _chunk_rows, open_h5, write_replica_table
 
 OBSERVABLES_FORMAT = "taichi-school-observables-1"
 
@@ -18,18 +18,17 @@ class ObservablesWriter(Writer):
     """``observables.h5``: the time series of :func:`taichi_school.observables.observe`.
 
     Datasets (T records, R replicas), resizable along T, chunked, flushed
-    after every record:
+    after every record: ``t`` (T,) float64 [tau0] and ``step`` (T,) int64, then one
+    dataset (T, R, ...) per row of :data:`taichi_school.observables.OBSERVABLES`, in
+    its order, with that row's ``units``, ``formula`` and ``dims`` as attributes:
+    today ``P`` (T, R, 3), ``P_abs`` (T, R), ``M`` (T, R, 3), ``M_abs`` (T, R),
+    ``R_o`` (T, R), ``S`` (T, R, 3) (S_1, S_2, S_3), ``axes`` (T, R, 3, 3)
+    (``axes[t, r, a]`` = u_a), ``Theta_z`` (T, R), ``centre_of_mass``
+    (T, R, 3) (continuous, unwrapped), ``n_clusters`` (T, R),
+    ``largest_cluster_fraction`` (T, R), ``attraction_on_fraction`` (T, R),
+    ``mean_neighbour_count`` (T, R).
 
-    - ``t`` (T,) float64 [tau0] and ``step`` (T,) int64;
-    - ``P`` (T, R, 3), ``P_abs`` (T, R), ``M`` (T, R, 3), ``M_abs`` (T, R),
-      ``R_o`` (T, R), ``S`` (T, R, 3) (S_1, S_2, S_3), ``axes`` (T, R, 3, 3)
-      (``axes[t, r, a]`` = u_a), ``Theta_z`` (T, R), ``centre_of_mass``
-      (T, R, 3) (continuous, unwrapped), ``n_clusters`` (T, R),
-      ``largest_cluster_fraction`` (T, R), ``attraction_on_fraction`` (T, R),
-      ``mean_neighbour_count`` (T, R).
-
-    Each carries ``units``, ``formula`` and ``dims`` attributes. The root
-    carries ``format``, ``name``, ``hash``, ``dt``, ``observe_every``,
+    The root carries ``format``, ``name``, ``hash``, ``dt``, ``observe_every``,
     ``cluster_link_distance``, ``config`` (canonical JSON) and ``run``
     (run.json as a JSON string, rewritten when the file is closed);
     ``replicas/N_u``, ``replicas/lambda``, ``replicas/zeta`` and
@@ -49,20 +48,13 @@ class ObservablesWriter(Writer):
         self._file = None
         self.observe_seconds = 0.0
 
-    def _open_file(self, mode):
-        import h5py
-        try:
-            return h5py.File(self.path, mode, locking=False)
-        except TypeError:  # h5py without the locking option
-            return h5py.File(self.path, mode)
-
     def open(self, ctx, resume_count):
         if resume_count:
             if not self.path.is_file():
                 raise RunError(f"cannot resume: {self.path} is missing but the checkpoint counts "
                                f"{resume_count} records in it; use --force to start over")
             try:
-                f = self._open_file("r+")
+                f = open_h5(self.path, "r+")
             except OSError as exc:
                 raise RunError(f"cannot resume: {self.path} cannot be opened ({exc}); use --force "
                                "to start over") from None
@@ -82,7 +74,7 @@ class ObservablesWriter(Writer):
             self._file = f
             self.count = resume_count
         else:
-            f = self._open_file("w")
+            f = open_h5(self.path, "w")
             self._write_root(f, ctx)
             f.flush()
             self._file = f
@@ -106,22 +98,29 @@ class ObservablesWriter(Writer):
         f.attrs["units"] = "lengths in r_e, times in tau0, speeds in r_e/tau0"
         write_replica_table(f, cfg)
 
+    #: The record datasets written before the observables: (name, units, formula, dims).
+    RECORD_DATASETS = (("t", "tau0", "t = t_0 + (step - step_0) dt", "t"),
+                       ("step", "1", "RK4 steps of dt", "t"))
+
     def _create(self, values: dict):
-        from ..observables import OBSERVABLE_METADATA
+        """Create the datasets of the first record: ``t``, ``step``, then one per entry of
+        ``values`` (:func:`observe`'s result, rows of OBSERVABLES), with its attributes."""
+        from ..observables import OBSERVABLES
+        table = {o.name: o for o in OBSERVABLES}
+        first = {"t": np.float64(0), "step": np.int64(0)}
+        specs = [(name, first[name], units, formula, dims)
+                 for name, units, formula, dims in self.RECORD_DATASETS]
+        specs += [(k, v, table[k].units, table[k].formula, table[k].dataset_dims)
+                  for k, v in values.items()]
         f = self._file
-        for name, value, meta, dims in [
-            ("t", np.float64(0), {"units": "tau0", "formula": "t = t_0 + (step - step_0) dt"}, "t"),
-            ("step", np.int64(0), {"units": "1", "formula": "RK4 steps of dt"}, "t"),
-        ] + [(k, v, OBSERVABLE_METADATA.get(k, {}), None) for k, v in values.items()]:
+        for name, value, units, formula, dims in specs:
             value = np.asarray(value)
             shape = value.shape
-            if dims is None:
-                dims = "t, replica" + {1: ", component", 2: ", axis, component"}.get(len(shape) - 1, "")
             rows = _chunk_rows(value.nbytes)
             ds = f.create_dataset(name, shape=(0,) + shape, maxshape=(None,) + shape,
                                   chunks=(rows,) + shape, dtype=value.dtype)
-            for key, text in meta.items():
-                ds.attrs[key] = text
+            ds.attrs["units"] = units
+            ds.attrs["formula"] = formula
             ds.attrs["dims"] = dims
 
     def write(self, snap):
@@ -150,6 +149,29 @@ class ObservablesWriter(Writer):
         if self._file is not None:
             self._file.flush()
 
+    def output_paths(self):
+        return [self.path]
+
+    def session_timing(self):
+        """``observing_s``: the part of ``seconds`` spent computing the observables."""
+        return {"observing_s": self.observe_seconds}
+
+    def summary(self, max_replicas: int = 4) -> list[str]:
+        """The last recorded observables of the first ``max_replicas`` replicas."""
+        lines = []
+        try:
+            with open_h5(self.path, "r") as h5:
+                if len(h5["t"]):
+                    t = float(h5["t"][-1])
+                    for r in range(min(h5["P_abs"].shape[1], max_replicas)):
+                        lines.append(f"replica {r} at t = {t:.6g}: P = {h5['P_abs'][-1, r]:.3f}, "
+                                     f"M = {h5['M_abs'][-1, r]:.3f}, R_o = {h5['R_o'][-1, r]:.2f}, "
+                                     f"Theta_z = {h5['Theta_z'][-1, r]:+.3f}, "
+                                     f"clusters = {int(h5['n_clusters'][-1, r])}")
+        except (OSError, KeyError, ImportError):
+            pass
+        return lines
+
     def close(self, meta=None):
         if self._file is None:
             return
@@ -160,3 +182,8 @@ class ObservablesWriter(Writer):
         finally:
             self._file.close()
             self._file = None
+
+
+def observables_writer(cfg, folder) -> ObservablesWriter:
+    """The :class:`ObservablesWriter` of every run."""
+    return ObservablesWriter(cfg, folder)

@@ -1,13 +1,20 @@
-"""``trajectory.gsd``: HOOMD-schema frames (OVITO, VMD, freud read them), the writer and the one reader."""
+"""``trajectory.gsd``: HOOMD-schema frames (OVITO, VMD, freud read them), the writer and the one reader.
+
+- :class:`TrajectoryWriter` (the run's ``trajectory`` writer, made by :func:`trajectory_writer`);
+- :class:`TrajectoryReader`: frames of one such file (``taichi-school render`` and
+  :func:`taichi_school.analysis.rundata.read_trajectory` read through it);
+- :func:`trajectory_paths` (the file names) and :func:`truncate_gsd` (resume).
+"""
 from __future__ import annotations
 
 import os
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
-from ..errors import RunError
+from ..errors import RunError, UsageError
 from .base import Periodic, Writer
 
 
@@ -133,6 +140,9 @@ class TrajectoryWriter(Writer):
         for traj in self._files:
             traj.flush()
 
+    def output_paths(self):
+        return list(self.paths)
+
     def close(self, meta=None):
         files, self._files = self._files, []
         for traj in files:
@@ -140,3 +150,82 @@ class TrajectoryWriter(Writer):
                 traj.flush()
             finally:
                 traj.close()
+
+
+def trajectory_writer(cfg, folder):
+    """The :class:`TrajectoryWriter` of ``cfg``, or None when ``output.trajectory_every`` is null."""
+    if cfg.trajectory_stride is None:
+        return None
+    return TrajectoryWriter(cfg, folder)
+
+
+# --------------------------------------------------------------------------- reading
+
+class TrajectoryFrame(NamedTuple):
+    """One frame of a trajectory: ``positions`` are continuous (GSD position plus image
+    times the box, float64, in HOOMD's convention: add L/2 for taichi-school's [0, L)),
+    ``velocities`` float64, ``box`` the frame's (L_x, L_y, L_z)."""
+    step: int
+    time: float
+    positions: np.ndarray
+    velocities: np.ndarray
+    box: np.ndarray
+
+
+class TrajectoryReader:
+    """The frames of one GSD file written by :class:`TrajectoryWriter` (or any
+    HOOMD-schema GSD file)::
+
+        with TrajectoryReader(path) as traj:
+            times = traj.times              # (T,) tau0
+            last = traj.frame(len(traj) - 1)
+
+    ``times`` come from ``log/taichi_school/time``; a file without them gets
+    ``step * dt`` (NaN when ``dt`` is None). Raises
+    :class:`~taichi_school.errors.UsageError` when the file cannot be read.
+    """
+
+    def __init__(self, path, dt: float | None = None):
+        import gsd.hoomd
+        self.path = Path(path)
+        try:
+            self._traj = gsd.hoomd.open(str(path), "r")
+        except Exception as exc:  # noqa: BLE001 - any unreadable file
+            raise UsageError(f"{path}: cannot be read as a GSD trajectory ({exc})") from None
+        f = self._traj.file
+        times = []
+        for i in range(len(self._traj)):
+            if f.chunk_exists(frame=i, name="log/taichi_school/time"):
+                times.append(float(f.read_chunk(frame=i, name="log/taichi_school/time")[0]))
+            elif dt is None:
+                times.append(float("nan"))
+            else:
+                step = f.read_chunk(frame=i, name="configuration/step") if \
+                    f.chunk_exists(frame=i, name="configuration/step") else [i]
+                times.append(float(step[0]) * dt)
+        self.times = np.asarray(times, dtype=np.float64)
+
+    def __len__(self) -> int:
+        return len(self._traj)
+
+    def frame(self, i: int, box=None) -> TrajectoryFrame:
+        """Frame ``i``, its positions unwrapped with ``box`` (default: the frame's own
+        box, which GSD stores in float32)."""
+        frame = self._traj[int(i)]
+        L = np.asarray(frame.configuration.box[:3], dtype=np.float64)
+        unwrap = L if box is None else np.asarray(box, dtype=np.float64)
+        pos = np.asarray(frame.particles.position, dtype=np.float64)
+        img = frame.particles.image
+        if img is not None and len(img) == len(pos):
+            pos = pos + np.asarray(img, dtype=np.float64) * unwrap
+        return TrajectoryFrame(int(frame.configuration.step), float(self.times[int(i)]), pos,
+                               np.asarray(frame.particles.velocity, dtype=np.float64), L)
+
+    def close(self) -> None:
+        self._traj.close()
+
+    def __enter__(self) -> "TrajectoryReader":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,128 @@
+"""The value types the schema is written in: pydantic-native types with YAML's notion of values.
+
+- :func:`integer` / :func:`number`: ``Annotated[int|float, Field(ge=.., gt=.., le=..)]``.
+  Numbers follow YAML: a bool or a string is not a number, an integral float
+  (``3e3``) is an integer, NaN and infinities are refused.
+- :func:`list_of`: a list (or a tuple, not a set) with ``min_length``/``max_length``.
+- :func:`rule`: an after-validator for a rule pydantic cannot declare; its error
+  type is worded by :mod:`.messages` from the field's description.
+- :func:`note` / :func:`expected`: ``json_schema_extra`` that adds to, or replaces,
+  the description :mod:`.messages` derives from the constraints.
+- :func:`state_file_problems`: what the file of ``initial.path`` must hold.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Annotated, Optional
+
+import numpy as np
+from pydantic import AfterValidator, BeforeValidator, Field
+from pydantic_core import PydanticCustomError, PydanticKnownError
+
+__all__ = ["integer", "number", "list_of", "rule", "note", "expected", "Number", "PosFloat", "NonNegFloat",
+           "PosInt", "NonNegInt", "Vector3", "Range", "RunName", "FilePath",
+           "state_file_problems"]
+
+
+def _yaml_number(error_type: str):
+    """Let only numbers through (a bool or a string is not one, though pydantic's lax int
+    would take it); an integral float (``3e3``) becomes an int of any size."""
+    def gate(value):
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+            raise PydanticKnownError(error_type)
+        if error_type == "int_type" and isinstance(value, (float, np.floating)) and float(value).is_integer():
+            return int(value)
+        return value
+    return BeforeValidator(gate)
+
+
+def _yaml_sequence(value):
+    """Let only lists and tuples through to pydantic's list (which would also take a set)."""
+    if not isinstance(value, (list, tuple)):
+        raise PydanticKnownError("list_type")
+    return value
+
+
+def integer(**bounds):
+    """An integer (an integral float such as 3e3 counts) with pydantic bounds ``ge``, ``le`` ..."""
+    return Annotated[int, Field(**bounds), _yaml_number("int_type")]
+
+
+def number(**bounds):
+    """A finite number (an int or a float, not a bool or a string) with pydantic bounds."""
+    return Annotated[float, Field(strict=True, allow_inf_nan=False, **bounds), _yaml_number("float_type")]
+
+
+def list_of(element, **lengths):
+    """A list (or tuple) of ``element`` values, with ``min_length`` / ``max_length``."""
+    return Annotated[list[element], Field(fail_fast=True, **lengths), BeforeValidator(_yaml_sequence)]
+
+
+def rule(error_type: str, holds):
+    """An after-validator for a rule pydantic cannot declare; the field's description
+    (its ``note`` or ``expected``) words it."""
+    def check(value):
+        if value is not None and not holds(value):
+            raise PydanticCustomError(error_type, "breaks the rule of the field")
+        return value
+    return AfterValidator(check)
+
+
+Number = number()
+PosFloat = number(gt=0)
+NonNegFloat = number(ge=0)
+PosInt = integer(ge=1)
+NonNegInt = integer(ge=0)
+
+
+def note(text: str):
+    """Words appended to the field's derived description ("(the compiled maximum)")."""
+    return Field(json_schema_extra={"note": text})
+
+
+def expected(text: str):
+    """The field's whole description, where the derived one would not say it right."""
+    return Field(json_schema_extra={"expected": text})
+
+
+Vector3 = list_of(Number, min_length=3, max_length=3)
+Range = Annotated[list_of(Number, min_length=2, max_length=2), rule("not_increasing", lambda r: r[0] < r[1]),
+                  expected("a list [low, high] of 2 numbers with low < high")]
+
+
+def _run_name(v: str) -> bool:
+    return bool(v.strip()) and v not in (".", "..") and "/" not in v and "\\" not in v
+
+
+RunName = Annotated[Optional[Annotated[str, Field(strict=True)]], rule("run_name", _run_name),
+                    expected("a non-empty string without '/' or '\\' (it names the run folder)")]
+FilePath = Annotated[Optional[Annotated[str, Field(strict=True, min_length=1),
+                                        expected("a path (a string)")]],
+                     BeforeValidator(lambda v: os.fspath(v) if isinstance(v, os.PathLike) else v)]
+
+
+def state_file_problems(path: str, N: int, R: int) -> list[str]:
+    """Message lines for a state file (``initial.path``) that cannot start N agents in R
+    replicas: an .npz with 'positions' and 'velocities' of shape (N, 3) or (R, N, 3)."""
+    want = f"({N}, 3) or ({R}, {N}, 3) (model.N = {N}, {R} replica{'s' if R != 1 else ''})"
+    try:
+        data = np.load(Path(path).expanduser(), allow_pickle=False)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is a config mistake
+        return [f"initial.path = {path!r}: cannot be read as an .npz file ({exc})"]
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        return [f"initial.path = {path!r}: must be an .npz file with a 'positions' array"]
+    with data:
+        if "positions" not in data.files:
+            return [f"initial.path = {path!r}: has no 'positions' array (it holds: "
+                    f"{', '.join(data.files) or 'nothing'})"]
+        if "velocities" not in data.files:
+            return [f"initial.path = {path!r}: has no 'velocities' array (a state file needs "
+                    f"positions and velocities; it holds: {', '.join(data.files)})"]
+        lines = []
+        for key in ("positions", "velocities"):
+            shape = tuple(data[key].shape)
+            if shape not in ((N, 3), (R, N, 3)):
+                lines.append(f"initial.path = {path!r}: its {key} array has shape {shape}, "
+                             f"the config needs {want}")
+        return lines

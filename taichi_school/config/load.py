@@ -1,0 +1,310 @@
+"""Reading a config: YAML files, the shipped configs, dotted overrides, :func:`load_config`.
+
+- YAML: a safe loader that reads ``1e-4`` as a float (YAML 1.2) and refuses
+  duplicate keys.
+- Shipped configs: ``quickstart``, ``paper/...`` in the package
+  ``taichi_school.configs`` (or the ``configs/`` folder of a source checkout).
+- Overrides: dotted keys to values (``{"model.zeta": "0.5"}``, as from
+  ``--set model.zeta=0.5``); a string is parsed as a YAML value, and an override
+  replaces whatever in the base sets the same quantity.
+"""
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, get_args
+
+import yaml
+from pydantic import BaseModel
+
+from ..errors import ConfigError
+from .ensemble import control_parameters
+from .messages import format_value
+from .schema import INITIAL_OPTIONS, ModelConfig, RunConfig
+
+__all__ = ["load_config", "list_shipped_configs", "shipped_config_text"]
+
+#: Override keys whose string values are taken as they are (not parsed as YAML).
+STRING_KEYS = {"name", "initial.kind", "initial.path", "backend.arch", "backend.precision"}
+
+
+# --------------------------------------------------------------------------- YAML
+
+class _Loader(yaml.SafeLoader):
+    """yaml.SafeLoader that reads ``1e-4`` as a float (YAML 1.2; PyYAML's 1.1 rules
+    need a dot) and refuses duplicate keys."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+
+                   |[-+]?\.[0-9_]+[eE][-+]?[0-9]+)$""", re.X),
+    list("-+0123456789."))
+
+
+def _construct_mapping(loader, node, deep=False):
+    seen = set()
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=deep)
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"duplicate key {key!r}", key_node.start_mark)
+        seen.add(key)
+    return loader.construct_mapping(node, deep)
+
+
+_Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+
+
+def _yaml_load(text: str, source: str | None = None):
+    try:
+        return yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
+    except (yaml.YAMLError, ValueError) as exc:  # ValueError: an integer of over 4300 digits
+        raise ConfigError(f"not valid YAML: {exc}".replace("\n", " "), source) from None
+
+
+# --------------------------------------------------------------------------- shipped configs
+
+def _configs_root():
+    """The shipped configs: package ``taichi_school.configs`` (installed), or the
+    top-level ``configs/`` folder of a source checkout."""
+    import importlib.resources as resources
+    try:
+        return resources.files("taichi_school.configs")
+    except ModuleNotFoundError:
+        return Path(__file__).resolve().parents[2] / "configs"
+
+
+def list_shipped_configs() -> list[str]:
+    """Names of the configs shipped in the package, e.g. ``["paper/nu1_lambda9_zeta0.1",
+    ..., "quickstart"]``; each is accepted by :func:`load_config` in place of a path."""
+    names = []
+
+    def walk(node, prefix):
+        for child in node.iterdir():
+            if child.is_dir():
+                if not child.name.startswith(("_", ".")):
+                    walk(child, prefix + child.name + "/")
+            elif child.name.endswith(".yaml"):
+                names.append(prefix + child.name[: -len(".yaml")])
+    root = _configs_root()
+    if root.is_dir():
+        walk(root, "")
+    return sorted(names)
+
+
+def _shipped_node(name: str):
+    stem = name[: -len(".yaml")] if name.endswith(".yaml") else name
+    if stem not in list_shipped_configs():
+        return None
+    node = _configs_root()
+    parts = stem.split("/")
+    for part in parts[:-1]:
+        node = node / part
+    return node / (parts[-1] + ".yaml")
+
+
+def shipped_config_text(name: str) -> str:
+    """The YAML text of a shipped config (``"quickstart"``, ``"paper/..."``)."""
+    node = _shipped_node(name)
+    if node is None:
+        raise ConfigError(f"no shipped config named {name!r}; shipped configs: "
+                          + ", ".join(list_shipped_configs()))
+    return node.read_text(encoding="utf-8")
+
+
+def _copy_mappings(value):
+    """``value`` with every mapping in it copied (overrides change mappings only; the
+    lists are read, never changed, so a huge one costs nothing here)."""
+    if isinstance(value, Mapping):
+        return {k: _copy_mappings(v) for k, v in value.items()}
+    return value
+
+
+def _read_source(source) -> tuple[dict, str, str | None]:
+    """(data, default name, source label) for a path, shipped name or mapping."""
+    if isinstance(source, RunConfig):
+        return source.to_dict(), source.name or "config", None
+    if isinstance(source, Mapping):
+        return _copy_mappings(source), "config", None
+    if not isinstance(source, (str, os.PathLike)):
+        raise ConfigError(f"config source {source!r}: must be a path to a YAML file, the name of a "
+                          "shipped config or a dict")
+    path = Path(source).expanduser()
+    if path.is_file():
+        label, stem = str(source), path.stem
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"cannot read {label}: {exc}") from None
+    else:
+        node = _shipped_node(os.fspath(source))
+        if node is None:
+            raise ConfigError(f"no such config file: {os.fspath(source)!r} (and no shipped config of that "
+                              f"name); shipped configs: {', '.join(list_shipped_configs())}")
+        label = f"shipped config {os.fspath(source)!r}"
+        stem = Path(node.name).stem
+        text = node.read_text(encoding="utf-8")
+    data = _yaml_load(text, label)
+    if data is None:
+        data = {}
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"the file must hold a mapping of sections (model, box, ...), not "
+                          f"{format_value(data)}", label)
+    return dict(data), stem, label
+
+
+# --------------------------------------------------------------------------- overrides
+
+def _fields_by_key(section: type[BaseModel]) -> dict:
+    return {(f.alias or name): f for name, f in section.model_fields.items()}
+
+
+def _section_in(annotation) -> type[BaseModel] | None:
+    """The section (model class) a field holds, or None for a value."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in get_args(annotation):
+        found = _section_in(arg)
+        if found is not None:
+            return found
+    return None
+
+
+def _grid_keys() -> list[str]:
+    return [p.key for p in control_parameters(ModelConfig)]
+
+
+def _override_target(parts: list[str]) -> str | None:
+    """None if the dotted key names a config key, else the error text."""
+    section: type[BaseModel] | None = RunConfig
+    for i, part in enumerate(parts):
+        where = ".".join(parts[:i])
+        if section is None:
+            if where == "ensemble.grid" and i == len(parts) - 1:
+                if part in _grid_keys():
+                    return None
+                return f"unknown key; allowed keys: {', '.join(_grid_keys())}"
+            return f"{where} is a value, not a section"
+        fields = _fields_by_key(section)
+        if part not in fields:
+            return f"unknown key; allowed keys{' in ' + where if where else ''}: {', '.join(fields)}"
+        section = _section_in(fields[part].annotation)
+    return None
+
+
+def parse_override_value(key: str, value):
+    """An override's value: a string is read as YAML (``"0.5"`` -> 0.5, ``"[1, 2]"``
+    -> [1, 2]), except for the string keys (``name``, ``backend.arch`` ...)."""
+    if isinstance(value, str) and key not in STRING_KEYS:
+        try:
+            return yaml.load(value, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
+        except (yaml.YAMLError, ValueError) as exc:
+            raise ConfigError(f"override {key} = {value!r}: not a valid YAML value "
+                              f"({str(exc).splitlines()[0]})") from None
+    return value
+
+
+def _flatten_into(out: dict, key: str, value) -> None:
+    """A mapping given for a whole section merges into it key by key."""
+    section: type[BaseModel] | None = RunConfig
+    for part in key.split("."):
+        field = _fields_by_key(section).get(part) if section is not None else None
+        section = _section_in(field.annotation) if field is not None else None
+    if section is not None and isinstance(value, Mapping):
+        fields = _fields_by_key(section)
+        for sub, v in value.items():
+            if sub not in fields:
+                raise ConfigError(f"override {key}.{sub}: unknown key; allowed keys in {key}: "
+                                  f"{', '.join(fields)}")
+            _flatten_into(out, f"{key}.{sub}", v)
+    else:
+        out[key] = value
+
+
+def _drop_replaced(data: dict, parsed: dict) -> None:
+    """An override replaces whatever in the base sets the same quantity:
+    integrator.steps drops a base t_end (and vice versa), initial.kind drops the
+    base's options of another kind, model.<X> drops a base ensemble.grid.<X>."""
+    def base_section(name):
+        sec = data.get(name)
+        return sec if isinstance(sec, dict) else None
+
+    integ = base_section("integrator")
+    for mine, other in (("steps", "t_end"), ("t_end", "steps")):
+        if integ is not None and parsed.get(f"integrator.{mine}") is not None \
+                and f"integrator.{other}" not in parsed:
+            integ.pop(other, None)
+    init = base_section("initial")
+    if init is not None and isinstance(parsed.get("initial.kind"), str) \
+            and parsed["initial.kind"] in INITIAL_OPTIONS:
+        keep = INITIAL_OPTIONS[parsed["initial.kind"]]
+        for opt in [o for opts in INITIAL_OPTIONS.values() for o in opts]:
+            if opt not in keep and f"initial.{opt}" not in parsed:
+                init.pop(opt, None)
+    ens = base_section("ensemble")
+    if ens is not None and isinstance(ens.get("grid"), dict):
+        for key in _grid_keys():
+            if f"model.{key}" in parsed and f"ensemble.grid.{key}" not in parsed:
+                ens["grid"].pop(key, None)
+
+
+def apply_overrides(data: dict, overrides: Mapping[str, Any]) -> dict:
+    """``data`` (a dict of sections, changed in place) with dotted-key overrides applied."""
+    lines = []
+    parsed = {}
+    for key, value in overrides.items():
+        if not isinstance(key, str) or not key or any(not p for p in key.split(".")):
+            lines.append(f"override {key!r}: must be a dotted key such as 'model.zeta'")
+            continue
+        problem = _override_target(key.split("."))
+        if problem:
+            lines.append(f"override {key}: {problem}")
+            continue
+        _flatten_into(parsed, key, parse_override_value(key, value))
+    if lines:
+        raise ConfigError(lines)
+    _drop_replaced(data, parsed)
+    for key, value in parsed.items():
+        parts = key.split(".")
+        node = data
+        for part in parts[:-1]:
+            if not isinstance(node.get(part), dict):
+                node[part] = {}
+            node = node[part]
+        node[parts[-1]] = value
+    return data
+
+
+# --------------------------------------------------------------------------- loading
+
+def load_config(source, overrides: Mapping[str, Any] | None = None) -> RunConfig:
+    """Read, override and validate a run config.
+
+    ``source``: a path to a YAML file (str or Path), the name of a shipped config
+    (``"quickstart"``, ``"paper/nu3_lambda9_zeta0.5"``, with or without ``.yaml``,
+    see :func:`list_shipped_configs`), a dict of sections, or a RunConfig. An
+    existing file wins over a shipped name. ``name`` defaults to the file stem
+    (``"config"`` for a dict).
+
+    ``overrides``: dotted keys to values, e.g. ``{"model.zeta": 0.5, "box.L": [40, 40, 50]}``;
+    a string value is parsed as YAML (``"0.5"`` -> 0.5, ``"[1,2]"`` -> [1, 2]), as
+    from the command line's ``--set key=value``. An override replaces whatever in
+    the base sets the same quantity: ``integrator.steps`` drops the base's
+    ``t_end`` (and vice versa), ``initial.kind`` drops options of the base's
+    other kind, ``model.zeta`` drops a base ``ensemble.grid.zeta`` (same for
+    every control parameter, see :mod:`.ensemble`).
+
+    Raises :class:`~taichi_school.errors.ConfigError` for every mistake, one line each.
+    """
+    data, default_name, label = _read_source(source)
+    if overrides:
+        data = apply_overrides(data, overrides)
+    if data.get("name") is None:
+        data["name"] = default_name
+    try:
+        return RunConfig.model_validate(data)
+    except ConfigError as exc:
+        raise ConfigError(exc.problems, label) from None
