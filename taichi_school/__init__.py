@@ -11,7 +11,6 @@ paths stay fast and print no Taichi banner.
 """
 import os as _os
 
-__version__ = "0.1.0"
 
 # Installed, ``taichi_school.kernels`` and ``taichi_school.configs`` are mapped
 # from the top-level ``kernels/`` and ``configs/`` of the source tree. When this
@@ -26,6 +25,7 @@ if (not _os.path.isdir(_os.path.join(__path__[0], "kernels"))
 _os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
 
 from .config import ConfigError, RunConfig, load_config  # noqa: E402
+from .version import __version__  # noqa: E402
 
 __all__ = ["load_config", "RunConfig", "ConfigError", "Simulation", "__version__"]
 

@@ -1,4 +1,4 @@
-"""Online measurements of a run (taichi_school.analysis.online): the analysis config section,
+"""Online measurements of a run (taichi_school.writers.analysis_h5 and taichi_school.analysis.trajectory): the analysis config section,
 analysis.h5, online vs offline MSD (from the GSD trajectory), density map and swirl weight,
 and interrupt/resume equality of the accumulators.
 

@@ -29,7 +29,9 @@ from taichi_school.writers.defaults import default_writers  # noqa: E402
 from taichi_school.errors import UsageError  # noqa: E402
 from taichi_school.render import presets  # noqa: E402
 from taichi_school.render.camera import Camera, SteadyCamera, parse_camera, parse_size  # noqa: E402
-from taichi_school.writers.movie import picture_names  # noqa: E402
+from taichi_school.analysis import rundata  # noqa: E402
+from taichi_school.render.annotate import picture_label, replica_caption  # noqa: E402
+from taichi_school.render.media import picture_names  # noqa: E402
 
 SIZE = [160, 90]  # movie frames padded to 160x96
 
@@ -213,6 +215,75 @@ def test_figure_of_snapshots(runs, tmp_path, capsys):
     assert img.std() > 5
     rc = cli.main(["figure", "snapshots", str(tmp_path / "nope"), "-o", str(tmp_path / "x.png")])
     assert rc == 2 and "no such run folder" in capsys.readouterr().err
+
+
+def test_run_info_and_final_state_of_a_run(runs, tmp_path):
+    """read_run_info reads run.json only; read_final_state gives the later of the
+    checkpoint and the last trajectory frame."""
+    info = rundata.read_run_info(runs["both"])
+    meta = json.loads((runs["both"] / "run.json").read_text())
+    assert info.meta == meta and info.name == "both" and info.n_replicas == 2
+    assert info.n_agents == 40 and info.dt == 0.005 and info.status == "completed"
+    assert set(info.params) == set(meta["replica_parameters"])  # every key run.json lists
+    for key, values in meta["replica_parameters"].items():
+        assert info.params[key].shape == (2,) and info.params[key].tolist() == values
+    assert info.L.tolist() == [10.0, 10.0, 10.0] and info.render["size"] == SIZE
+    none = rundata.read_run_info(tmp_path / "nothing")
+    assert (none.meta, none.name, none.n_replicas, none.params, none.L, none.dt, none.status) == (
+        None, "nothing", 1, {}, None, None, "unknown")
+    for r in (0, 1):
+        pos, vel, t, L = rundata.read_final_state(runs["both"], r)
+        ck_pos, ck_vel, ck_t, ck_L = rundata.read_state(runs["both"] / "checkpoint.npz")
+        assert pos.shape == vel.shape == (40, 3) and t == ck_t == 1.0
+        assert np.array_equal(pos, ck_pos[r]) and np.array_equal(vel, ck_vel[r])  # the checkpoint
+        assert np.array_equal(L, ck_L)
+    with pytest.raises(UsageError, match="no checkpoint.npz and no trajectory to draw"):
+        rundata.read_final_state(tmp_path, 0, rundata.read_run_info(tmp_path))
+
+
+def test_expand_run_folders_names_the_mistake(runs, tmp_path):
+    assert rundata.expand_run_folders([runs["one"]]) == [runs["one"]]
+    assert rundata.expand_run_folders([runs["one"].parent]) == sorted(
+        [runs["both"], runs["one"], runs["plain"]])
+    with pytest.raises(UsageError, match="no such run folder"):
+        rundata.expand_run_folders([tmp_path / "nope"])
+    with pytest.raises(UsageError, match="neither a run folder \\(no run.json\\) nor a folder of run folders"):
+        rundata.expand_run_folders([tmp_path])
+
+
+def test_picture_label_and_caption():
+    params = {"N_u": np.array([3, 1]), "lambda": np.array([9.0, 9.0]), "zeta": np.array([0.5, 0.1])}
+    assert picture_label(params, 1, 2.5, 2) == {"t": 2.5, "N_u": 1, "lam": 9.0, "zeta": 0.1,
+                                                "extra": "replica 1"}
+    assert picture_label({}, 0, 1, 1) == picture_label(None, 0, 1, 1) == {"t": 1.0}
+    assert replica_caption(params, 0) == "N_u = 3, lambda = 9, zeta = 0.5"
+    assert replica_caption({}, 0) == ""
+
+
+def test_render_command_says_what_it_wrote(runs, tmp_path, capsys):
+    """The command prints the library's messages as ``taichi-school: ...`` lines on stderr;
+    the library itself prints nothing."""
+    from taichi_school.render.rerender import render_run
+    out = tmp_path / "a"
+    rc = cli.main(["render", str(runs["plain"]), "--size", "64x48", "--out", str(out)])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert captured.err.startswith(f"taichi-school: wrote {out / 'movie.mp4'} (5 frames, t = 0 .. 1, ")
+    assert len(captured.err.splitlines()) == 1 and captured.err.endswith(" s)\n"), captured.err
+    # a run folder without its trajectory is drawn from its checkpoint, and says so
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    for name in ("run.json", "checkpoint.npz"):
+        (bare / name).write_bytes((runs["plain"] / name).read_bytes())
+    rc = cli.main(["render", str(bare), "--size", "64x48"])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert captured.err == f"taichi-school: {bare}: no trajectory; drawing the state of checkpoint.npz\n"
+    said = []
+    render_run(runs["plain"], tmp_path / "b", size=(64, 48), log=said.append)
+    assert len(said) == 1 and said[0].startswith(f"wrote {tmp_path / 'b' / 'movie.mp4'} (5 frames")
+    render_run(bare, tmp_path / "c", size=(64, 48))
+    assert not capsys.readouterr().err
 
 
 def test_steady_camera_holds_the_zoom(tmp_path):

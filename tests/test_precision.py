@@ -1,7 +1,6 @@
 """float32 is an option: it runs the same model, close to the float64 result."""
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 import textwrap

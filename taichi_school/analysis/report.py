@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .table import ANALYZE_FORMAT, Analysis, quantities, quantity_blocks, row_columns
+from .table import ANALYZE_FORMAT, GROUP_KEYS, Analysis, quantities, quantity_blocks, row_columns
 
 # --------------------------------------------------------------------------- output
 
@@ -125,12 +125,12 @@ def format_rows(rows) -> str:
     window means that come before the MSD fit."""
     early, *later = quantity_blocks()
     later = [q for block in later for q in block]
-    headers = (["run", "r", "N_u", "lambda", "zeta"] + [q.label for q in early] + ["rotating", "single"]
+    headers = (["run", "r", *GROUP_KEYS] + [q.label for q in early] + ["rotating", "single"]
                + [q.label for q in later])
     body = []
     for r in rows:
-        body.append([r["run"], str(r["replica"]), _fmt(r["N_u"], 1), _fmt(r["lambda"], 1),
-                     _fmt(r["zeta"], 1)] + [_fmt(r[q.key], 1) for q in early]
+        body.append([r["run"], str(r["replica"])] + [_fmt(r[key], 1) for key in GROUP_KEYS]
+                    + [_fmt(r[q.key], 1) for q in early]
                     + [_fmt(r["rotating"], 1), _fmt(r["single_cluster"], 1)]
                     + [_fmt(r[q.key], 1) for q in later])
     return _table(headers, body)

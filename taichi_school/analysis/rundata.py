@@ -1,4 +1,14 @@
-"""The one reader of run folders: run.json, observables.h5, analysis.h5, trajectories."""
+"""The one reader of run folders: run.json, observables.h5, analysis.h5, trajectories,
+checkpoints.
+
+- :func:`read_run_info`: what run.json says (light: no data file is opened);
+- :func:`load_run`: everything the analysis needs (every observables series);
+- :func:`read_analysis`, :func:`read_trajectory`: analysis.h5 and the GSD trajectory;
+- :func:`read_state`, :func:`read_final_state`: a state file, and a run's last state
+  (for the pictures of ``taichi-school render`` and ``figure``);
+- :func:`find_run_folders` (folders with observables.h5, for the analysis) and
+  :func:`expand_run_folders` (folders with run.json, for the pictures).
+"""
 from __future__ import annotations
 
 import json
@@ -7,11 +17,85 @@ from pathlib import Path
 
 import numpy as np
 
+from ..engine.statefile import read_state_file
 from ..errors import RunError, UsageError
 from ..files import display_path
-from ..writers.analysis_h5 import _MEASUREMENTS, ANALYSIS_FILE
+from ..writers.analysis_h5 import ANALYSIS_FILE, MEASUREMENTS
 from ..writers.h5 import open_h5
 from ..writers.trajectory_gsd import TrajectoryReader, trajectory_paths
+
+# --------------------------------------------------------------------------- run.json
+
+@dataclass
+class RunInfo:
+    """What a run folder's run.json says (see :func:`read_run_info`), for R replicas.
+
+    - ``folder``; ``meta``: run.json as a dict, or None without one;
+    - ``name``: the run's name (the folder's name without run.json or a name in it);
+    - ``n_replicas``: R (1 when run.json does not say); ``n_agents``: N, or None;
+    - ``params``: run.json's ``replica_parameters``, each key it lists -> (R,) array
+      ({} without any); ``seeds``: the replica seeds, or None;
+    - ``config``: the resolved config as a dict, or None; ``L``: its (3,) box [r_e], or
+      None; ``dt``: the time step [tau0], or None;
+    - ``status``: run.json's status ("unknown" without one).
+    """
+    folder: Path
+    meta: dict | None
+    name: str
+    n_replicas: int
+    n_agents: int | None
+    params: dict
+    seeds: list | None
+    config: dict | None
+    L: np.ndarray | None
+    dt: float | None
+    status: str
+
+    @property
+    def render(self) -> dict:
+        """The config's ``render`` section ({} without one)."""
+        return (self.config or {}).get("render") or {}
+
+
+def read_run_info(folder) -> RunInfo:
+    """What the run.json of ``folder`` says (nothing else is read); a folder without
+    run.json (or no folder) gives a :class:`RunInfo` with ``meta`` None and defaults.
+
+    Raises :class:`~taichi_school.errors.RunError` when run.json cannot be read.
+    """
+    from ..run.meta import read_run_json
+    folder = Path(folder)
+    meta = read_run_json(folder)
+    m = meta or {}
+    cfg = m.get("config") if isinstance(m.get("config"), dict) else None
+    L = ((cfg or {}).get("box") or {}).get("L")
+    params = m.get("replica_parameters") or {}
+    return RunInfo(folder=folder, meta=meta, name=m.get("name") or folder.name,
+                   n_replicas=int(m.get("n_replicas", 1)),
+                   n_agents=int(m["n_agents"]) if m.get("n_agents") else None,
+                   params={k: np.asarray(v) for k, v in params.items()},
+                   seeds=m.get("seeds"), config=cfg,
+                   L=None if L is None else np.asarray(L, dtype=np.float64),
+                   dt=m.get("dt"), status=m.get("status", "unknown"))
+
+
+def expand_run_folders(paths) -> list[Path]:
+    """Run folders (with run.json) named by ``paths``: each one, or the run folders inside it."""
+    from ..run.meta import RUN_JSON
+    out = []
+    for p in paths:
+        p = Path(p)
+        if (p / RUN_JSON).is_file():
+            out.append(p)
+        elif p.is_dir():
+            inner = sorted(q for q in p.iterdir() if (q / RUN_JSON).is_file())
+            if not inner:
+                raise UsageError(f"{p}: neither a run folder (no run.json) nor a folder of run folders")
+            out.extend(inner)
+        else:
+            raise UsageError(f"{p}: no such run folder")
+    return out
+
 
 # --------------------------------------------------------------------------- loading
 
@@ -88,7 +172,6 @@ def load_run(folder) -> RunData:
     """Read a run folder's observables.h5, run.json and analysis.h5 (if any)."""
     import h5py
 
-    from ..run.meta import read_run_json
     folder = Path(folder)
     path = folder / "observables.h5"
     try:
@@ -111,26 +194,26 @@ def load_run(folder) -> RunData:
     obs = {k: np.asarray(v)[:n] for k, v in obs.items()}
     R = int(np.shape(obs["P_abs"])[1])
     try:
-        meta = read_run_json(folder)
+        info = read_run_info(folder)
     except RunError as exc:
         raise UsageError(str(exc)) from None
+    meta = info.meta
     cfg = {}
-    if meta is not None and isinstance(meta.get("config"), dict):
-        cfg = meta["config"]
+    if info.config is not None:
+        cfg = info.config
     elif "config" in attrs:
         try:
             cfg = json.loads(attrs["config"])
         except ValueError:
             cfg = {}
     L = np.asarray(cfg.get("box", {}).get("L", [np.nan] * 3), dtype=np.float64)
-    N = int(meta.get("n_agents")) if meta and meta.get("n_agents") else int(cfg.get("model", {}).get("N", 0))
+    N = info.n_agents if info.n_agents is not None else int(cfg.get("model", {}).get("N", 0))
     for key in ("N_u", "lambda", "zeta"):
         if key not in params:
-            rp = (meta or {}).get("replica_parameters", {})
-            params[key] = np.asarray(rp.get(key, [np.nan] * R))
+            params[key] = info.params.get(key, np.asarray([np.nan] * R))
     if "seed" not in params:
-        params["seed"] = np.asarray((meta or {}).get("seeds", [-1] * R))
-    status = (meta or {}).get("status", "unknown")
+        params["seed"] = np.asarray(info.seeds if info.seeds is not None else [-1] * R)
+    status = info.status
     run = RunData(folder=folder, label=display_path(folder), t=t, obs=obs, params=params, meta=meta,
                   attrs=attrs, L=L, N=N, R=R, status=status)
     if meta is None:
@@ -140,9 +223,6 @@ def load_run(folder) -> RunData:
     except OSError as exc:
         run.notes.append(f"analysis.h5 cannot be read ({exc}); online measurements ignored")
     return run
-
-
-
 
 
 # --------------------------------------------------------------------------- reading
@@ -161,7 +241,7 @@ def read_analysis(folder) -> dict | None:
     with open_h5(path, "r") as f:
         out["attrs"] = {k: _plain(v) for k, v in f.attrs.items()}
         out["replicas"] = {k: f["replicas"][k][()] for k in f["replicas"]} if "replicas" in f else {}
-        for name in _MEASUREMENTS:
+        for name in MEASUREMENTS:
             if name in f:
                 g = f[name]
                 d = {k: g[k][()] for k in g}
@@ -178,13 +258,25 @@ def _plain(value):
     return value
 
 
+def trajectory_files(folder, n_replicas: int) -> list[Path]:
+    """The GSD trajectory file of each of the ``n_replicas`` replicas of a run folder
+    (``trajectory.gsd``, or ``trajectory-r000.gsd`` ... for R > 1); they may not exist."""
+    return trajectory_paths(folder, n_replicas)
+
+
+def open_trajectory(path, dt: float | None = None) -> TrajectoryReader:
+    """One replica's GSD trajectory, read a frame at a time (a movie need not hold every
+    frame): :class:`~taichi_school.writers.trajectory_gsd.TrajectoryReader`."""
+    return TrajectoryReader(path, dt=dt)
+
+
 def has_trajectory(folder, n_replicas: int) -> bool:
     """Whether a run folder holds the GSD trajectory of every one of its ``n_replicas`` replicas."""
     return all(p.is_file() for p in trajectory_paths(folder, n_replicas))
 
 
 def read_trajectory(folder, n_replicas: int, L, replicas=None, t_min=None, t_max=None) -> dict:
-    """Frames of a run's GSD trajectory (:class:`taichi_school.run.TrajectoryWriter`) as arrays.
+    """Frames of a run's GSD trajectory (:class:`taichi_school.writers.trajectory_gsd.TrajectoryWriter`) as arrays.
 
     folder: the run folder; n_replicas: R of the run (names the files);
     L: (3,) box; replicas: indices to read (default all); t_min, t_max: keep
@@ -229,3 +321,54 @@ def read_trajectory(folder, n_replicas: int, L, replicas=None, t_min=None, t_max
         vel_all.append(np.stack(vel_r) if vel_r else np.zeros((0, 0, 3)))
     return {"t": times, "step": steps, "positions": np.stack(pos_all, axis=1),
             "velocities": np.stack(vel_all, axis=1), "replicas": np.asarray(replicas)}
+
+
+def read_state(path, L=None):
+    """(positions (R, N, 3), velocities (R, N, 3), time, L) of an .npz state file.
+
+    Positions are the wrapped ones when the file holds them, else the continuous
+    ones; an (N, 3) state is one replica; time is NaN when the file gives none; L is
+    the file's ``box``, else the ``L`` given. Raises
+    :class:`~taichi_school.errors.UsageError` when the file is no state file.
+    """
+    data = read_state_file(path)
+    pos = data["wrapped_positions"] if "wrapped_positions" in data else data["positions"]
+    pos = np.asarray(pos, dtype=np.float64)
+    vel = np.asarray(data["velocities"], dtype=np.float64)
+    t = float(data["time"]) if "time" in data else float("nan")
+    if "box" in data:
+        L = np.asarray(data["box"], dtype=np.float64)
+    if pos.ndim == 2:
+        pos, vel = pos[None], vel[None]
+    if pos.shape != vel.shape or pos.ndim != 3 or pos.shape[-1] != 3:
+        raise UsageError(f"{path}: positions {pos.shape} and velocities {vel.shape} are not (R, N, 3)")
+    return pos, vel, t, L
+
+
+def read_final_state(folder, replica: int, info: RunInfo | None = None):
+    """(positions (N, 3), velocities (N, 3), t, L) of replica ``replica``'s last state in a
+    run folder: its checkpoint.npz, or the last trajectory frame when that is later.
+
+    ``info``: the folder's :func:`read_run_info` (read when None). Raises
+    :class:`~taichi_school.errors.UsageError` when the folder holds neither.
+    """
+    from ..run.checkpoint import CHECKPOINT
+    folder = Path(folder)
+    info = read_run_info(folder) if info is None else info
+    best = None
+    ck = folder / CHECKPOINT
+    if ck.is_file():
+        pos, vel, t, L = read_state(ck, info.L)
+        best = (pos[replica], vel[replica], t, L)
+    paths = trajectory_paths(folder, info.n_replicas)
+    if paths[replica].is_file():
+        traj = TrajectoryReader(paths[replica], dt=info.dt or 1.0)
+        try:
+            if len(traj) and (best is None or not traj.times[-1] <= best[2]):
+                _, _, pos, vel, L = traj.frame(len(traj) - 1)
+                best = (pos, vel, float(traj.times[-1]), L)
+        finally:
+            traj.close()
+    if best is None:
+        raise UsageError(f"{folder}: no checkpoint.npz and no trajectory to draw")
+    return best

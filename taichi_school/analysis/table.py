@@ -64,6 +64,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..config.ensemble import control_parameters
+from ..config.schema import ModelConfig
 from ..errors import UsageError
 from .averages import DEFAULT_WINDOW, WINDOW_RTOL, window_mask
 from .rundata import load_run
@@ -77,7 +79,10 @@ __all__ = [
 
 ANALYZE_FORMAT = "taichi-school-analyze-1"
 DEFAULT_FIT_RANGE = (5.0, 50.0)
-GROUP_KEYS = ("N_u", "lambda", "zeta")
+#: The per-replica control parameters (``N_u``, ``lambda``, ``zeta``): read off the config
+#: schema, so a new per-replica parameter becomes a row column and a group key by itself.
+CONTROL_PARAMETERS = control_parameters(ModelConfig)
+GROUP_KEYS = tuple(p.key for p in CONTROL_PARAMETERS)
 #: The words in a note that says a run is shorter than the averaging window (its fallback).
 SHORT_WINDOW = "shorter than the window"
 
@@ -111,7 +116,7 @@ SWIRL_QUANTITIES = (
     Quantity("M_cylinder", "rotating-cylinder prediction w Psi(S_3/R_o)", "1", "M_cyl", group_stats=False),
 )
 #: Columns of a row before the window means: the run, the replica and the window used.
-ID_COLUMNS = ("run", "replica", "N_u", "lambda", "zeta", "seed", "N", "status", "t_last", "window_start",
+ID_COLUMNS = ("run", "replica", *GROUP_KEYS, "seed", "N", "status", "t_last", "window_start",
               "window_end", "n_window", "window_note")
 #: The rotating and single-cluster criteria and whether the sample counts for p_m.
 CLUSTER_COLUMNS = ("rotating", "single_cluster", "max_n_clusters", "used", "excluded")
@@ -327,14 +332,13 @@ def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, st
                      "w_source": w_source, "notes": run.notes}
         runs.append(run_entry)
         for r in range(run.R):
-            row = {
-                "run": run.label, "replica": r, "N_u": int(run.params["N_u"][r])
-                if np.isfinite(float_or_nan(run.params["N_u"][r])) else None,
-                "lambda": float_or_nan(run.params["lambda"][r]), "zeta": float_or_nan(run.params["zeta"][r]),
+            row = {"run": run.label, "replica": r}
+            row.update({p.key: control_value(p, run.params[p.key][r]) for p in CONTROL_PARAMETERS})
+            row.update({
                 "seed": int(run.params["seed"][r]), "N": run.N, "status": run.status, "t_last": t_last,
                 "window_start": used_window[0], "window_end": used_window[1], "n_window": int(mask.sum()),
                 "window_note": wnote,
-            }
+            })
             row.update({c: float(means[c][r]) for c in early})
             row.update({"rotating": bool(rotating[r]), "single_cluster": bool(single[r]),
                         "max_n_clusters": int(n_cl[checked, r].max()) if checked.any() else 0})
@@ -391,6 +395,14 @@ def _reason_kind(text: str) -> str:
         if text.startswith(kind):
             return kind
     return text
+
+
+def control_value(parameter, value):
+    """One replica's value of a control parameter for a row: an int for an integer
+    parameter (None when the run does not record it), else a float (NaN when missing)."""
+    if np.issubdtype(parameter.dtype, np.integer):
+        return int(value) if np.isfinite(float_or_nan(value)) else None
+    return float_or_nan(value)
 
 
 def group_rows(rows, keys=GROUP_KEYS) -> list[dict]:

@@ -1,57 +1,8 @@
-"""Online measurements during a run, and their offline counterparts from a trajectory.
+"""Offline counterparts of the online measurements, from a run's GSD trajectory.
 
-The measurements of S. Ito and N. Uchida, "Effect of gravitational field on
-collective motion of fish" (EPL), and J. Phys. Soc. Jpn. 91, 064806 (2022),
-arXiv:2106.05892 (docs/model.md §6) that need more than the
-observables of ``observables.h5``: the vertical MSD Delta_z(dt) over lags
-up to the run length, the cross-section density map f(x_P, z) and the swirl
-weight w of the rotating-cylinder theory. A long run (t = 21500, N = 3000)
-cannot store every frame, so
-:class:`~taichi_school.writers.analysis_h5.OnlineAnalysisWriter` computes them
-while the run goes on, switched on by the config's ``analysis`` section
-(:class:`taichi_school.config.AnalysisConfig`)::
-
-    analysis:
-      start: 2500          # MSD origins and density snapshots from t >= 2500
-      msd_every: 0.01      # a c_z sample every 0.01 (lags 0.01 .. run length)
-      density_every: 1.0   # a density-map snapshot every 1.0
-      swirl_every: 1.0     # the mean swirl weight every 1.0
-
-``analysis.h5`` (in the run folder; opened without HDF5 file locking, so it
-can be read during the run: its results are refreshed at every checkpoint):
-
-- root attributes ``format`` (= :data:`ANALYSIS_FORMAT`), ``name``, ``hash``,
-  ``dt``, ``start``, ``config`` (canonical JSON); ``replicas/N_u``,
-  ``replicas/lambda``, ``replicas/zeta``, ``replicas/seed``, each (R,);
-- ``msd/`` (analysis.msd_every set): ``lags`` (n_lags,) [tau0],
-  ``msd`` (R, n_lags) [r_e^2] = Delta_z per replica, ``counts`` (n_lags,)
-  (origin-lag pairs), ``block_widths`` (n_lags,) and ``relative_bias``
-  (n_lags,) (see :meth:`MultipleTauCorrelator.diffusive_relative_bias`);
-  attributes ``dt_sample``, ``start``, ``n_per_level``, ``levels`` (-1:
-  grown as needed), ``n_samples``, ``t_first``, ``t_last``;
-- ``density/`` (analysis.density_every set): ``counts`` (R, n_x, n_z) int64,
-  ``f`` (R, n_x, n_z) [r_e^-2] (probability density of (x_P, z), sum f dx dz
-  = 1), ``number_density`` (R, n_x, n_z) [r_e^-3], ``x_edges`` (n_x + 1,),
-  ``z_edges`` (n_z + 1,) [r_e], ``n_snapshots``, ``n_skipped``,
-  ``n_selected`` (R,); attributes ``every``, ``start``, ``slab``,
-  ``t_first``, ``t_last``. Arrays are indexed [x_P bin, z bin];
-- ``swirl/`` (analysis.swirl_every set): ``t`` (T,) [tau0], ``step`` (T,),
-  ``w`` (T, R) = (1/N) sum_i |v_phi,i| / sqrt(v_r,i^2 + v_phi,i^2) about the
-  vortex axis M/|M| through r_G, a time series (one record per
-  swirl_every, from t = 0).
-
-Interruption and resume: the writer keeps its whole state (correlator
-buffers, histogram counts, sample times) in the run's checkpoint (the
-``checkpoint_state``/``restore_state`` hooks of :class:`taichi_school.run.Writer`),
-and a resume truncates the swirl series to the checkpoint's record count,
-so the results of an interrupted and resumed run equal an uninterrupted
-run's (bit for bit on the CPU in float64).
-
-Cost: every sample computes the cluster-relative positions c_i (periodic
-centre of mass, O(RN)); the correlator does about 23 squared differences of
-(R, N) arrays per sample (p = 16). A sample also makes the run loop stop and
-copy the state from the device, so on a GPU keep ``msd_every`` at 0.01 or
-more (the run is then bounded by the copies, not by the kernels).
+The vertical MSD, the cross-section density map and the swirl weight that
+:class:`~taichi_school.writers.analysis_h5.OnlineAnalysisWriter` measures during a run
+(docs/model.md §6.10-6.12), computed afterwards from the frames of ``trajectory.gsd``.
 
 Offline counterparts read the GSD trajectory of a run
 (:func:`taichi_school.analysis.rundata.read_trajectory`)

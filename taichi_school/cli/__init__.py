@@ -1,24 +1,13 @@
-"""The ``taichi-school`` command line.
+"""The ``taichi-school`` command line: one module per command, the table in :mod:`.app`.
 
     taichi-school run [CONFIG] [--set KEY=VALUE ...] [--out DIR] [--resume] [--force]
     taichi-school configs [NAME]
+    taichi-school analyze RUN_DIR... | plot RUN_DIR... | render RUN_DIR | figure snapshots RUN_DIR...
 
 CONFIG is a YAML file, the name of a shipped config (``taichi-school
 configs`` lists them; default ``quickstart``) or a run folder (it then runs
 that folder's config into that folder: ``taichi-school run renders/x --resume``).
-
-Subcommands live in one table, :data:`COMMANDS`: add one with
-:func:`register` (its handler may be a callable or a ``"module:function"``
-string imported only when the subcommand runs)::
-
-    register("render", "render pictures of a run", add_render_arguments,
-             "taichi_school.render:cli_render")
-
-A handler takes the parsed ``argparse.Namespace`` and returns the exit code.
-Mistakes of the user (a missing file, a bad ``--set`` key or value, an
-existing run folder) raise :class:`UsageError`, :class:`~taichi_school.config.ConfigError`
-or :class:`~taichi_school.run.RunError`; :func:`main` prints them as one
-``taichi-school: error: ...`` line on stderr and returns 2, never a traceback.
+Only this package turns :mod:`taichi_school.errors` into ``taichi-school: error:`` lines.
 """
 from .app import COMMANDS, Command, build_parser, main, register
 

@@ -1,24 +1,18 @@
 """The ``taichi-school`` command table and entry point.
 
-    taichi-school run [CONFIG] [--set KEY=VALUE ...] [--out DIR] [--resume] [--force]
-    taichi-school configs [NAME]
+Every subcommand is one module of this package (``run``, ``configs``, ``analyze``,
+``plot``, ``pictures`` for ``render`` and ``figure``) that defines its arguments
+and its handler; this module lists them in one table, :data:`COMMANDS`, in the
+order ``taichi-school --help`` shows them. :func:`register` adds one (its handler
+may also be a ``"module:function"`` string, imported only when it runs)::
 
-CONFIG is a YAML file, the name of a shipped config (``taichi-school
-configs`` lists them; default ``quickstart``) or a run folder (it then runs
-that folder's config into that folder: ``taichi-school run renders/x --resume``).
-
-Subcommands live in one table, :data:`COMMANDS`: add one with
-:func:`register` (its handler may be a callable or a ``"module:function"``
-string imported only when the subcommand runs)::
-
-    register("render", "render pictures of a run", add_render_arguments,
-             "taichi_school.render:cli_render")
+    register("render", "render pictures of a run", add_render_arguments, cmd_render)
 
 A handler takes the parsed ``argparse.Namespace`` and returns the exit code.
-Mistakes of the user (a missing file, a bad ``--set`` key or value, an
-existing run folder) raise :class:`UsageError`, :class:`~taichi_school.config.ConfigError`
-or :class:`~taichi_school.run.RunError`; :func:`main` prints them as one
-``taichi-school: error: ...`` line on stderr and returns 2, never a traceback.
+Library code raises the types of :mod:`taichi_school.errors` for a user's
+mistake (a missing file, a bad ``--set`` key or value, an existing run folder);
+:func:`main` is the one place that prints them, as a ``taichi-school: error: ...``
+line on stderr (a config error: one line per problem), returning 2, never a traceback.
 """
 from __future__ import annotations
 
@@ -28,13 +22,13 @@ import sys
 from dataclasses import dataclass
 from typing import Callable, Union
 
-from ..errors import ConfigError, TaichiSchoolError, UsageError
+from ..errors import ConfigError, TaichiSchoolError
 from .analyze import add_analyze_arguments, cmd_analyze
 from .common import PROG
-from .configs import _add_configs_arguments, cmd_configs
+from .configs import add_configs_arguments, cmd_configs
 from .pictures import add_figure_arguments, add_render_arguments, cmd_figure, cmd_render
 from .plot import add_plot_arguments, cmd_plot
-from .run import _add_run_arguments, cmd_run
+from .run import add_run_arguments, cmd_run
 
 
 @dataclass
@@ -79,13 +73,13 @@ def register(name: str, help: str, add_arguments=None, handler=None, description
     return put
 
 
-register("run", "run a simulation into its run folder", _add_run_arguments, cmd_run,
+register("run", "run a simulation into its run folder", add_run_arguments, cmd_run,
          description="Run a config to its end, recording observables.h5, trajectory GSD files, "
                      "checkpoint.npz and run.json in one folder. Ctrl-C (or SIGTERM) stops cleanly "
                      "with a checkpoint; --resume continues.")
 
 
-register("configs", "list the shipped configs (or print one)", _add_configs_arguments, cmd_configs,
+register("configs", "list the shipped configs (or print one)", add_configs_arguments, cmd_configs,
          description="List the configs shipped in the package; each name is accepted wherever a "
                      "config path is (taichi-school run NAME).")
 
@@ -110,7 +104,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .. import __version__
+    from ..version import __version__
     parser = _Parser(prog=PROG, description="Ito & Uchida's 3D fish-school model on Taichi.")
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)

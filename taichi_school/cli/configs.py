@@ -6,7 +6,7 @@ import sys
 
 # --------------------------------------------------------------------------- configs
 
-def _add_configs_arguments(p: argparse.ArgumentParser) -> None:
+def add_configs_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("name", nargs="?", metavar="NAME", help="print this shipped config's YAML")
 
 

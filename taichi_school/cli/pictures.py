@@ -3,15 +3,17 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
+from ..analysis.rundata import read_run_info
 from ..errors import UsageError
 from ..render.camera import parse_camera, parse_size
 from ..render.presets import DEFAULT_CAMERA, preset_names
 from ..render.figure import snapshot_figure
 from ..render.rerender import render_run
-from ..run.meta import read_run_json
-from ..writers.movie import SUPERSAMPLE
+from ..render.renderer import SUPERSAMPLE
+from .common import PROG
 
 # --------------------------------------------------------------------------- command line
 
@@ -72,6 +74,11 @@ def add_render_arguments(p) -> None:
                    help=f"anti-aliasing: render k x k times larger and filter down (default {SUPERSAMPLE})")
 
 
+def print_message(message: str) -> None:
+    """A line of the command on stderr: ``taichi-school: ...``."""
+    print(f"{PROG}: {message}", file=sys.stderr, flush=True)
+
+
 def cmd_render(args) -> int:
     """``taichi-school render``: re-render a run's movie and stills with another camera."""
     camera = parse_camera(args.camera) if args.camera else None  # None: the run's render.camera
@@ -82,14 +89,13 @@ def cmd_render(args) -> int:
     replicas = None
     if args.replica:
         if "all" in args.replica:
-            meta = read_run_json(folder) if folder.is_dir() else None
-            replicas = list(range(int((meta or {}).get("n_replicas", 1))))
+            replicas = list(range(read_run_info(folder).n_replicas))
         else:
             replicas = args.replica
     written = render_run(folder, args.out, camera=camera, every=args.every, size=size,
                          replicas=replicas, state=Path(args.state) if args.state else None,
                          times=args.times, movie=args.movie, fps=args.fps, quality=args.quality,
-                         supersample=args.supersample)
+                         supersample=args.supersample, log=print_message)
     for path in written:
         print(path)
     return 0

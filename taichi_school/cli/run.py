@@ -45,7 +45,7 @@ def _resume_command(folder: Path) -> str:
 
 # --------------------------------------------------------------------------- run
 
-def _add_run_arguments(p: argparse.ArgumentParser) -> None:
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", nargs="?", metavar="CONFIG",
                    help="YAML config file, shipped config name or run folder (default: quickstart)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",

@@ -253,7 +253,7 @@ class RenderConfig(_Section):
 
 
 class AnalysisConfig(_Section):
-    """Measurements made during the run (:mod:`taichi_school.analysis.online`), into
+    """Measurements made during the run (:mod:`taichi_school.writers.analysis_h5`), into
     ``analysis.h5`` of the run folder; every one is off (None) by default.
 
     - ``msd_every``: time between two samples of c_z (cluster-relative heights) fed to the

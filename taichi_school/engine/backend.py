@@ -93,7 +93,7 @@ def versions() -> dict:
     import numpy as np
     import taichi as ti
 
-    from .. import __version__
+    from ..version import __version__
     return {
         "taichi_school": __version__,
         "taichi": ".".join(map(str, ti.__version__)),

@@ -208,7 +208,7 @@ class Simulation:
         return self._time_origin + (int(step) - self._step_origin) * self.dt
 
     def state(self) -> dict:
-        """The state as NumPy arrays (see :mod:`taichi_school.state` for shapes).
+        """The state as NumPy arrays (see :mod:`taichi_school.engine.state` for shapes).
 
         ``positions`` are continuous (unwrapped); ``wrapped_positions`` lie in
         [0, L); ``neighbour_count`` is |L_i| at the start of the last step.

@@ -1,4 +1,4 @@
-"""Colours and text on pictures: the heading colour sphere, labels, alpha blending.
+"""Colours and text on pictures: the heading colour sphere, labels and captions, alpha blending.
 
 Patches are pairs (rgb, alpha) of uint8 arrays, shapes (h, w, 3) and (h, w);
 :func:`premultiply` turns one into the float form that :func:`blend_patch`
@@ -71,6 +71,28 @@ def format_label(t=None, N_u=None, lam=None, zeta=None, N=None, extra: str | Non
     if extra:
         parts.append(str(extra))
     return "   ".join(parts)
+
+
+def picture_label(params: dict | None, r: int, t: float, n_replicas: int) -> dict:
+    """The label of replica ``r``'s picture at time ``t``: :func:`format_label` arguments
+    (``t``; ``N_u``, ``lam``, ``zeta`` from ``params``, name -> (R,) array, when given; the
+    replica's index when the run has several)."""
+    label = {"t": float(t)}
+    if params:
+        label.update(N_u=int(params["N_u"][r]), lam=float(params["lambda"][r]),
+                     zeta=float(params["zeta"][r]))
+    if n_replicas > 1:
+        label["extra"] = f"replica {r}"
+    return label
+
+
+def replica_caption(params: dict | None, r: int) -> str:
+    """``N_u = 3, lambda = 9, zeta = 0.5`` of replica ``r`` (params: name -> (R,) array),
+    or "" without params."""
+    if not params:
+        return ""
+    return (f"N_u = {int(params['N_u'][r])}, lambda = {float(params['lambda'][r]):g}, "
+            f"zeta = {float(params['zeta'][r]):g}")
 
 
 def load_font(size: int):

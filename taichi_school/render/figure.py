@@ -7,12 +7,14 @@ from pathlib import Path
 
 import numpy as np
 
+from ..analysis.rundata import expand_run_folders, read_final_state, read_run_info
 from ..errors import UsageError
-from ..run.meta import read_run_json
-from ..writers.movie import SNAPSHOT_COMPRESS_LEVEL, SUPERSAMPLE, time_text
+from .media import SNAPSHOT_COMPRESS_LEVEL, time_text
+from .renderer import SUPERSAMPLE
+from .annotate import colour_sphere, load_font, replica_caption
 from .camera import Camera
 from .media import write_png_atomic
-from .rerender import _expand_runs, _final_state, _init_taichi, _RunInfo
+from .rerender import ensure_taichi
 
 
 def snapshot_figure(runs, out, *, replica: int = 0, panel_size=(480, 360), columns: int | None = None,
@@ -28,9 +30,8 @@ def snapshot_figure(runs, out, *, replica: int = 0, panel_size=(480, 360), colum
     """
     from PIL import Image, ImageDraw
 
-    from .annotate import colour_sphere, load_font
     from .renderer import Renderer
-    runs = _expand_runs(runs)
+    runs = expand_run_folders(runs)
     if not runs:
         raise UsageError("figure snapshots: give at least one run folder")
     pw, ph = (int(x) for x in panel_size)
@@ -53,7 +54,7 @@ def snapshot_figure(runs, out, *, replica: int = 0, panel_size=(480, 360), colum
     if title:
         draw.text((pad, pad), title, fill=(0, 0, 0), font=letter_font)
     letters = string.ascii_lowercase
-    _init_taichi()
+    ensure_taichi()
     renderer = Renderer(pw, ph, supersample=supersample, legend=False, axes=False, camera=camera)
     bg = tuple(int(round(255 * c)) for c in renderer.background)
 
@@ -74,10 +75,10 @@ def snapshot_figure(runs, out, *, replica: int = 0, panel_size=(480, 360), colum
 
     try:
         for k, folder in enumerate(runs):
-            info = _RunInfo(folder, read_run_json(folder))
+            info = read_run_info(folder)
             if replica >= info.n_replicas:
                 raise UsageError(f"--replica {replica}: {folder} has {info.n_replicas} replica(s)")
-            pos, vel, t, L = _final_state(folder, info, replica)
+            pos, vel, t, L = read_final_state(folder, replica, info)
             image = renderer.render(pos, vel, L)
             canvas.paste(Image.fromarray(image), origin(k))
             second = [f"N = {pos.shape[0]}"]
@@ -85,7 +86,8 @@ def snapshot_figure(runs, out, *, replica: int = 0, panel_size=(480, 360), colum
                 second.append(f"t = {time_text(t)}")
             if info.n_replicas > 1:
                 second.append(f"replica {replica}")
-            caption(k, [info.caption(replica), ", ".join(second) + f"   ({folder.name})"])
+            caption(k, [replica_caption(info.params, replica) or info.name,
+                        ", ".join(second) + f"   ({folder.name})"])
         if legend:
             k = len(runs)
             size = int(min(pw, ph) * 0.9)

@@ -212,3 +212,25 @@ class MovieWriter:
         except Exception as err:  # noqa: BLE001
             import warnings
             warnings.warn(f"closing movie {self.path}: {err}", RuntimeWarning, stacklevel=2)
+
+
+#: zlib level of snapshots (written once, so smaller files are worth the time).
+SNAPSHOT_COMPRESS_LEVEL = 6
+
+
+def time_text(t: float) -> str:
+    """A time for a file name: ``10``, ``0.5``, ``2500.25`` (no exponent, no trailing zeros)."""
+    text = f"{float(t):.6f}".rstrip("0").rstrip(".")
+    return "0" if text in ("", "-0") else text
+
+
+def picture_names(replica: int, suffixed: bool) -> dict:
+    """File names of one replica's pictures: ``movie``, ``latest``, ``final`` and
+    ``snapshot`` (a function of the time)."""
+    sfx = f"-r{int(replica):03d}" if suffixed else ""
+    return {
+        "movie": f"movie{sfx}.mp4",
+        "latest": f"latest{sfx}.png",
+        "final": f"snapshot-final{sfx}.png",
+        "snapshot": lambda t: f"snapshot-t{time_text(t)}{sfx}.png",
+    }

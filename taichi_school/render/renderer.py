@@ -1,11 +1,11 @@
-"""Pictures of a school: camera, offscreen arrow renderer, PNG and MP4 output.
+"""The offscreen arrow renderer: one state in, one RGB image out (:class:`Renderer`).
 
 Headless: drawing is done by the Taichi kernels in
 :mod:`taichi_school.kernels.raster` (no ti.ui / GGUI / display); text uses
 Pillow's default font; movies use imageio with the imageio-ffmpeg plugin.
 
 Taichi must be initialised by the caller through
-:func:`taichi_school.backend.init_taichi` before a :class:`Renderer` is made.
+:func:`taichi_school.engine.backend.init_taichi` before a :class:`Renderer` is made.
 
 Typical use::
 
@@ -31,6 +31,10 @@ from .annotate import (
     text_patch,
 )
 from .camera import Camera
+
+#: Supersampling of run pictures (2x2: smooth arrow edges; ~4 ms a frame for 300
+#: agents at 640x360, ~24 ms for 3000 at 1280x720 on 2 cores).
+SUPERSAMPLE = 2
 
 #: Default arrow length: 2/3, one body length in simulation units.
 DEFAULT_ARROW_LENGTH = 2.0 / 3.0
@@ -99,7 +103,7 @@ class Renderer:
         from ..kernels import raster
 
         if backend.current() is None:
-            raise RuntimeError("Taichi is not initialised: call taichi_school.backend.init_taichi() "
+            raise RuntimeError("Taichi is not initialised: call taichi_school.engine.backend.init_taichi() "
                                "before creating a Renderer")
         width, height, supersample = int(width), int(height), int(supersample)
         if width < 16 or height < 16:

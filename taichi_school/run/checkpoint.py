@@ -19,7 +19,7 @@ import numpy as np
 
 from ..engine.statefile import read_state_file
 from ..errors import RunError, UsageError
-from .meta import RUN_FORMAT, _now
+from .meta import RUN_FORMAT, now_iso
 
 CHECKPOINT = "checkpoint.npz"
 
@@ -36,7 +36,7 @@ def save_checkpoint(folder, sim, writers, start_step: int, end_step: int) -> dic
             payload[f"state_{w.name}__{key}"] = np.asarray(value)
     sim.save_state(Path(folder) / CHECKPOINT, extra=payload)
     step = sim.step_count
-    return {"file": CHECKPOINT, "step": step, "t": float(sim.time_at(step)), "written": _now(),
+    return {"file": CHECKPOINT, "step": step, "t": float(sim.time_at(step)), "written": now_iso(),
             "records": {w.name: w.count for w in writers}}
 
 

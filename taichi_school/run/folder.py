@@ -21,7 +21,7 @@ def default_run_folder(cfg) -> Path:
     return Path("renders") / f"{cfg.name or 'config'}-{cfg.hash8()}"
 
 
-class _Lock:
+class FolderLock:
     """An exclusive flock on ``<folder>/.lock`` held for the whole run."""
 
     def __init__(self, folder: Path):
@@ -54,7 +54,7 @@ class _Lock:
             self.handle = None
 
 
-def _remove_if_empty(folder: Path) -> None:
+def remove_if_empty(folder: Path) -> None:
     try:
         lock = folder / LOCK
         if lock.exists() and [p.name for p in folder.iterdir()] == [LOCK]:

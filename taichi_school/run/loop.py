@@ -72,7 +72,7 @@ from ..files import display_path
 from ..writers.base import RunContext, Snapshot, check_names
 from ..writers.defaults import default_writers
 from .checkpoint import CHECKPOINT, load_checkpoint, save_checkpoint
-from .folder import _Lock, _remove_if_empty, default_run_folder, open_folder, plan_run
+from .folder import FolderLock, remove_if_empty, default_run_folder, open_folder, plan_run
 from .meta import (
     CONFIG_YAML,
     RUN_JSON,
@@ -84,9 +84,9 @@ from .meta import (
     write_config_yaml,
     write_json_atomic,
 )
-from .progress import _Progress
-from .sanity import SPEED_LIMIT, _Blowup, check_state
-from .signals import StopSignals, _HardStop, signal_name
+from .progress import Progress
+from .sanity import SPEED_LIMIT, Blowup, check_state
+from .signals import StopSignals, HardStop, signal_name
 
 __all__ = ["run", "RunResult", "check_state", "SPEED_LIMIT", "CHUNK_TARGET_S", "EXIT_COMPLETED",
            "EXIT_FAILED", "EXIT_USAGE", "EXIT_SIGINT", "EXIT_SIGTERM"]
@@ -129,7 +129,7 @@ class _Run:
         self.dt = float(cfg.integrator.dt)
         self.agents = int(cfg.model.N) * int(cfg.n_replicas)
         self.sim = None
-        self.lock = _Lock(self.folder)
+        self.lock = FolderLock(self.folder)
         self.signals = StopSignals()
         self.progress = None
         self.opened = []
@@ -280,7 +280,7 @@ class _Run:
             ck = self.last_checkpoint
             kept = (f"the last good checkpoint (t = {ck['t']:.6g}) is kept" if ck
                     else "there is no checkpoint")
-            raise _Blowup(f"replica {r}, agent {i}, t = {t:.6g}: {what} (the state was good at "
+            raise Blowup(f"replica {r}, agent {i}, t = {t:.6g}: {what} (the state was good at "
                           f"t = {good:.6g}; {kept})")
         self._good_step = step
 
@@ -294,7 +294,7 @@ class _Run:
         self.signals.install(self.log)                                  # 7
         try:
             try:
-                self.progress = _Progress(self, self.progress_mode)
+                self.progress = Progress(self, self.progress_mode)
                 verb = "running" if fresh_start else "resuming"
                 self.log(f"{verb} {cfg.name} ({cfg.model.N} agents x {cfg.n_replicas} replica"
                          f"{'s' if cfg.n_replicas != 1 else ''}, t = {self.time_of(sim.step_count):.6g}"
@@ -345,9 +345,9 @@ class _Run:
                 for w in self.opened:
                     w.flush()
                 self.checkpoint()
-            except _Blowup as exc:
+            except Blowup as exc:
                 status, reason, exit_code = "failed", str(exc), EXIT_FAILED
-            except _HardStop as exc:
+            except HardStop as exc:
                 status, exit_code = "interrupted", 128 + int(exc.signum)
                 ck = self.last_checkpoint
                 reason = (f"second {signal_name(exc.signum)}: stopped at once without a new "
@@ -422,7 +422,7 @@ def run(cfg, out=None, *, resume: bool = False, force: bool = False, writers=Non
         result = job.execute()
     except RunError:
         if getattr(job, "_created_folder", False):
-            _remove_if_empty(folder)
+            remove_if_empty(folder)
         raise
     if log_result and result.message:
         print(f"taichi-school: {result.message}", file=sys.stderr, flush=True)

@@ -29,7 +29,7 @@ RUN_JSON = "run.json"
 CONFIG_YAML = "config.yaml"
 
 
-def _now() -> str:
+def now_iso() -> str:
     return _dt.datetime.now(_dt.timezone.utc).astimezone().isoformat(timespec="seconds")
 
 
@@ -89,7 +89,7 @@ def base_meta(cfg, folder, resume_command: str) -> dict:
         "cpu_count": os.cpu_count(),
         "host": platform.node(),
         "platform": platform.platform(),
-        "started": _now(),
+        "started": now_iso(),
         "ended": None,
         "wall_time_s": 0.0,
         "agent_steps": 0,
@@ -116,7 +116,7 @@ def begin_session(meta: dict, *, resume_command: str, files: dict, resumed: bool
     for s in meta.get("sessions", []):
         if s.get("status") == "running":
             s["status"] = "killed"  # that process died without updating run.json
-    session = {"started": _now(), "ended": None, "status": "running", "resumed": resumed,
+    session = {"started": now_iso(), "ended": None, "status": "running", "resumed": resumed,
                "start_step": step, "end_step": step, "pid": os.getpid(), "host": platform.node(),
                "command": command, "wall_time_s": 0.0}
     meta.setdefault("sessions", []).append(session)
@@ -151,7 +151,7 @@ def update_meta(meta: dict, session: dict, *, step: int, t: float, start_step: i
         m["status"] = status
         m["reason"] = reason
         if status != "running":
-            s["ended"] = m["ended"] = _now()
+            s["ended"] = m["ended"] = now_iso()
     m["step"] = step
     m["t"] = t
     m["start_step"] = start_step

@@ -6,7 +6,7 @@ import sys
 import time
 
 
-class _Progress:
+class Progress:
     """A tqdm bar on a terminal, else a plain log line every ~5 % of the run.
 
     ``mode``: "bar", "log", "none" or "auto" (a bar when stderr is a terminal, else log)."""

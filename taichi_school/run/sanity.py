@@ -7,7 +7,7 @@ import numpy as np
 SPEED_LIMIT = 100.0
 
 
-class _Blowup(Exception):
+class Blowup(Exception):
     """The state failed :func:`check_state` (the message names replica, agent and time)."""
 
 

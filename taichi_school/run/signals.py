@@ -1,5 +1,5 @@
 """SIGINT and SIGTERM during a run: the first one asks the loop to stop after the
-current chunk (then a checkpoint), a second one stops at once (:class:`_HardStop`);
+current chunk (then a checkpoint), a second one stops at once (:class:`HardStop`);
 while the last files are being closed they are only reported."""
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import signal
 import threading
 
 
-class _HardStop(BaseException):
+class HardStop(BaseException):
     """A second SIGINT/SIGTERM: stop at once."""
 
     def __init__(self, signum):
@@ -47,7 +47,7 @@ class StopSignals:
                 log(f"{signal_name(signum)} received: finishing the current steps, then a "
                     "checkpoint (send it again to stop at once)")
             else:
-                raise _HardStop(signum)
+                raise HardStop(signum)
 
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:

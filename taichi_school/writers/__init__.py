@@ -3,7 +3,7 @@
 - :mod:`.base`: ``Writer``, ``Snapshot`` and the triggers;
 - :mod:`.defaults`: the list of writer factories a run uses (add a writer: one module plus
   one entry there);
-- :mod:`.h5`: the one HDF5 opener and the replica table;
+- :mod:`.h5`: the one HDF5 opener, reopening a file for a resume, the replica table;
 - :mod:`.observables_h5`, :mod:`.trajectory_gsd` (writer and the one GSD reader),
   :mod:`.analysis_h5`, :mod:`.movie`: the writers.
 

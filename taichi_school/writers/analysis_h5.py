@@ -1,4 +1,58 @@
-"""``analysis.h5``: the online MSD correlator, density map and swirl weight measured during a run."""
+"""``analysis.h5``: the online MSD correlator, density map and swirl weight measured during a run.
+
+The measurements of S. Ito and N. Uchida, "Effect of gravitational field on
+collective motion of fish" (EPL), and J. Phys. Soc. Jpn. 91, 064806 (2022),
+arXiv:2106.05892 (docs/model.md §6) that need more than the
+observables of ``observables.h5``: the vertical MSD Delta_z(dt) over lags
+up to the run length, the cross-section density map f(x_P, z) and the swirl
+weight w of the rotating-cylinder theory. A long run (t = 21500, N = 3000)
+cannot store every frame, so
+:class:`~taichi_school.writers.analysis_h5.OnlineAnalysisWriter` computes them
+while the run goes on, switched on by the config's ``analysis`` section
+(:class:`taichi_school.config.AnalysisConfig`)::
+
+    analysis:
+      start: 2500          # MSD origins and density snapshots from t >= 2500
+      msd_every: 0.01      # a c_z sample every 0.01 (lags 0.01 .. run length)
+      density_every: 1.0   # a density-map snapshot every 1.0
+      swirl_every: 1.0     # the mean swirl weight every 1.0
+
+``analysis.h5`` (in the run folder; opened without HDF5 file locking, so it
+can be read during the run: its results are refreshed at every checkpoint):
+
+- root attributes ``format`` (= :data:`ANALYSIS_FORMAT`), ``name``, ``hash``,
+  ``dt``, ``start``, ``config`` (canonical JSON); ``replicas/N_u``,
+  ``replicas/lambda``, ``replicas/zeta``, ``replicas/seed``, each (R,);
+- ``msd/`` (analysis.msd_every set): ``lags`` (n_lags,) [tau0],
+  ``msd`` (R, n_lags) [r_e^2] = Delta_z per replica, ``counts`` (n_lags,)
+  (origin-lag pairs), ``block_widths`` (n_lags,) and ``relative_bias``
+  (n_lags,) (see :meth:`MultipleTauCorrelator.diffusive_relative_bias`);
+  attributes ``dt_sample``, ``start``, ``n_per_level``, ``levels`` (-1:
+  grown as needed), ``n_samples``, ``t_first``, ``t_last``;
+- ``density/`` (analysis.density_every set): ``counts`` (R, n_x, n_z) int64,
+  ``f`` (R, n_x, n_z) [r_e^-2] (probability density of (x_P, z), sum f dx dz
+  = 1), ``number_density`` (R, n_x, n_z) [r_e^-3], ``x_edges`` (n_x + 1,),
+  ``z_edges`` (n_z + 1,) [r_e], ``n_snapshots``, ``n_skipped``,
+  ``n_selected`` (R,); attributes ``every``, ``start``, ``slab``,
+  ``t_first``, ``t_last``. Arrays are indexed [x_P bin, z bin];
+- ``swirl/`` (analysis.swirl_every set): ``t`` (T,) [tau0], ``step`` (T,),
+  ``w`` (T, R) = (1/N) sum_i |v_phi,i| / sqrt(v_r,i^2 + v_phi,i^2) about the
+  vortex axis M/|M| through r_G, a time series (one record per
+  swirl_every, from t = 0).
+
+Interruption and resume: the writer keeps its whole state (correlator
+buffers, histogram counts, sample times) in the run's checkpoint (the
+``checkpoint_state``/``restore_state`` hooks of :class:`taichi_school.writers.base.Writer`),
+and a resume truncates the swirl series to the checkpoint's record count,
+so the results of an interrupted and resumed run equal an uninterrupted
+run's (bit for bit on the CPU in float64).
+
+Cost: every sample computes the cluster-relative positions c_i (periodic
+centre of mass, O(RN)); the correlator does about 23 squared differences of
+(R, N) arrays per sample (p = 16). A sample also makes the run loop stop and
+copy the state from the device, so on a GPU keep ``msd_every`` at 0.01 or
+more (the run is then bounded by the copies, not by the kernels).
+"""
 from __future__ import annotations
 
 import math
@@ -14,11 +68,12 @@ from ..engine.geometry import relative_positions
 from ..errors import RunError
 from ..observables import polar_order, rotational_order
 from .base import Periodic, Writer
-from .h5 import open_h5, write_replica_table
+from .h5 import open_h5, reopen_h5_for_resume, write_replica_table
 
 ANALYSIS_FORMAT = "taichi-school-analysis-1"
 ANALYSIS_FILE = "analysis.h5"
-_MEASUREMENTS = ("msd", "density", "swirl")
+#: The measurements, each a group of analysis.h5 and a stride ``analysis.<name>_every``.
+MEASUREMENTS = ("msd", "density", "swirl")
 
 
 def _put(group, name: str, value) -> None:
@@ -39,19 +94,60 @@ def _put(group, name: str, value) -> None:
 
 
 class OnlineAnalysisWriter(Writer):
-    """``analysis.h5``: online MSD, density map and swirl weight of a run (see the module).
+    """Measure the MSD, the density map and the swirl weight during a run and write
+    them to ``analysis.h5`` in the run folder.
 
-    One writer for the three measurements: its trigger fires every
-    gcd(strides) steps from the run's start and each measurement takes the
-    records at its own stride (``analysis.<x>_every / dt`` steps); the MSD
-    correlator and the density map only from ``analysis.start``.
+    Trigger: :class:`~taichi_school.writers.base.Periodic`, every gcd(strides) steps
+    from the run's start, where a measurement's stride is ``analysis.<x>_every / dt``
+    (x = msd, density, swirl; null: off); each measurement takes the records at its
+    own stride, the MSD and the density map only from t >= ``analysis.start``.
+
+    Datasets (R replicas; L lags; n_x, n_z bins; T swirl records). The ``msd`` and
+    ``density`` groups hold accumulated results, rewritten in place at every flush,
+    checkpoint and close; ``swirl`` is a time series, resizable along T:
+
+    ==============================  =============  =======  =================
+    dataset                         shape          dtype    units
+    ==============================  =============  =======  =================
+    ``msd/lags``                    (L,)           float64  tau0
+    ``msd/msd``                     (R, L)         float64  r_e^2
+    ``msd/counts``                  (L,)           int64    (origin, lag) pairs
+    ``msd/block_widths``            (L,)           int64    samples
+    ``msd/relative_bias``           (L,)           float64  1
+    ``density/counts``              (R, n_x, n_z)  int64    agent-snapshots
+    ``density/f``                   (R, n_x, n_z)  float64  r_e^-2
+    ``density/number_density``      (R, n_x, n_z)  float64  r_e^-3
+    ``density/x_edges``             (n_x + 1,)     float64  r_e
+    ``density/z_edges``             (n_z + 1,)     float64  r_e
+    ``density/n_snapshots``         (R,)           int64    snapshots
+    ``density/n_skipped``           (R,)           int64    snapshots
+    ``density/n_selected``          (R,)           int64    agent-snapshots
+    ``swirl/t``                     (T,)           float64  tau0
+    ``swirl/step``                  (T,)           int64    RK4 steps of dt
+    ``swirl/w``                     (T, R)         float64  1
+    ``replicas/N_u``, ...           (R,)           -        as in observables.h5
+    ==============================  =============  =======  =================
+
+    A group is there only when its measurement is on (``msd``, ``density``: from its
+    first sample). Attributes: ``msd`` ``dt_sample``, ``start``, ``n_per_level``,
+    ``levels`` (-1: no limit), ``n_samples``, ``t_first``, ``t_last``, ``units``,
+    ``formula``; ``density`` ``every``, ``start``, ``slab``, ``t_first``, ``t_last``,
+    ``units``, ``dims``; ``swirl`` ``every``, ``formula``; the root ``format``,
+    ``name``, ``hash``, ``dt``, ``start``, ``config`` (canonical JSON), ``units``.
+
+    Resume: the accumulators come back from the checkpoint (:meth:`checkpoint_state`,
+    :meth:`restore_state`), the file is reopened, the swirl series cut back to the
+    checkpoint's swirl count and the results rewritten;
+    :class:`~taichi_school.errors.RunError` when the checkpoint holds no state of this
+    writer or one for another record count, or the file is missing, cannot be opened
+    or holds fewer swirl records.
     """
     name = "analysis"
     filename = ANALYSIS_FILE
     file_patterns = [ANALYSIS_FILE]
 
     def __init__(self, cfg, folder):
-        self.strides = {key: cfg.analysis_stride(f"{key}_every") for key in _MEASUREMENTS}
+        self.strides = {key: cfg.analysis_stride(f"{key}_every") for key in MEASUREMENTS}
         on = [s for s in self.strides.values() if s]
         if not on:
             raise ValueError("no online measurement is switched on in the analysis section")
@@ -125,20 +221,11 @@ class OnlineAnalysisWriter(Writer):
     def open(self, ctx, resume_count):
         if resume_count:
             self._load_state(self._restored or {}, int(resume_count))
-            if not self.path.is_file():
-                raise RunError(f"cannot resume: {self.path} is missing but the checkpoint counts "
-                               f"{resume_count} records in it; use --force to start over")
-            try:
-                f = open_h5(self.path, "r+")
-            except OSError as exc:
-                raise RunError(f"cannot resume: {self.path} cannot be opened ({exc}); use --force "
-                               "to start over") from None
-            if self.strides["swirl"]:
-                have = f["swirl/t"].shape[0] if "swirl/t" in f else 0
-                if have < self.swirl_count:
-                    f.close()
-                    raise RunError(f"cannot resume: {self.path} holds {have} swirl records but the "
-                                   f"checkpoint counts {self.swirl_count}; use --force to start over")
+            swirl = bool(self.strides["swirl"])
+            f = reopen_h5_for_resume(self.path, resume_count, clock="swirl/t" if swirl else None,
+                                     keep=self.swirl_count, what="swirl records")
+            if swirl:
+                # the three series grow together, so swirl/t's length vouches for all of them
                 for key in ("t", "step", "w"):
                     f["swirl"][key].resize(self.swirl_count, axis=0)
             self._file = f

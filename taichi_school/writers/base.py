@@ -184,7 +184,9 @@ class Writer:
 
     A new writer is one module with its class and a factory
     ``f(cfg, folder) -> Writer | None`` (None: off for this config), plus one entry in
-    :data:`taichi_school.writers.defaults.DEFAULT_WRITERS`::
+    :data:`taichi_school.writers.defaults.DEFAULT_WRITERS`. Its docstring says, as
+    those of ``hoomd.write``, the files it writes, their datasets with shapes (T, R,
+    ...) and units, its trigger and what a resume does to the files::
 
         class Counter(Writer):
             name, file_patterns = "counter", ["counter.txt"]

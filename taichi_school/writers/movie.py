@@ -1,5 +1,4 @@
-"""Pictures of runs: the movie of ``taichi-school run``, ``taichi-school render`` and
-``taichi-school figure snapshots``.
+"""The pictures a run makes while it goes on: ``movie.mp4``, ``latest.png`` and snapshots.
 
 Drawing is done by :mod:`taichi_school.render` (offscreen Taichi kernels, no
 display); this module decides *what* is drawn and *where it goes*. Snapshots
@@ -59,8 +58,8 @@ zeta of the replica (and its index when the run has several).
 Rendering only reads the state: the other files of a run (observables,
 trajectory, checkpoint state) are the same with or without it, bit for bit.
 
-After a run
------------
+After a run (:mod:`taichi_school.render.rerender` and :mod:`taichi_school.render.figure`)
+-----------------------------------------------------------------------------------------
 ``taichi-school render RUN_DIR`` re-renders a movie and snapshots from the
 trajectory GSD (or one still from a state file) with another camera or size
 into ``RUN_DIR/render/``; ``taichi-school figure snapshots RUN_DIR... -o
@@ -68,8 +67,8 @@ fig1.png`` composes the final states of several runs into one panel figure
 (a, b, c, ... with N_u, lambda, zeta) with the colour-sphere legend as the
 last panel, like Fig. 1 of Ito & Uchida.
 
-Nothing here imports Taichi or Pillow at import time (the CLI imports this
-module to build its parser).
+Nothing here imports Taichi or Pillow at import time (the run loop imports the
+default writers before it knows whether a movie is asked for).
 """
 from __future__ import annotations
 
@@ -81,56 +80,27 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import RunError
+from ..render.annotate import picture_label
 from ..render.camera import SteadyCamera, parse_camera
-from ..render.media import MovieWriter, next_movie_path, write_png_atomic
+from ..render.media import (SNAPSHOT_COMPRESS_LEVEL, MovieWriter, next_movie_path, picture_names,
+                            time_text, write_png_atomic)
+from ..render.renderer import SUPERSAMPLE
 from .base import AtSteps, Or, Periodic, Writer
 
 MOVIE = "movie.mp4"
 LATEST = "latest.png"
 #: latest.png is rewritten at most this often (wall-clock seconds); see the module docstring.
 LATEST_MIN_INTERVAL_S = 1.0
-#: zlib level of latest.png (fast) and of snapshots (written once: smaller files).
+#: zlib level of latest.png (fast; snapshots use render.media.SNAPSHOT_COMPRESS_LEVEL).
 LATEST_COMPRESS_LEVEL = 1
-SNAPSHOT_COMPRESS_LEVEL = 6
-#: Supersampling of run pictures (2x2: smooth arrow edges; ~4 ms a frame for 300
-#: agents at 640x360, ~24 ms for 3000 at 1280x720 on 2 cores).
-SUPERSAMPLE = 2
 
 
 def _log(message: str) -> None:
+    """One line of the run on stderr, ``taichi-school: ...``, as the run loop writes its own."""
     print(f"taichi-school: {message}", file=sys.stderr, flush=True)
 
 
 # --------------------------------------------------------------------------- names
-
-def time_text(t: float) -> str:
-    """A time for a file name: ``10``, ``0.5``, ``2500.25`` (no exponent, no trailing zeros)."""
-    text = f"{float(t):.6f}".rstrip("0").rstrip(".")
-    return "0" if text in ("", "-0") else text
-
-
-def picture_names(replica: int, suffixed: bool) -> dict:
-    """File names of one replica's pictures: ``movie``, ``latest``, ``final`` and
-    ``snapshot`` (a function of the time)."""
-    sfx = f"-r{int(replica):03d}" if suffixed else ""
-    return {
-        "movie": f"movie{sfx}.mp4",
-        "latest": f"latest{sfx}.png",
-        "final": f"snapshot-final{sfx}.png",
-        "snapshot": lambda t: f"snapshot-t{time_text(t)}{sfx}.png",
-    }
-
-
-def _label(params: dict | None, r: int, t: float, n_replicas: int) -> dict:
-    """format_label arguments for replica ``r`` at time ``t``."""
-    label = {"t": float(t)}
-    if params:
-        label.update(N_u=int(params["N_u"][r]), lam=float(params["lambda"][r]),
-                     zeta=float(params["zeta"][r]))
-    if n_replicas > 1:
-        label["extra"] = f"replica {r}"
-    return label
-
 
 # --------------------------------------------------------------------------- the run's writer
 
@@ -332,7 +302,7 @@ class MovieFrames(Writer):
             stills.append("final")
         for r in self.replicas:
             pos, vel = st["wrapped_positions"][r], st["velocities"][r]
-            label = _label(self.params, r, snap.time, self.R)
+            label = picture_label(self.params, r, snap.time, self.R)
             if is_frame:
                 t0 = time.perf_counter()
                 rel, cam = self.cameras[r].frame(self.renderer, pos, self.L)

@@ -9,31 +9,52 @@ import numpy as np
 
 from ..errors import RunError
 from .base import Periodic, Writer
-from .h5 import _chunk_rows, open_h5, write_replica_table
+from .h5 import chunk_rows, open_h5, reopen_h5_for_resume, write_replica_table
 
 OBSERVABLES_FORMAT = "taichi-school-observables-1"
 
 
 class ObservablesWriter(Writer):
-    """``observables.h5``: the time series of :func:`taichi_school.observables.observe`.
+    """Write the observables of every replica to ``observables.h5`` in the run folder.
 
-    Datasets (T records, R replicas), resizable along T, chunked, flushed
-    after every record: ``t`` (T,) float64 [tau0] and ``step`` (T,) int64, then one
-    dataset (T, R, ...) per row of :data:`taichi_school.observables.OBSERVABLES`, in
-    its order, with that row's ``units``, ``formula`` and ``dims`` as attributes:
-    today ``P`` (T, R, 3), ``P_abs`` (T, R), ``M`` (T, R, 3), ``M_abs`` (T, R),
-    ``R_o`` (T, R), ``S`` (T, R, 3) (S_1, S_2, S_3), ``axes`` (T, R, 3, 3)
-    (``axes[t, r, a]`` = u_a), ``Theta_z`` (T, R), ``centre_of_mass``
-    (T, R, 3) (continuous, unwrapped), ``n_clusters`` (T, R),
-    ``largest_cluster_fraction`` (T, R), ``attraction_on_fraction`` (T, R),
-    ``mean_neighbour_count`` (T, R).
+    Trigger: :class:`~taichi_school.writers.base.Periodic`, every ``output.observe_every
+    / dt`` steps from the run's start (records at t = 0, observe_every, 2 observe_every, ...).
 
-    The root carries ``format``, ``name``, ``hash``, ``dt``, ``observe_every``,
-    ``cluster_link_distance``, ``config`` (canonical JSON) and ``run``
-    (run.json as a JSON string, rewritten when the file is closed);
-    ``replicas/N_u``, ``replicas/lambda``, ``replicas/zeta`` and
-    ``replicas/seed`` are (R,) datasets. The file is opened without HDF5 file
-    locking, so it can be read while the run goes on (up to the last flush).
+    Datasets, T records of R replicas, resizable and chunked along T; each carries its
+    ``units``, ``formula`` and ``dims`` as attributes:
+
+    ============================  ============  =======  ===============================
+    dataset                       shape         dtype    units
+    ============================  ============  =======  ===============================
+    ``t``                         (T,)          float64  tau0
+    ``step``                      (T,)          int64    RK4 steps of dt
+    ``P``, ``M``                  (T, R, 3)     float64  1 (polar, rotational order)
+    ``P_abs``, ``M_abs``          (T, R)        float64  1
+    ``R_o``                       (T, R)        float64  r_e
+    ``S``                         (T, R, 3)     float64  r_e (S_1, S_2, S_3)
+    ``axes``                      (T, R, 3, 3)  float64  1 (``axes[t, r, a]`` = u_a)
+    ``Theta_z``                   (T, R)        float64  1
+    ``centre_of_mass``            (T, R, 3)     float64  r_e (continuous, unwrapped)
+    ``n_clusters``                (T, R)        int64    1
+    ``largest_cluster_fraction``  (T, R)        float64  1
+    ``attraction_on_fraction``    (T, R)        float64  1
+    ``mean_neighbour_count``      (T, R)        float64  1
+    ``replicas/N_u``, ...         (R,)          -        N_u, lambda, zeta, seed of each r
+    ============================  ============  =======  ===============================
+
+    After ``t`` and ``step`` come the rows of :data:`taichi_school.observables.OBSERVABLES`,
+    in its order (the table above is today's list). Root attributes: ``format``,
+    ``name``, ``hash``, ``dt``, ``observe_every``, ``cluster_link_distance``, ``config``
+    (canonical JSON), ``units`` and ``run`` (run.json as a JSON string, rewritten when
+    the file is closed).
+
+    The file is flushed after every record and opened without HDF5 file locking, so it
+    can be read while the run goes on. Each record's values are also left in
+    ``snap.cache["observables"]`` for the writers after this one.
+
+    Resume: the file is reopened and every dataset cut back to the checkpoint's record
+    count; :class:`~taichi_school.errors.RunError` when the file is missing, cannot be
+    opened or holds fewer records.
     """
     name = "observables"
     filename = "observables.h5"
@@ -50,24 +71,14 @@ class ObservablesWriter(Writer):
 
     def open(self, ctx, resume_count):
         if resume_count:
-            if not self.path.is_file():
-                raise RunError(f"cannot resume: {self.path} is missing but the checkpoint counts "
-                               f"{resume_count} records in it; use --force to start over")
-            try:
-                f = open_h5(self.path, "r+")
-            except OSError as exc:
-                raise RunError(f"cannot resume: {self.path} cannot be opened ({exc}); use --force "
-                               "to start over") from None
-            have = f["t"].shape[0] if "t" in f else 0
-            if have < resume_count:
-                f.close()
-                raise RunError(f"cannot resume: {self.path} holds {have} records but the checkpoint "
-                               f"counts {resume_count}; use --force to start over")
+            f = reopen_h5_for_resume(self.path, resume_count)
             for name in self._series(f):
                 ds = f[name]
+                # resize would pad a short dataset with zeros, records that never were
                 if ds.shape[0] < resume_count:
+                    have = ds.shape[0]  # read before closing: a closed file's datasets are gone
                     f.close()
-                    raise RunError(f"cannot resume: {self.path}: dataset {name} holds {ds.shape[0]} "
+                    raise RunError(f"cannot resume: {self.path}: dataset {name} holds {have} "
                                    f"records, the checkpoint counts {resume_count}; use --force")
                 ds.resize(resume_count, axis=0)
             f.flush()
@@ -116,7 +127,7 @@ class ObservablesWriter(Writer):
         for name, value, units, formula, dims in specs:
             value = np.asarray(value)
             shape = value.shape
-            rows = _chunk_rows(value.nbytes)
+            rows = chunk_rows(value.nbytes)
             ds = f.create_dataset(name, shape=(0,) + shape, maxshape=(None,) + shape,
                                   chunks=(rows,) + shape, dtype=value.dtype)
             ds.attrs["units"] = units

@@ -52,21 +52,39 @@ def truncate_gsd(path, n_frames: int) -> int:
 
 
 class TrajectoryWriter(Writer):
-    """HOOMD-schema GSD frames (``gsd.hoomd``), one file per replica (see
-    :func:`trajectory_paths`), flushed after every frame. Each frame holds:
+    """Write HOOMD-schema GSD frames (``gsd.hoomd``) of every replica to the run folder:
+    ``trajectory.gsd`` for one replica, ``trajectory-r000.gsd`` ... for R > 1 (see
+    :func:`trajectory_paths`).
 
-    - ``configuration/step``, ``configuration/box`` = (L_x, L_y, L_z, 0, 0, 0),
-      ``configuration/dimensions`` = 3;
-    - ``particles/N``, ``particles/types`` = ["fish"];
-    - ``particles/position`` (float32): positions wrapped into the box and
-      shifted to HOOMD's [-L/2, L/2) convention (taichi-school's [0, L) minus L/2);
-    - ``particles/velocity`` (float32) and ``particles/image`` (int32), so that
-      ``position + image * L`` is the continuous position minus L/2;
-    - ``log/particles/attraction`` (float32): Lambda_i;
-      ``log/particles/neighbour_count`` (int32): |L_i|;
-      ``log/taichi_school/time`` (float64, shape (1,)): t.
+    Trigger: :class:`~taichi_school.writers.base.Periodic`, every
+    ``output.trajectory_every / dt`` steps from the run's start (no writer when it is
+    null). Each file gets T frames of its replica's N agents, flushed after every
+    frame; a frame sets (``gsd.hoomd`` stores a chunk only where it differs from its
+    default, or in frames after the first from frame 0):
 
-    Opens in OVITO and in ``gsd.hoomd.open``.
+    ==================================  =======  =======  =============================
+    frame field                         shape    dtype    units
+    ==================================  =======  =======  =============================
+    ``configuration/step``              (1,)     uint64   RK4 steps of dt
+    ``configuration/box``               (6,)     float32  r_e: (L_x, L_y, L_z, 0, 0, 0)
+    ``configuration/dimensions``        (1,)     uint8    3
+    ``particles/N``                     (1,)     uint32   N
+    ``particles/types``                 -        -        ["fish"]
+    ``particles/position``              (N, 3)   float32  r_e, wrapped into [-L/2, L/2)
+    ``particles/velocity``              (N, 3)   float32  r_e/tau0
+    ``particles/image``                 (N, 3)   int32    boxes
+    ``log/particles/attraction``        (N,)     float32  1: Lambda_i (0 or lambda)
+    ``log/particles/neighbour_count``   (N,)     int32    agents: |L_i|
+    ``log/taichi_school/time``          (1,)     float64  tau0: t
+    ==================================  =======  =======  =============================
+
+    Positions follow HOOMD's box [-L/2, L/2) (taichi-school's [0, L) minus L/2), and
+    ``position + image * L`` is the continuous position minus L/2. The files open in
+    OVITO, VMD, freud and ``gsd.hoomd.open``; :class:`TrajectoryReader` reads them back.
+
+    Resume: every file is cut back to the checkpoint's frame count
+    (:func:`truncate_gsd`) and appended to; :class:`~taichi_school.errors.RunError`
+    when a file is missing, cannot be read or holds fewer frames.
     """
     name = "trajectory"
     file_patterns = ["trajectory.gsd", "trajectory-r*.gsd", "trajectory*.gsd.truncate.tmp"]
