@@ -1,5 +1,5 @@
 # Quickstart: a small school (300 fish) that runs in about a minute on 2 CPU cores.
-# Unset keys take the paper's values (model) or the defaults in taichi_school/config.py.
+# Unset keys take the paper's values (model) or the defaults in taichi_school/config/schema.py.
 model:
   N: 300          # 300 agents instead of the paper's 3000
   N_u: 3          # interaction capacity (paper default)

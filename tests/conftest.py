@@ -186,3 +186,23 @@ def random_state(rng, h: SimHandle, blob: float = 0.5):
     vel = np.stack([random_velocities(rng, h.N) for _ in range(h.R)])
     lam, timer = mixed_timers(rng, h.R, h.N, h.params, h.dt)
     return pos, vel, lam, timer
+
+
+def sigterm_at_step(monkeypatch, step_count: int):
+    """Make ``Simulation.step`` send this process one SIGTERM once the step count reaches
+    ``step_count``, as a user or a batch system would in the middle of a run. Returns
+    the original ``Simulation.step`` (to put back before a resume)."""
+    import signal
+
+    from taichi_school.engine.simulation import Simulation
+    original = Simulation.step
+    sent = []
+
+    def step(self, n=1):
+        original(self, n)
+        if self.step_count >= step_count and not sent:
+            sent.append(1)
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(Simulation, "step", step)
+    return original

@@ -25,7 +25,7 @@ from taichi_school.writers.analysis_h5 import ANALYSIS_FORMAT  # noqa: E402
 from taichi_school.writers.analysis_h5 import online_analysis_writer  # noqa: E402
 from taichi_school.analysis import rundata  # noqa: E402
 from taichi_school.analysis import trajectory  # noqa: E402
-from conftest import tiny_config  # noqa: E402
+from conftest import sigterm_at_step, tiny_config  # noqa: E402
 
 L = np.array([10.0, 10.0, 10.0])
 #: Every online measurement on, a trajectory frame at every MSD sample.
@@ -174,16 +174,7 @@ def test_interrupted_and_resumed_run_equals_the_uninterrupted_one(reference, tmp
     cfg = ts.load_config(TINY)
     # Checkpoints after every chunk (checkpoint_state refreshes the results), then SIGTERM at t ~ 1.3.
     cfg = cfg.with_overrides({"output.checkpoint_every": 1e-4})
-    original = Simulation.step
-    sent = []
-
-    def step(self, n=1):
-        original(self, n)
-        if self.step_count >= 260 and not sent:
-            sent.append(1)
-            os.kill(os.getpid(), signal.SIGTERM)
-
-    monkeypatch.setattr(Simulation, "step", step)
+    original = sigterm_at_step(monkeypatch, 260)
     folder = tmp_path / "resumed"
     result = run_mod.run(cfg, folder, progress="none", log_result=False)
     assert result.status == "interrupted" and result.exit_code == 143

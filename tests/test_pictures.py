@@ -9,8 +9,6 @@ from __future__ import annotations
 import contextlib
 import io
 import json
-import os
-import signal
 import subprocess
 import sys
 
@@ -24,7 +22,6 @@ pytest.importorskip("gsd.hoomd")
 import taichi_school as ts  # noqa: E402
 from taichi_school.cli import app as cli  # noqa: E402
 from taichi_school import run as run_mod  # noqa: E402
-from taichi_school.engine.simulation import Simulation  # noqa: E402
 from taichi_school.writers.defaults import default_writers  # noqa: E402
 from taichi_school.errors import UsageError  # noqa: E402
 from taichi_school.render import presets  # noqa: E402
@@ -32,23 +29,12 @@ from taichi_school.render.camera import Camera, SteadyCamera, parse_camera, pars
 from taichi_school.analysis import rundata  # noqa: E402
 from taichi_school.render.annotate import picture_label, replica_caption  # noqa: E402
 from taichi_school.render.media import picture_names  # noqa: E402
+from conftest import sigterm_at_step, tiny_config  # noqa: E402
 
 SIZE = [160, 90]  # movie frames padded to 160x96
 
-BASE = {
-    "model": {"N": 40},
-    "box": {"L": [10, 10, 10]},
-    "integrator": {"dt": 0.005, "t_end": 1},
-    "initial": {"kind": "sphere", "radius": 2.0},
-    "backend": {"arch": "cpu", "precision": "f64"},
-    "output": {"observe_every": 0.05, "trajectory_every": 0.25, "checkpoint_every": 1000},
-}
-
-
 def config(name, render=None, replicas=1, **extra):
-    d = json.loads(json.dumps(BASE))
-    d["name"] = name
-    d["ensemble"] = {"replicas": replicas, "seed": 7}
+    d = tiny_config(name, replicas=replicas, seed=7, output={"checkpoint_every": 1000})
     if render is not None:
         d["render"] = render
     d.update(extra)
@@ -83,17 +69,8 @@ def runs(tmp_path_factory):
     assert res.status == "completed", res.message
 
     one = config("one", {"every": 0.1, "size": SIZE, "fps": 10})
-    original = Simulation.step
-    sent = []
-
-    def step(self, n=1):
-        original(self, n)
-        if self.step_count >= 50 and not sent:
-            sent.append(1)
-            os.kill(os.getpid(), signal.SIGTERM)
-
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(Simulation, "step", step)
+        sigterm_at_step(mp, 50)
         res, _ = quiet_run(one, d / "one")
     assert res.status == "interrupted" and res.exit_code == 143, res.message
     res, resumed_log = quiet_run(one, d / "one", resume=True)

@@ -36,7 +36,7 @@ from taichi_school.writers.defaults import default_writers  # noqa: E402
 from taichi_school.writers.trajectory_gsd import trajectory_paths  # noqa: E402
 from taichi_school.writers.trajectory_gsd import truncate_gsd  # noqa: E402
 
-from conftest import tiny_config  # noqa: E402
+from conftest import sigterm_at_step, tiny_config  # noqa: E402
 
 #: Two replicas of 40 agents: ~1 s of stepping after the compile.
 TINY = tiny_config("tiny", t_end=4, replicas=2, seed=3, output={"checkpoint_every": 0.2})
@@ -552,16 +552,7 @@ def test_a_writer_of_ones_own_is_run_checkpointed_and_resumed(tmp_path, monkeypa
     cfg = ts.load_config(SMALL)
     folder = tmp_path / "own"
     want = sorted(set(range(0, 201, 7)) | {3, 101})
-    original = Simulation.step
-    sent = []
-
-    def step(self, n=1):
-        original(self, n)
-        if self.step_count >= 50 and not sent:
-            sent.append(1)
-            os.kill(os.getpid(), signal.SIGTERM)
-
-    monkeypatch.setattr(Simulation, "step", step)
+    original = sigterm_at_step(monkeypatch, 50)
     first = Counter(folder)
     result = run_mod.run(cfg, folder, writers=default_writers(cfg, folder) + [first],
                          progress="none", log_result=False)
