@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from .engine.geometry import batched, box_lengths, unbatch
+from .engine.geometry import batched, box_lengths, minimum_image, unbatch
 
 __all__ = ["clusters", "cluster_labels", "cluster_counts", "check_link_distance"]
 
@@ -180,8 +180,7 @@ def _cluster_roots_chunk(x: np.ndarray, L: np.ndarray, d: float):
                 nb_count = count[pb][pair_id]
                 agent_a = order[start[pa][pair_id] + local // nb_count]
                 agent_b = order[start[pb][pair_id] + local % nb_count]
-                delta = flat[agent_a] - flat[agent_b]
-                delta -= L * np.round(delta / L)
+                delta = minimum_image(flat[agent_a] - flat[agent_b], L)
                 linked = np.einsum("pi,pi->p", delta, delta) <= d * d
                 hit = np.unique(pair_id[linked])
                 edges_u.append(pa[hit])

@@ -20,6 +20,8 @@ import numpy as np
 from pydantic import AfterValidator, BeforeValidator, Field
 from pydantic_core import PydanticCustomError, PydanticKnownError
 
+from ..engine.statefile import open_npz
+
 __all__ = ["integer", "number", "list_of", "rule", "note", "expected", "Number", "PosFloat", "NonNegFloat",
            "PosInt", "NonNegInt", "Vector3", "Range", "RunName", "FilePath",
            "state_file_problems"]
@@ -107,7 +109,7 @@ def state_file_problems(path: str, N: int, R: int) -> list[str]:
     replicas: an .npz with 'positions' and 'velocities' of shape (N, 3) or (R, N, 3)."""
     want = f"({N}, 3) or ({R}, {N}, 3) (model.N = {N}, {R} replica{'s' if R != 1 else ''})"
     try:
-        data = np.load(Path(path).expanduser(), allow_pickle=False)
+        data = open_npz(Path(path).expanduser())
     except Exception as exc:  # noqa: BLE001 - any unreadable file is a config mistake
         return [f"initial.path = {path!r}: cannot be read as an .npz file ({exc})"]
     if not isinstance(data, np.lib.npyio.NpzFile):

@@ -42,6 +42,12 @@ class StateArrays(dict):
         return None
 
 
+def open_npz(path):
+    """``np.load(path, allow_pickle=False)``: the one place a state file is opened (a pickle
+    inside a state file could run code, so it is refused). Raises what ``np.load`` raises."""
+    return np.load(path, allow_pickle=False)
+
+
 def read_state_file(path) -> StateArrays:
     """Every array of the state file ``path``, checked: it must be a readable ``.npz``
     (no pickles) with ``velocities`` and ``positions`` or ``wrapped_positions``, its
@@ -53,7 +59,7 @@ def read_state_file(path) -> StateArrays:
     path = Path(path)
     what = "not a readable state file with positions and velocities"
     try:
-        with np.load(path, allow_pickle=False) as npz:
+        with open_npz(path) as npz:
             data = StateArrays((key, npz[key]) for key in npz.files)
     except Exception as exc:  # noqa: BLE001 - any unreadable file is the same mistake
         raise UsageError(f"{path}: {what} ({exc})") from exc
