@@ -7,7 +7,9 @@ collective motion of fish", EPL.
 
 Importing the package does not import Taichi: :class:`Simulation` (and with
 it Taichi) is loaded on first use, so the CLI's config commands and error
-paths stay fast and print no Taichi banner.
+paths stay fast and print no Taichi banner. The config functions are loaded on
+first use too, so that ``python -m taichi_school`` installs its signal handlers
+before any slow import.
 """
 import os as _os
 
@@ -24,13 +26,15 @@ if (not _os.path.isdir(_os.path.join(__path__[0], "kernels"))
 # Taichi prints a banner on stdout at import; our outputs (CLI tables, JSON) must stay clean.
 _os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
 
-from .config import ConfigError, RunConfig, load_config  # noqa: E402
 from .version import __version__  # noqa: E402
 
 __all__ = ["load_config", "RunConfig", "ConfigError", "Simulation", "__version__"]
 
 
 def __getattr__(name):
+    if name in ("load_config", "RunConfig", "ConfigError"):
+        from . import config
+        return getattr(config, name)
     if name == "Simulation":
         from .engine.simulation import Simulation
         return Simulation

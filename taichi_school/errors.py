@@ -6,7 +6,9 @@ from taichi_school, so every other module may import it.
 """
 from __future__ import annotations
 
-__all__ = ["TaichiSchoolError", "UsageError", "RunError", "ConfigError"]
+import errno as _errno
+
+__all__ = ["TaichiSchoolError", "UsageError", "RunError", "ConfigError", "OutputError"]
 
 
 class TaichiSchoolError(Exception):
@@ -41,3 +43,23 @@ class ConfigError(TaichiSchoolError, ValueError):
             return where + self.problems[0]
         return (f"{where}{len(self.problems)} problems in the config:\n"
                 + "\n".join("  " + p for p in self.problems))
+
+
+class OutputError(TaichiSchoolError):
+    """A file of a run could not be written: the disk is full (ENOSPC), the file is
+    larger than allowed (EFBIG, ``ulimit -f``), an I/O error (EIO) ... The message
+    names the file and the OS error (and, with ``note``, what the file still holds);
+    ``path`` and ``error`` (the :class:`OSError`) are kept. The run loop records it
+    as status ``failed`` with this message as the reason."""
+
+    def __init__(self, path, error: OSError, note: str | None = None):
+        self.path = str(path)
+        self.error = error
+        code = _errno.errorcode.get(error.errno or 0)
+        what = error.strerror or str(error) or type(error).__name__
+        msg = f"cannot write {self.path}: {what}" + (f" ({code})" if code else "")
+        super().__init__(msg + (f"; {note}" if note else ""))
+
+    @property
+    def errno(self) -> int | None:
+        return self.error.errno

@@ -198,8 +198,8 @@ def sigterm_at_step(monkeypatch, step_count: int):
     original = Simulation.step
     sent = []
 
-    def step(self, n=1):
-        original(self, n)
+    def step(self, n=1, **options):
+        original(self, n, **options)
         if self.step_count >= step_count and not sent:
             sent.append(1)
             os.kill(os.getpid(), signal.SIGTERM)

@@ -109,7 +109,6 @@ def test_coincident_agents(sim_a):
 def test_isolated_agent_has_only_self_propulsion_and_gravity(sim_p):
     """Empty L_i and A_i: alignment, repulsion and attraction vanish exactly."""
     h = sim_p
-    L = h.L
     pos = np.array([[0, 0, 0], [5, 5, 0], [5, 0, 6], [0, 5, 6]], dtype=float) + [2.5, 2.5, 3.0]
     vel = np.array([[0.3, -0.2, 0.9], [0.0, 0.0, 0.0], [2.0, 1.0, -1.0], [0.1, 0.0, 0.0]])
     lam = np.stack([np.full(h.N, p.lam) for p in h.params])   # attraction on, but A_i empty

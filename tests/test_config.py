@@ -548,3 +548,168 @@ def test_a_new_per_replica_parameter_needs_only_its_field_type():
     with pytest.raises(ConfigError, match=r"model\.v_a = \[4\.0, 6\.0\]: a per-replica list cannot be combined "
                                           r"with ensemble\.grid\.v_a"):
         RunWithVa.model_validate({"model": {"v_a": [4, 6]}, "ensemble": {"replicas": 2, "grid": {"v_a": [1]}}})
+
+
+# ------------------------------------------------------------------ hostile or mistaken input (issue 9)
+
+@pytest.mark.parametrize("text", ["", "# only a comment\n", "null\n", "---\n...\n", "~\n", "{}\n"])
+def test_an_empty_config_file_is_refused(tmp_path, text):
+    """An empty file used to run the paper's defaults (N = 3000, t_end = 3000) silently."""
+    path = tmp_path / "empty.yaml"
+    path.write_text(text)
+    err = bad(str(path), r"^.*empty\.yaml: the config is empty: give at least one key",
+              r"N = 3000 agents for t_end = 3000", r"write `model: \{\}`")
+    assert err.problems == [err.problems[0]] and "\n" not in err.problems[0]
+    path.write_text("model: {}\n")  # the defaults, asked for
+    assert load_config(path).canonical_json() == load_config({"name": "empty"}).canonical_json()
+    assert load_config({}).model.N == 3000  # a dict {} still means the defaults
+
+
+def test_an_empty_config_file_is_one_line_and_exit_2_on_the_command_line(tmp_path, monkeypatch, capsys):
+    from taichi_school import cli
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "empty.yaml").write_text("# nothing yet\n")
+    assert cli.main(["run", "empty.yaml"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "empty.yaml: the config is empty" in err, err
+    assert not (tmp_path / "renders").exists()
+
+
+def test_an_oversized_config_file_is_refused_before_it_is_parsed(tmp_path, monkeypatch):
+    import time
+
+    from taichi_school.config import load
+
+    def no_parsing(*args, **kwargs):
+        raise AssertionError("the file was parsed")
+
+    path = tmp_path / "big.yaml"
+    path.write_text("model:\n  zeta: [" + ",".join(["0.5"] * 499_999) + "]\n")  # 2 MB of valid YAML
+    size = path.stat().st_size
+    assert size > 2_000_000
+    monkeypatch.setattr(load._Loader, "__init__", no_parsing)
+    start = time.perf_counter()
+    bad(str(path), rf"big\.yaml: the file is 2\.0 MB \({size} bytes\), over the limit of 1 MB "
+                   r"\(1000000 bytes\) for a config file")
+    assert time.perf_counter() - start < 1.0
+    monkeypatch.undo()
+    # just under the limit is read
+    path.write_text("# padding\n" * 99_990 + "model: {N: 10}\n")
+    assert path.stat().st_size <= 1_000_000 and load_config(path).model.N == 10
+    # an override's text has the same limit
+    bad({}, r"override model\.zeta: the value is 1000001 characters long, over the limit of 1000000",
+        overrides={"model.zeta": " " * 1_000_001})
+
+
+def _sequence_bomb(levels: int) -> str:
+    """9^levels values in a few hundred bytes of YAML."""
+    nested = "&a0 [1, 1, 1, 1, 1, 1, 1, 1, 1]"
+    for i in range(1, levels):
+        nested = f"&a{i} [{nested}, " + ", ".join([f"*a{i - 1}"] * 8) + "]"
+    return nested
+
+
+def _mapping_bomb(levels: int) -> str:
+    nested = "&a0 {" + ", ".join(f"k{j}: 1" for j in range(9)) + "}"
+    for i in range(1, levels):
+        nested = f"&a{i} {{k0: {nested}, " + ", ".join(f"k{j}: *a{i - 1}" for j in range(1, 9)) + "}"
+    return nested
+
+
+def test_a_yaml_alias_bomb_is_refused_before_it_is_built(tmp_path):
+    """A few hundred bytes of aliases stand for 9^9 = 387 million values: the render.camera
+    one took 14 s and 900 MB before this check, and the issue saw 44 s for model.N."""
+    import time
+    path = tmp_path / "bomb.yaml"
+    cases = [("model:\n  N: " + _sequence_bomb(9), r"model\.N\[[][0-9\[]*: YAML aliases expand"),
+             ("render:\n  camera: " + _mapping_bomb(9), r"render\.camera\.k0[.k0-9]*: YAML aliases expand"),
+             ("render:\n  snapshot_times: " + _sequence_bomb(9), r"render\.snapshot_times\["),
+             ("\n".join(f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}" if i else "1"] * 9) + "]" for i in range(9)),
+              r"a4\[0\]: YAML aliases expand")]
+    for text, where in cases:
+        path.write_text(text + "\n")
+        start = time.perf_counter()
+        err = bad(str(path), r"bomb\.yaml: ", where,
+                  r"YAML aliases expand the config by more than 10000 values \(an alias bomb\?\)")
+        assert time.perf_counter() - start < 1.0 and len(err.problems) == 1 and len(str(err)) < 300
+    # ... and in an override's value
+    bad({}, r"override render\.camera\.k0[.k0-9]*: YAML aliases expand the config by more than 10000",
+        overrides={"render.camera": _mapping_bomb(9)})
+    # a few aliases are fine
+    path.write_text("analysis:\n  density_x_range: &r [-10, 10]\n  density_z_range: *r\n")
+    assert load_config(path).analysis.density_z_range == [-10.0, 10.0]
+
+
+def test_recursive_deep_and_unhashable_yaml_is_one_line(tmp_path):
+    path = tmp_path / "odd.yaml"
+    for text, pattern in (("model: &m {N: *m}\n", r"odd\.yaml: model\.N: a value that contains itself"),
+                          ("model:\n  N: " + "[" * 40 + "]" * 40 + "\n",
+                           r"model\.N(\[0\]){30}: lists and mappings nested more than 32 levels deep"),
+                          ("model:\n  N: " + "[" * 100_000 + "]" * 100_000 + "\n", r"odd\.yaml: not valid YAML"),
+                          ("? [1]\n: 2\n", r"odd\.yaml: not valid YAML: a list cannot be a key")):
+        path.write_text(text)
+        err = bad(str(path), pattern)
+        assert len(err.problems) == 1 and len(str(err)) < 400, str(err)
+
+
+def test_dict_configs_that_contain_themselves_or_share_a_bomb_are_one_line():
+    import time
+    loop: dict = {}
+    loop["model"] = loop
+    bad(loop, r"^model: a value that contains itself$")
+    bomb = [1] * 9
+    for _ in range(9):
+        bomb = [bomb] * 9   # 9^10 values, all shared
+    start = time.perf_counter()
+    bad({"model": {"N": bomb}}, r"model\.N[\[\]0-9]*: shared objects expand the config by more than 10000")
+    bad({"render": {"camera": bomb}}, r"render\.camera[\[\]0-9]*: shared objects expand")
+    bad({}, r"override render\.camera[\[\]0-9]*: shared objects expand", overrides={"render.camera": bomb})
+    assert time.perf_counter() - start < 1.0
+
+
+def test_format_value_renders_only_what_it_shows():
+    from taichi_school.config.messages import format_value
+    rendered = []
+
+    class Leaf:
+        def __repr__(self):
+            rendered.append(self)
+            return "leaf"
+
+    for value in ({Leaf() for _ in range(10**5)}, frozenset(Leaf() for _ in range(10**5)),
+                  [[Leaf() for _ in range(10**5)]] * 10, {"a": {Leaf(): Leaf() for _ in range(10**5)}}):
+        rendered.clear()
+        text = format_value(value)
+        assert len(text) <= 80 and len(rendered) < 40, (text, len(rendered))
+    assert format_value({1}) == "{1}" and format_value(frozenset()) == "{}"
+    assert format_value(b"x" * 10**7) == "b'" + "x" * 75 + "..."
+    rendered.clear()
+    bad({"model": {"N": {Leaf() for _ in range(10**5)}}}, r"model\.N = \{leaf, leaf, .*: must be an integer")
+    assert len(rendered) < 40
+
+
+def test_dt_must_keep_the_attraction_period():
+    """dt = 0.5 > tau = 0.1 was accepted (the run blew up at t = 0.5); the timer rule holds an
+    agent on for round(tau/dt), at least 1, steps (docs/model.md §2.2)."""
+    err = bad({"integrator": {"dt": 0.5}},
+              r"^integrator\.dt = 0\.5 is longer than model\.tau = 0\.1: an attraction period must last at "
+              r"least one step, so integrator\.dt must be <= model\.tau \(the timer rule holds an agent on for "
+              r"round\(tau/dt\), at least 1, steps per period \(docs/model\.md §2\.2\): here 1 step = 0\.5, "
+              r"not model\.tau = 0\.1\)$")
+    assert len(err.problems) == 1
+    bad({"model": {"tau": 0.001}}, r"integrator\.dt = 0\.005 is longer than model\.tau = 0\.001")
+    bad({"integrator": {"dt": 0.2, "steps": 5}, "output": {"observe_every": 0.2, "trajectory_every": None}},
+        r"integrator\.dt = 0\.2 is longer than model\.tau = 0\.1")
+    bad({}, r"integrator\.dt = 0\.5 is longer than model\.tau = 0\.1", overrides={"integrator.dt": "0.5"})
+    # too coarse: tau/dt not a whole number, so every period would be round(tau/dt) steps
+    err = bad({"integrator": {"dt": 0.03, "steps": 10}, "output": {"observe_every": 0.3, "trajectory_every": None}},
+              r"^model\.tau = 0\.1: must be a whole number of steps of integrator\.dt = 0\.03 "
+              r"\(tau/dt = 3\.333333333; the timer rule .*: here 3 steps = 0\.09, not model\.tau = 0\.1\)$")
+    assert len(err.problems) == 1
+    bad({"integrator": {"dt": 0.07, "steps": 10}, "output": {"observe_every": 0.7, "trajectory_every": None}},
+        r"model\.tau = 0\.1: must be a whole number of steps of integrator\.dt = 0\.07 \(tau/dt = 1\.428571429; "
+        r".*here 1 step = 0\.07")
+    # whole numbers of steps, one step included, are fine
+    for dt, tau in ((0.1, 0.1), (0.005, 0.1), (0.01, 0.1), (0.02, 0.1), (1e-3, 0.1), (0.005, 0.05), (0.05, 0.15)):
+        steps = {"integrator": {"dt": dt, "steps": 3}, "output": {"observe_every": dt, "trajectory_every": None}}
+        assert load_config({**steps, "model": {"tau": tau}}).model.tau == tau

@@ -490,12 +490,15 @@ def test_force_removes_only_run_files(tmp_path):
     cfg = ts.load_config(SMALL)
     with pytest.raises(RunError, match="no run.json"):
         run_mod.run(cfg, folder)
+    # --force too: without a run.json nothing says which files a run wrote (issue 9)
     job = run_loop._Run(cfg, folder, resume=False, force=True,
                        writers=default_writers(cfg, folder), progress="none",
                        resume_command=None, command=None)
-    assert job.prepare() is None
+    with pytest.raises(RunError, match="no run.json"):
+        job.prepare()
     job.lock.release()
-    assert (folder / "notes.txt").exists() and not (folder / "observables.h5").exists()
+    assert (folder / "notes.txt").exists() and (folder / "observables.h5").read_text() == "old"
+    assert sorted(p.name for p in folder.iterdir()) == ["notes.txt", "observables.h5"]
     shutil.rmtree(folder)
 
 

@@ -56,27 +56,58 @@ class RunInfo:
         """The config's ``render`` section ({} without one)."""
         return (self.config or {}).get("render") or {}
 
+    @property
+    def threads(self) -> int | None:
+        """The config's ``backend.threads`` (None when unset: every core)."""
+        backend = (self.config or {}).get("backend")
+        t = backend.get("threads") if isinstance(backend, dict) else None
+        return t if isinstance(t, int) and not isinstance(t, bool) and t > 0 else None
+
+    @property
+    def reason(self) -> str | None:
+        """run.json's ``reason`` (why the run failed or was interrupted), or None."""
+        r = (self.meta or {}).get("reason")
+        return str(r) if r else None
+
 
 def read_run_info(folder) -> RunInfo:
     """What the run.json of ``folder`` says (nothing else is read); a folder without
     run.json (or no folder) gives a :class:`RunInfo` with ``meta`` None and defaults.
 
-    Raises :class:`~taichi_school.errors.RunError` when run.json cannot be read.
+    Raises :class:`~taichi_school.errors.RunError` when run.json cannot be read or its
+    entries are not those of a run's record (the message names the file; what to do about
+    it is for the command to say).
     """
-    from ..run.meta import read_run_json
+    from ..run.meta import RUN_JSON, read_run_json
     folder = Path(folder)
     meta = read_run_json(folder)
     m = meta or {}
-    cfg = m.get("config") if isinstance(m.get("config"), dict) else None
-    L = ((cfg or {}).get("box") or {}).get("L")
-    params = m.get("replica_parameters") or {}
-    return RunInfo(folder=folder, meta=meta, name=m.get("name") or folder.name,
-                   n_replicas=int(m.get("n_replicas", 1)),
-                   n_agents=int(m["n_agents"]) if m.get("n_agents") else None,
-                   params={k: np.asarray(v) for k, v in params.items()},
-                   seeds=m.get("seeds"), config=cfg,
-                   L=None if L is None else np.asarray(L, dtype=np.float64),
-                   dt=m.get("dt"), status=m.get("status", "unknown"))
+    try:
+        cfg = m.get("config") if isinstance(m.get("config"), dict) else None
+        L = ((cfg or {}).get("box") or {}).get("L")
+        params = m.get("replica_parameters") or {}
+        n_replicas = int(m.get("n_replicas", 1))
+        if n_replicas < 1:
+            raise ValueError(f"n_replicas = {n_replicas}")
+        return RunInfo(folder=folder, meta=meta, name=str(m.get("name") or folder.name),
+                       n_replicas=n_replicas,
+                       n_agents=int(m["n_agents"]) if m.get("n_agents") else None,
+                       params={k: np.asarray(v) for k, v in params.items()},
+                       seeds=m.get("seeds"), config=cfg,
+                       L=None if L is None else np.asarray(L, dtype=np.float64),
+                       dt=None if m.get("dt") is None else float(m["dt"]),
+                       status=str(m.get("status", "unknown")))
+    except (TypeError, ValueError, AttributeError) as exc:
+        raise RunError(f"{display_path(folder / RUN_JSON)} is not a run's record "
+                       f"({type(exc).__name__}: {exc})") from None
+
+
+def no_run_info(folder) -> RunInfo:
+    """The :class:`RunInfo` of a folder without run.json (defaults: one replica, status
+    "unknown"), for a state file drawn on its own."""
+    folder = Path(folder)
+    return RunInfo(folder=folder, meta=None, name=folder.name, n_replicas=1, n_agents=None,
+                   params={}, seeds=None, config=None, L=None, dt=None, status="unknown")
 
 
 def expand_run_folders(paths) -> list[Path]:
@@ -181,18 +212,27 @@ def load_run(folder) -> RunData:
     with f:
         if "t" not in f:
             raise UsageError(f"{display_path(path)} holds no records yet")
-        obs = {k: f[k][()] for k in f if isinstance(f[k], h5py.Dataset)}
-        attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
-        params = {k: f["replicas"][k][()] for k in f["replicas"]} if "replicas" in f else {}
+        try:
+            obs = {k: f[k][()] for k in f if isinstance(f[k], h5py.Dataset)}
+            attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+            params = {k: f["replicas"][k][()] for k in f["replicas"]} if "replicas" in f else {}
+        except (OSError, KeyError, ValueError, TypeError) as exc:  # a damaged file
+            raise UsageError(f"{display_path(path)} cannot be read ({exc})") from None
     for key in REQUIRED_SERIES:
         if key not in obs:
             raise UsageError(f"{display_path(path)} has no {key} series (not a taichi-school "
                              "observables file?)")
-    t = np.asarray(obs["t"], dtype=np.float64)
-    n = min(t.size, *(np.shape(v)[0] for v in obs.values()))  # a run may be half-way through a record
-    t = t[:n]
-    obs = {k: np.asarray(v)[:n] for k, v in obs.items()}
-    R = int(np.shape(obs["P_abs"])[1])
+    try:
+        t = np.asarray(obs["t"], dtype=np.float64)
+        n = min(t.size, *(np.shape(v)[0] for v in obs.values()))  # a run may be half-way through a record
+        t = t[:n]
+        obs = {k: np.asarray(v)[:n] for k, v in obs.items()}
+        R = int(np.shape(obs["P_abs"])[1])
+    except (IndexError, TypeError, ValueError) as exc:
+        raise UsageError(f"{display_path(path)}: its series are not (records, replicas, ...) "
+                         f"arrays ({exc}; not a taichi-school observables file?)") from None
+    if n == 0:
+        raise UsageError(f"{display_path(path)} holds no records yet")
     try:
         info = read_run_info(folder)
     except RunError as exc:

@@ -49,7 +49,9 @@ Samples excluded from p_m (and from the group means): replicas that did not
 keep a single cluster until the end of the run, replicas of runs that did not
 complete (status other than ``completed``: the single-cluster condition
 cannot be judged), and replicas with non-finite observables in the window.
-A folder without run.json is taken as complete, with a note.
+A folder without run.json is taken as complete, with a note. A folder that cannot be
+read is an error, or with ``skip_unreadable`` (``taichi-school analyze``) left out with a
+warning naming it and the reason (:data:`SKIPPED`), the others analysed all the same.
 
 Sources of D_z, gamma and w (``--msd-source auto``): the online measurements
 of ``analysis.h5`` (:mod:`taichi_school.writers.analysis_h5`; MSD origins from
@@ -60,19 +62,20 @@ else NaN with a note.
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..config.ensemble import control_parameters
 from ..config.schema import ModelConfig
 from ..errors import UsageError
+from ..files import display_path
 from .averages import DEFAULT_WINDOW, WINDOW_RTOL, window_mask
 from .rundata import load_run
 from .sources import RunSources, float_or_nan
 
 __all__ = [
-    "ANALYZE_FORMAT", "DEFAULT_WINDOW", "DEFAULT_FIT_RANGE", "GROUP_KEYS", "SHORT_WINDOW",
+    "ANALYZE_FORMAT", "DEFAULT_WINDOW", "DEFAULT_FIT_RANGE", "GROUP_KEYS", "SHORT_WINDOW", "SKIPPED",
     "Quantity", "Analysis", "window_means", "quantity_blocks", "quantities", "row_columns",
     "resolve_window", "observable_window_means", "analyze_runs", "group_rows",
 ]
@@ -85,6 +88,8 @@ CONTROL_PARAMETERS = control_parameters(ModelConfig)
 GROUP_KEYS = tuple(p.key for p in CONTROL_PARAMETERS)
 #: The words in a note that says a run is shorter than the averaging window (its fallback).
 SHORT_WINDOW = "shorter than the window"
+#: The words in a note (and warning) that says a run folder could not be read and was left out.
+SKIPPED = "skipped, unreadable"
 
 
 @dataclass(frozen=True)
@@ -220,13 +225,16 @@ class Analysis:
     - ``curves``: per row, ``theta_t`` (T,) [tau0] and ``theta`` (T,) the Theta_z series,
       ``msd_lags`` (n_lags,) [tau0] and ``msd`` (n_lags,) [r_e^2] or None, ``density``
       (counts (n_x, n_z), x_edges, z_edges [r_e], source, t_first, t_last) or None;
-    - ``notes``: every note, ``"<run>: <note>"``; ``settings``: the options used.
+    - ``notes``: every note, ``"<run>: <note>"``; ``settings``: the options used;
+    - ``skipped``: the run folders that could not be read (``skip_unreadable``), each
+      ``{"run": label, "reason": message}``; they have no row.
     """
     rows: list
     runs: list
     curves: list
     notes: list
     settings: dict
+    skipped: list = field(default_factory=list)
 
 
 def observable_window_means(t, obs: dict, window, R: int) -> tuple[dict, list]:
@@ -265,7 +273,7 @@ def _warn(message: str) -> None:
 
 def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, strict_window: bool = False,
                  msd_source: str = "auto", want_density: bool = False, warn=None,
-                 single_since: float | None = None) -> Analysis:
+                 single_since: float | None = None, skip_unreadable: bool = False) -> Analysis:
     """The per-replica measurements of run folders (see the module docstring).
 
     folders: run folders (see :func:`~taichi_school.analysis.rundata.find_run_folders`);
@@ -274,15 +282,28 @@ def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, st
     single-cluster condition is checked from this time on (None: every record).
     ``warn(message)`` receives every note about a shortened window or MSD origins that
     differ from the window's start (default: :func:`warnings.warn`); the CLI prints them.
-    Raises :class:`~taichi_school.errors.UsageError` for a window without records.
+    Raises :class:`~taichi_school.errors.UsageError` for a window without records, and
+    for a run folder that cannot be read, unless ``skip_unreadable``: then such a folder
+    is left out with a warning naming it and the reason (also in ``notes`` and
+    :attr:`Analysis.skipped`); a UsageError still when no folder can be read.
     """
     from .averages import is_rotating, kept_single_cluster
     from .cylinder import predicted_M
     from .msd import fit_power_law
     warn = _warn if warn is None else warn
-    rows, runs, curves, notes = [], [], [], []
+    rows, runs, curves, notes, skipped = [], [], [], [], []
+    folders = list(folders)
     for folder in folders:
-        run = load_run(folder)
+        try:
+            run = load_run(folder)
+        except UsageError as exc:
+            if not skip_unreadable or len(folders) == 1:
+                raise
+            label = display_path(folder)
+            warn(f"{label}: {SKIPPED}: {exc}")
+            skipped.append({"run": label, "reason": str(exc)})
+            notes.append(f"{label}: {SKIPPED}: {exc}")
+            continue
         used_window, wnote = resolve_window(run.t, window, strict_window, run.label)
         if wnote:
             warn(wnote)
@@ -376,9 +397,13 @@ def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, st
             curves.append(curve)
         for note in run.notes:
             notes.append(f"{run.label}: {note}")
+    if skipped and not runs:
+        raise UsageError(f"none of the {len(folders)} run folders could be read (each is named "
+                         "in a warning above)")
     settings = {"window": [float(x) for x in window], "fit_range": [float(x) for x in fit_range],
                 "strict_window": bool(strict_window), "msd_source": msd_source}
-    return Analysis(rows=rows, runs=runs, curves=curves, notes=notes, settings=settings)
+    return Analysis(rows=rows, runs=runs, curves=curves, notes=notes, settings=settings,
+                    skipped=skipped)
 
 
 def used_window_exact(t, mask):

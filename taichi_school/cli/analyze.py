@@ -3,6 +3,8 @@
 The handler parses, calls :mod:`taichi_school.analysis.table` (rows and groups) and
 :mod:`taichi_school.analysis.report` (files and text), and prints: the tables on stdout,
 warnings, exclusions, notes and the files written on stderr, each line ``taichi-school: ...``.
+A run folder that cannot be read is skipped with a warning naming it and the reason; the
+others are still tabulated and written, and the exit code is then 1 (:data:`EXIT_SKIPPED`).
 """
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ from ..analysis.table import (
     DEFAULT_WINDOW,
     GROUP_KEYS,
     SHORT_WINDOW,
+    SKIPPED,
     Analysis,
     analyze_runs,
     group_rows,
@@ -22,6 +25,9 @@ from ..analysis.table import (
 from ..errors import UsageError
 from ..files import display_path
 from .common import PROG
+
+#: Exit code of ``analyze`` when some run folders could not be read (the others were written).
+EXIT_SKIPPED = 1
 
 # --------------------------------------------------------------------------- arguments
 
@@ -79,9 +85,9 @@ def print_warning(message: str) -> None:
 
 def print_notes(analysis: Analysis) -> None:
     """The analysis's notes on stderr, except those already printed as warnings (a run
-    shorter than the window)."""
+    shorter than the window, a run skipped as unreadable)."""
     for note in analysis.notes:
-        if SHORT_WINDOW not in note:
+        if SHORT_WINDOW not in note and SKIPPED not in note:
             print(f"{PROG}: note: {note}", file=sys.stderr)
 
 
@@ -90,8 +96,9 @@ def print_written(paths) -> None:
     print(f"{PROG}: wrote " + ", ".join(display_path(p) for p in paths), file=sys.stderr, flush=True)
 
 
-def collect(args, want_density: bool = False) -> Analysis:
-    """Run folders and measurements for the parsed common arguments."""
+def collect(args, want_density: bool = False, skip_unreadable: bool = False) -> Analysis:
+    """Run folders and measurements for the parsed common arguments (``skip_unreadable``:
+    see :func:`~taichi_school.analysis.table.analyze_runs`)."""
     window = _window_arg(args.window)
     fit_range = _window_arg(args.fit_range)
     if not fit_range[1] > fit_range[0] > 0:
@@ -99,13 +106,14 @@ def collect(args, want_density: bool = False) -> Analysis:
     folders = find_run_folders(args.run_dirs)
     return analyze_runs(folders, window=window, fit_range=fit_range, strict_window=args.strict_window,
                         msd_source=args.msd_source, want_density=want_density, warn=print_warning,
-                        single_since=args.single_since)
+                        single_since=args.single_since, skip_unreadable=skip_unreadable)
 
 
 def cmd_analyze(args) -> int:
-    """``taichi-school analyze``: print the tables, write CSV and JSON."""
+    """``taichi-school analyze``: print the tables, write CSV and JSON. Returns 0, or
+    :data:`EXIT_SKIPPED` when some run folders could not be read (the others are written)."""
     keys = parse_group_by(args.group_by)
-    analysis = collect(args)
+    analysis = collect(args, skip_unreadable=True)
     groups = group_rows(analysis.rows, keys)
     paths = write_outputs(analysis, groups, keys, args.out)
     if not args.quiet:
@@ -119,4 +127,10 @@ def cmd_analyze(args) -> int:
               f"{r['excluded']}", file=sys.stderr)
     print_notes(analysis)
     print_written(paths)
+    if analysis.skipped:
+        n = len(analysis.skipped)
+        print(f"{PROG}: {n} run folder{'s' if n != 1 else ''} skipped (unreadable, see the "
+              f"warning{'s' if n != 1 else ''} above): "
+              + ", ".join(s["run"] for s in analysis.skipped), file=sys.stderr, flush=True)
+        return EXIT_SKIPPED
     return 0

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from typing import Callable, Union
 
 from ..errors import ConfigError, TaichiSchoolError
+from ..run.signals import EarlyStop, early_stop_line, install_early
 from .analyze import add_analyze_arguments, cmd_analyze
 from .common import PROG
 from .configs import add_configs_arguments, cmd_configs
@@ -116,12 +117,29 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    """Entry point of ``taichi-school`` and ``python -m taichi_school``; returns the exit code."""
+    """Entry point of ``taichi-school`` and ``python -m taichi_school``; returns the exit code.
+
+    SIGINT/SIGTERM handlers are in place from the start (``python -m taichi_school``
+    installs them before its imports): ``run`` hands them to the run (see
+    :mod:`taichi_school.run.signals`), every other command gets Python's own back."""
+    early = install_early()
+    try:
+        return _main(argv, early)
+    except EarlyStop as exc:  # before the run took its folder: nothing was written
+        print(early_stop_line(exc.signum), file=sys.stderr, flush=True)
+        return 128 + int(exc.signum)
+    finally:
+        early.restore()
+
+
+def _main(argv, early) -> int:
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     args.argv = argv
     cmd = getattr(args, "_command", None)
+    if cmd is None or cmd.name != "run":
+        early.restore()  # Ctrl-C is a KeyboardInterrupt again
     if cmd is None:
         parser.print_help(sys.stderr)
         return 2

@@ -6,7 +6,6 @@ import math
 import sys
 from pathlib import Path
 
-from ..analysis.rundata import read_run_info
 from ..errors import UsageError
 from ..render.camera import parse_camera, parse_size
 from ..render.presets import DEFAULT_CAMERA, preset_names
@@ -48,6 +47,21 @@ def _positive(text: str) -> float:
     return x
 
 
+def _threads(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of threads") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{n} must be >= 1")
+    return n
+
+
+def _threads_argument(p, default: str) -> None:
+    p.add_argument("--threads", type=_threads, metavar="N",
+                   help=f"CPU threads for Taichi (default: {default}; unset there: every core)")
+
+
 def add_render_arguments(p) -> None:
     """Arguments of ``taichi-school render``."""
     p.add_argument("run_dir", metavar="RUN_DIR", help="run folder (it holds run.json and the "
@@ -72,11 +86,17 @@ def add_render_arguments(p) -> None:
                    "render.quality, else 7)")
     p.add_argument("--supersample", type=int, default=SUPERSAMPLE, choices=(1, 2, 3, 4),
                    help=f"anti-aliasing: render k x k times larger and filter down (default {SUPERSAMPLE})")
+    _threads_argument(p, "the run's backend.threads")
 
 
 def print_message(message: str) -> None:
     """A line of the command on stderr: ``taichi-school: ...``."""
     print(f"{PROG}: {message}", file=sys.stderr, flush=True)
+
+
+def print_warning(message: str) -> None:
+    """A warning of the command on stderr: ``taichi-school: warning: ...``."""
+    print(f"{PROG}: warning: {message}", file=sys.stderr, flush=True)
 
 
 def cmd_render(args) -> int:
@@ -88,14 +108,11 @@ def cmd_render(args) -> int:
     folder = Path(args.run_dir)
     replicas = None
     if args.replica:
-        if "all" in args.replica:
-            replicas = list(range(read_run_info(folder).n_replicas))
-        else:
-            replicas = args.replica
+        replicas = "all" if "all" in args.replica else args.replica
     written = render_run(folder, args.out, camera=camera, every=args.every, size=size,
                          replicas=replicas, state=Path(args.state) if args.state else None,
                          times=args.times, movie=args.movie, fps=args.fps, quality=args.quality,
-                         supersample=args.supersample, log=print_message)
+                         supersample=args.supersample, log=print_message, threads=args.threads)
     for path in written:
         print(path)
     return 0
@@ -120,6 +137,7 @@ def add_figure_arguments(p) -> None:
                    help="leave out the colour-sphere panel")
     p.add_argument("--supersample", type=int, default=SUPERSAMPLE, choices=(1, 2, 3, 4),
                    help=f"anti-aliasing factor (default {SUPERSAMPLE})")
+    _threads_argument(p, "the smallest backend.threads of the runs")
 
 
 def cmd_figure(args) -> int:
@@ -131,6 +149,7 @@ def cmd_figure(args) -> int:
     out = snapshot_figure(args.runs, args.out, replica=args.replica,
                           panel_size=parse_size(args.panel_size, "--panel-size"),
                           columns=args.columns, camera=parse_camera(args.camera) if args.camera else None,
-                          supersample=args.supersample, title=args.title, legend=args.legend)
+                          supersample=args.supersample, title=args.title, legend=args.legend,
+                          warn=print_warning, threads=args.threads)
     print(out)
     return 0

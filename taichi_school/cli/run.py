@@ -30,13 +30,26 @@ def load_run_config(source: str | None, overrides: dict):
     if source is None:
         return load_config("quickstart", overrides), None
     path = Path(source).expanduser()
-    if path.is_dir():
+    if _is_dir(path):
         meta = read_run_json(path)
         if meta is None or not isinstance(meta.get("config"), dict):
             raise UsageError(f"{source} is a folder without a run.json, not a config file; give a YAML "
                            "file, a shipped config name (see 'taichi-school configs') or a run folder")
         return load_config(meta["config"], overrides), path
     return load_config(source, overrides), None
+
+
+def _is_dir(path: Path) -> bool:
+    try:
+        return path.is_dir()
+    except OSError:  # a name too long ...: not a folder; load_config says what it is
+        return False
+
+
+def _os_error_line(exc: OSError) -> str:
+    """One line for an OS error that stopped a run before its loop (it then recorded nothing)."""
+    what = f"{display_path(exc.filename)}: " if exc.filename else ""
+    return f"the run could not start: {what}{exc.strerror or exc}"
 
 
 def _resume_command(folder: Path) -> str:
@@ -62,11 +75,26 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    # The handlers main() installed first (a signal until the run takes its folder stops
+    # the command at once, nothing written); the run serves them from then on.
+    from ..run.signals import take_early
+    signals = take_early()
     from ..run.folder import default_run_folder
     from ..run.loop import run
     overrides = parse_overrides(args.overrides)
-    cfg, run_folder = load_run_config(args.config, overrides)
+    try:
+        cfg, run_folder = load_run_config(args.config, overrides)
+    except BrokenPipeError:
+        raise
+    except OSError as exc:  # e.g. a CONFIG name too long for the file system
+        raise UsageError(f"{args.config}: cannot be read ({exc.strerror or exc})") from None
     out = Path(args.out) if args.out else (run_folder or default_run_folder(cfg))
-    result = run(cfg, out, resume=args.resume, force=args.force, progress=args.progress,
-                 resume_command=_resume_command(out), command=[PROG] + list(args.argv))
+    try:
+        result = run(cfg, out, resume=args.resume, force=args.force, progress=args.progress,
+                     resume_command=_resume_command(out), command=[PROG] + list(args.argv),
+                     signals=signals)
+    except BrokenPipeError:
+        raise
+    except OSError as exc:  # the folder's own errors are RunErrors; this is a writer's, at its open
+        raise UsageError(_os_error_line(exc)) from None
     return result.exit_code

@@ -9,9 +9,11 @@
 - :func:`note` / :func:`expected`: ``json_schema_extra`` that adds to, or replaces,
   the description :mod:`.messages` derives from the constraints.
 - :func:`state_file_problems`: what the file of ``initial.path`` must hold.
+- :func:`attraction_period_problems`: what ``integrator.dt`` must be for ``model.tau``.
 """
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Annotated, Optional
@@ -24,7 +26,7 @@ from ..engine.statefile import open_npz
 
 __all__ = ["integer", "number", "list_of", "rule", "note", "expected", "Number", "PosFloat", "NonNegFloat",
            "PosInt", "NonNegInt", "Vector3", "Range", "RunName", "FilePath",
-           "state_file_problems"]
+           "state_file_problems", "attraction_period_problems"]
 
 
 def _yaml_number(error_type: str):
@@ -128,3 +130,22 @@ def state_file_problems(path: str, N: int, R: int) -> list[str]:
                 lines.append(f"initial.path = {path!r}: its {key} array has shape {shape}, "
                              f"the config needs {want}")
         return lines
+
+
+def attraction_period_problems(tau: float, dt: float, rtol: float) -> list[str]:
+    """Message lines for a step ``dt`` that the timer rule cannot keep an attraction period
+    ``tau`` with: it holds an agent on for round(tau/dt) steps, at least 1
+    (docs/model.md §2.2), so a period lasts ``tau`` only if tau/dt is a whole number >= 1
+    (within ``rtol``); otherwise every period would silently be that many steps long."""
+    n = tau / dt
+    steps = max(1, math.floor(n + 0.5))
+    why = (f"the timer rule holds an agent on for round(tau/dt), at least 1, steps per period "
+           f"(docs/model.md §2.2): here {steps} step{'s' if steps != 1 else ''} = {steps * dt:g}, not "
+           f"model.tau = {tau:g}")
+    if n < 1.0 - rtol:
+        return [(f"integrator.dt = {dt:g} is longer than model.tau = {tau:g}: an attraction period must "
+                 f"last at least one step, so integrator.dt must be <= model.tau ({why})")]
+    if abs(n - round(n)) > rtol * n:
+        return [(f"model.tau = {tau:g}: must be a whole number of steps of integrator.dt = {dt:g} "
+                 f"(tau/dt = {n:.10g}; {why})")]
+    return []

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Mapping
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass
 from dataclasses import field as dataclass_field
 from typing import Any
@@ -70,12 +71,13 @@ _MAX_DEPTH = 24
 
 def format_value(value: Any, limit: int = 80, _depth: int = 0) -> str:
     """A short rendering of a user value (YAML-like, strings quoted), at most
-    ``limit`` characters; a long list or mapping is rendered only as far as shown."""
-    if isinstance(value, str):
+    ``limit`` characters; a long list, set or mapping is rendered only as far as shown
+    and at most ``_MAX_DEPTH`` levels deep, so the cost is bounded whatever the size."""
+    if isinstance(value, (str, bytes, bytearray)):
         text = repr(value if len(value) <= 4 * limit else value[: 4 * limit])
     elif isinstance(value, bool) or value is None:
         text = {True: "true", False: "false", None: "null"}[value]
-    elif isinstance(value, (list, tuple, Mapping)):
+    elif isinstance(value, (list, tuple, Mapping, AbstractSet)):
         text = _format_container(value, limit, _depth)
     elif isinstance(value, int) and value.bit_length() > 4 * limit:
         text = f"<an integer of {value.bit_length()} bits>"
@@ -86,7 +88,7 @@ def format_value(value: Any, limit: int = 80, _depth: int = 0) -> str:
 
 def _format_container(value, limit: int, depth: int) -> str:
     mapping = isinstance(value, Mapping)
-    opening, closing = ("{", "}") if mapping else ("[", "]")
+    opening, closing = ("{", "}") if mapping or isinstance(value, AbstractSet) else ("[", "]")
     if depth >= _MAX_DEPTH:
         return opening + "..." + closing
     text = opening

@@ -9,7 +9,7 @@ fish" (EPL): ``model.N_u``, ``model.lambda``, ``model.zeta``, ``model.r_e`` ...
 Constraints are declared the pydantic way (``Field(gt=0)``, list lengths,
 ``Literal`` choices, ``Optional``); :mod:`.messages` words them. Validators
 remain only for what pydantic cannot declare: rules that tie fields together
-(``r_b <= r_e < r_a``, intervals that are whole multiples of ``dt``, the box and
+(``r_b <= r_e < r_a``, ``tau`` and intervals whole multiples of ``dt``, the box and
 the initial sphere, per-replica lists and the grid), a few rules on one value
 (a heading not all zero, ``low < high``, a run name) and the state file of
 ``initial.kind: file``. Every section forbids unknown keys and is frozen. The
@@ -34,8 +34,8 @@ from ..kernels.limits import MAX_INTERACTION_CAPACITY
 from ..render.presets import DEFAULT_CAMERA, check_run_camera
 from . import ensemble
 from .ensemble import PerReplica
-from .fields import (FilePath, NonNegFloat, NonNegInt, PosFloat, PosInt, Range, RunName, Vector3, expected,
-                     integer, list_of, note, rule, state_file_problems)
+from .fields import (FilePath, NonNegFloat, NonNegInt, PosFloat, PosInt, Range, RunName, Vector3,
+                     attraction_period_problems, expected, integer, list_of, note, rule, state_file_problems)
 from .messages import fail, format_value, problem_lines
 
 __all__ = ["RunConfig", "ModelConfig", "BoxConfig", "IntegratorConfig", "InitialConfig", "EnsembleConfig",
@@ -354,6 +354,7 @@ class RunConfig(_Section):
             lines.append(f"box.L = {Ls}: min(box.L)/2 = {min(L) / 2.0:g} must be >= model.r_a = "
                          f"{m.r_a:g} (minimum-image convention)")
         lines.extend(ensemble.per_replica_problems(m, self.ensemble))
+        lines.extend(attraction_period_problems(m.tau, dt, STEP_RTOL))
 
         ini = self.initial
         if ini.kind == "sphere":

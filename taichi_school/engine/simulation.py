@@ -15,6 +15,7 @@ import collections
 import functools
 import json
 import math
+import numbers
 from pathlib import Path
 from typing import NamedTuple
 
@@ -23,6 +24,13 @@ import numpy as np
 from ..files import atomic_write
 from . import backend
 from .geometry import wrap_positions
+from .sanity import (
+    NonFiniteStateError,
+    check_fields_fit,
+    check_state,
+    count_nonfinite,
+    field_bytes,
+)
 from .state import SchoolState, replica_field_name
 from .statefile import read_state_file
 
@@ -108,6 +116,11 @@ class Simulation:
     replica r uses entry r of every array of ``cfg.replica_parameters()`` (today
     N_u, lambda, zeta), kept as :attr:`replica_parameters`.
     Unless ``initialise=False``, the state starts from ``cfg.initial``.
+
+    Before Taichi is initialised and any field allocated, the bytes of the fields for
+    R x N agents (:attr:`field_bytes`) are checked against the machine's memory and
+    Taichi's int32 indexing: :class:`~taichi_school.engine.sanity.FieldsTooLargeError`
+    (a ConfigError and a MemoryError, naming the estimate) when they will not fit.
     """
 
     def __init__(self, cfg, initialise: bool = True):
@@ -117,8 +130,6 @@ class Simulation:
         self._kernels = step_kernels
         self.cfg = cfg
         b = cfg.backend
-        backend.init_taichi(b.arch, b.precision, b.threads)
-        self.real_numpy = backend.numpy_real(b.precision)
         m = cfg.model
         self.n_agents = int(m.N)
         params = {k: np.array(v) for k, v in cfg.replica_parameters().items()}
@@ -131,13 +142,23 @@ class Simulation:
         self.box = np.asarray(cfg.box.L, dtype=np.float64)
         self.dt = float(cfg.integrator.dt)
         self.grid = make_grid(tuple(self.box), m.r_e, m.r_a, self.n_agents)
-        self.model = model_constants(m, params, self.dt)
         self.capacity = int(np.max(params["N_u"]))
+        #: Bytes of the Taichi fields (engine.sanity.field_bytes), checked before any is allocated.
+        self.field_bytes = field_bytes(self.n_replicas, self.n_agents, self.grid.n_cells,
+                                       self.grid.n[0], self.capacity, CANDIDATE_CAPACITY,
+                                       b.precision, len(params))
+        check_fields_fit(self.field_bytes, self.n_replicas, self.n_agents, b.arch)
+        backend.init_taichi(b.arch, b.precision, b.threads)
+        self.real_numpy = backend.numpy_real(b.precision)
+        self.model = model_constants(m, params, self.dt)
         # One Taichi field per control parameter (state.replica_fields); kernels read replica.<name>[r].
         self._school = SchoolState(self.n_replicas, self.n_agents, self.grid.n_cells,
                                    self.grid.n[0], self.capacity, CANDIDATE_CAPACITY,
                                    backend.real_dtype(b.precision), params)
         self.step_count = 0
+        #: What :meth:`step` does without ``check``: True (check the state); the run loop
+        #: sets False, as it checks every stretch itself (speed included).
+        self.check_steps = True
         #: (step, replica) pairs that outran the Verlet skin and ran in exact mode.
         self.exact_steps_taken = 0
         self._time_origin = 0.0
@@ -196,6 +217,7 @@ class Simulation:
         self._time_origin = float(time)
         self._step_origin = int(step)
         self.step_count = int(step)
+        self._finite_step = int(step)  # the last step whose state was found finite
 
     @property
     def time(self) -> float:
@@ -229,8 +251,11 @@ class Simulation:
         }
 
     # ------------------------------------------------------------- dynamics
-    def step(self, n: int = 1):
+    def step(self, n: int = 1, check: bool | None = None):
         """Advance every replica by ``n`` RK4 steps of dt, with the attraction timer rule.
+
+        ``n``: a non-negative integer (``0`` does nothing); a bool, a float, a string
+        or anything else is a TypeError, a negative number a ValueError.
 
         Steps run in chunks of up to CHUNK_STEPS. After a chunk the kernels
         report, per replica, the first step in which an agent moved skin/4 or
@@ -239,12 +264,47 @@ class Simulation:
         until no step is left unreported. A step's mode depends only on the
         state, so results do not depend on how ``n`` is split into calls, and
         each replica's result does not depend on the others in the batch.
+
+        ``check`` (default :attr:`check_steps`, True): after every chunk the positions,
+        velocities, Lambda_i and timers are checked; a NaN or an infinity raises
+        :class:`~taichi_school.engine.sanity.NonFiniteStateError` naming the replica,
+        the agent and the time, and the call stops there (the state and ``step_count``
+        are those at the end of that chunk). The check is one kernel that counts the
+        non-finite agents on the device (``engine.sanity.count_nonfinite``; only when it
+        finds one is the state copied back, to name it with ``check_state``), once per
+        chunk. Measured at N = 3000 on 2 CPU cores (f64): 0.05 ms, 0.5 % of one step;
+        a loop of ``step(1)`` ran 3 % slower with it (copying the state back for the
+        check instead: 13 %), a long call 64 times less. Being under ~5 % of a step, it
+        runs after every chunk, not only at the end of the call, so a long call stops
+        within CHUNK_STEPS steps of the blow-up. ``taichi-school run`` steps with
+        ``check_steps = False``: its loop checks every stretch itself, speed included.
         """
-        remaining = int(n)
+        check = self.check_steps if check is None else check
+        remaining = _step_count(n)
         while remaining > 0:
             chunk = min(remaining, CHUNK_STEPS)
             self._advance_chunk(chunk)
             remaining -= chunk
+            if check:
+                self._check_finite()
+
+    def _check_finite(self) -> None:
+        """Raise NonFiniteStateError when the state is not finite (see :meth:`step`)."""
+        f = self._school.fields
+        bad = None
+        if count_nonfinite(f, self.cfg.backend.precision):  # cheap; the host copy names the agent
+            state = {"velocities": f.velocities.to_numpy(), "wrapped_positions": f.positions.to_numpy(),
+                     "attraction": f.attraction.to_numpy(), "timer": f.timer.to_numpy()}
+            bad = check_state(state, float(self.cfg.model.v0), limit=None)
+        if bad is None:
+            self._finite_step = self.step_count
+            return
+        r, i, what = bad
+        t = self.time
+        raise NonFiniteStateError(
+            f"Simulation.step: replica {r}, agent {i}, t = {t:.6g} (step {self.step_count}): "
+            f"{what} (last found finite at t = {self.time_at(self._finite_step):.6g})",
+            r, i, t, self.step_count)
 
     def _advance_chunk(self, steps: int):
         school, kernels = self._school, self._kernels
@@ -353,7 +413,7 @@ class Simulation:
                 self.set_state(data["wrapped_positions"], data["velocities"], data["attraction"],
                                data["timer"], images=data["images"],
                                time=float(data["time_origin"]), step=int(data["step_origin"]))
-                self.step_count = int(data["step"])
+                self.step_count = self._finite_step = int(data["step"])
             else:
                 self.set_state(data["positions"], data["velocities"],
                                data["attraction"] if "attraction" in data else None,
@@ -367,6 +427,16 @@ class Simulation:
         sim = cls(cfg, initialise=False)
         sim.load_state(path)
         return sim
+
+
+def _step_count(n) -> int:
+    """``n`` of :meth:`Simulation.step` as an int, or TypeError / ValueError naming it."""
+    if isinstance(n, (bool, np.bool_)) or not isinstance(n, numbers.Integral):
+        raise TypeError(f"Simulation.step(n): n must be a non-negative integer number of steps, "
+                        f"not {n!r} ({type(n).__name__})")
+    if n < 0:
+        raise ValueError(f"Simulation.step(n): n = {int(n)} is negative; give a number of steps >= 0")
+    return int(n)
 
 
 def write_npz_atomic(path, arrays: dict):

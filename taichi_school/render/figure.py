@@ -9,6 +9,7 @@ import numpy as np
 
 from ..analysis.rundata import expand_run_folders, read_final_state, read_run_info
 from ..errors import UsageError
+from ..files import display_path
 from .media import SNAPSHOT_COMPRESS_LEVEL, time_text
 from .renderer import SUPERSAMPLE
 from .annotate import colour_sphere, load_font, replica_caption
@@ -17,9 +18,15 @@ from .media import write_png_atomic
 from .rerender import ensure_taichi
 
 
+#: What ``taichi-school figure snapshots`` accepts, for messages about a folder it cannot use.
+FIGURE_ACCEPTS = ("figure snapshots draws run folders whose run.json it can read; leave this "
+                  "one out")
+
+
 def snapshot_figure(runs, out, *, replica: int = 0, panel_size=(480, 360), columns: int | None = None,
                     camera: Camera | None = None, supersample: int = SUPERSAMPLE,
-                    title: str | None = None, legend: bool = True) -> Path:
+                    title: str | None = None, legend: bool = True, warn=None,
+                    threads: int | None = None) -> Path:
     """Compose the final states of ``runs`` (run folders) into one PNG panel figure.
 
     Panels (a), (b), ... show each run's last state (checkpoint or last
@@ -27,13 +34,31 @@ def snapshot_figure(runs, out, *, replica: int = 0, panel_size=(480, 360), colum
     camera fitted to the cluster, captioned with N_u, lambda, zeta and t; the
     last panel is the colour-sphere legend (heading -> colour), like the
     paper's Fig. 1 (a-g, h). Returns the path written.
+
+    ``warn(message)`` receives a line for every run that did not complete (status
+    interrupted, failed, running ...: its panel shows the last state it recorded);
+    default: none. Taichi is initialised (CPU, f32) with ``threads`` threads, default
+    the smallest ``backend.threads`` the runs' configs set (none set: every core),
+    unless it already is.
     """
     from PIL import Image, ImageDraw
 
     from .renderer import Renderer
+    warn = warn or (lambda message: None)
     runs = expand_run_folders(runs)
     if not runs:
         raise UsageError("figure snapshots: give at least one run folder")
+    infos = []
+    for folder in runs:
+        try:
+            info = read_run_info(folder)
+        except UsageError as exc:
+            raise UsageError(f"{exc}; {FIGURE_ACCEPTS}") from None
+        if replica >= info.n_replicas:
+            raise UsageError(f"--replica {replica}: {folder} has {info.n_replicas} replica(s)")
+        infos.append(info)
+    if threads is None:
+        threads = min((i.threads for i in infos if i.threads is not None), default=None)
     pw, ph = (int(x) for x in panel_size)
     n = len(runs) + (1 if legend else 0)
     if columns:
@@ -54,7 +79,7 @@ def snapshot_figure(runs, out, *, replica: int = 0, panel_size=(480, 360), colum
     if title:
         draw.text((pad, pad), title, fill=(0, 0, 0), font=letter_font)
     letters = string.ascii_lowercase
-    ensure_taichi()
+    ensure_taichi(threads)
     renderer = Renderer(pw, ph, supersample=supersample, legend=False, axes=False, camera=camera)
     bg = tuple(int(round(255 * c)) for c in renderer.background)
 
@@ -74,11 +99,13 @@ def snapshot_figure(runs, out, *, replica: int = 0, panel_size=(480, 360), colum
             draw.text((x, y + ph + pad // 2 + int(i * cap_size * 1.25)), line, fill=(0, 0, 0), font=font)
 
     try:
-        for k, folder in enumerate(runs):
-            info = read_run_info(folder)
-            if replica >= info.n_replicas:
-                raise UsageError(f"--replica {replica}: {folder} has {info.n_replicas} replica(s)")
+        for k, (folder, info) in enumerate(zip(runs, infos)):
             pos, vel, t, L = read_final_state(folder, replica, info)
+            if info.status != "completed":
+                why = f": {info.reason}" if info.reason else ""
+                when = f", t = {time_text(t)}" if math.isfinite(t) else ""
+                warn(f"{display_path(folder)}: the run did not complete (status {info.status}{why}); "
+                     f"panel ({letters[k % 26]}) shows the last state it recorded{when}")
             image = renderer.render(pos, vel, L)
             canvas.paste(Image.fromarray(image), origin(k))
             second = [f"N = {pos.shape[0]}"]

@@ -7,7 +7,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..analysis.rundata import open_trajectory, read_run_info, read_state, trajectory_files
+from ..analysis.rundata import (
+    no_run_info,
+    open_trajectory,
+    read_run_info,
+    read_state,
+    trajectory_files,
+)
 from ..errors import UsageError
 from ..run.checkpoint import CHECKPOINT
 from .media import SNAPSHOT_COMPRESS_LEVEL, picture_names, time_text
@@ -32,17 +38,22 @@ def _select_frames(times: np.ndarray, every: float | None) -> list[int]:
 
 
 def ensure_taichi(threads: int | None = None, arch: str = "cpu") -> None:
-    """Initialise Taichi for pictures (``arch``, f32) unless a runtime is already set up
-    (tests, notebooks: it is kept)."""
+    """Initialise Taichi for pictures (``arch``, f32, at most ``threads`` CPU threads; None:
+    every core) unless a runtime is already set up (tests, notebooks: it is kept)."""
     from ..engine import backend
     if backend.current() is None:
         backend.init_taichi(arch, "f32", threads=threads)
 
 
+#: What ``taichi-school render`` accepts, for messages about a folder it cannot use.
+RENDER_ACCEPTS = ("render draws a run folder whose run.json it can read (RUN_DIR), or a state "
+                  "file given with --state FILE")
+
+
 def render_run(folder, out=None, *, camera: Camera | None = None, every: float | None = None,
                size=None, replicas=None, state=None, times=(), movie: bool = True,
                fps: float | None = None, quality: float | None = None, supersample: int = SUPERSAMPLE,
-               log=None) -> list[Path]:
+               log=None, threads: int | None = None) -> list[Path]:
     """Re-render a run folder's pictures (``taichi-school render``); returns the files written.
 
     From the trajectory GSD (every frame, or frames ``every`` apart): a movie
@@ -50,19 +61,30 @@ def render_run(folder, out=None, *, camera: Camera | None = None, every: float |
     of the last frame and ``snapshot-t<time>.png`` of the frames nearest to
     ``times``. From ``state`` (an .npz state file), or from ``checkpoint.npz``
     when the run has no trajectory: one still, ``snapshot-t<time>.png``.
-    ``replicas``: indices (default [0]); names get ``-r<index>`` unless just
+    ``replicas``: indices (default [0]) or "all"; names get ``-r<index>`` unless just
     replica 0 is drawn. ``camera``: None for the run's ``render.camera`` (the
     default view when it has none). ``log(message)`` receives a line about each movie
     written and about a run drawn from its checkpoint (default: none; the CLI prints
-    them). Taichi is initialised (CPU, f32) unless it already is.
+    them). Taichi is initialised (CPU, f32, ``threads`` threads, default the run's
+    ``backend.threads``) unless it already is. A run.json that cannot be read is an
+    error naming what render accepts; with ``state`` it is only reported (``log``) and
+    the state drawn with the default settings.
     """
     from .renderer import Renderer
     folder = Path(folder)
     log = log or (lambda message: None)
-    info = read_run_info(folder)
+    try:
+        info = read_run_info(folder)
+    except UsageError as exc:
+        if state is None:
+            raise UsageError(f"{exc}; {RENDER_ACCEPTS}") from None
+        log(f"{exc}; drawing {state} with the default picture settings")
+        info = no_run_info(folder)
     if info.meta is None and state is None:
         raise UsageError(f"{folder} is not a run folder (no run.json); give a run folder, or "
                          "--state FILE for a state file")
+    if replicas == "all":
+        replicas = list(range(info.n_replicas))
     replicas = [0] if replicas is None else sorted(set(int(r) for r in replicas))
     out = Path(out) if out is not None else folder / "render"
     rs = info.render
@@ -72,7 +94,7 @@ def render_run(folder, out=None, *, camera: Camera | None = None, every: float |
     fps = float(fps or rs.get("fps") or 30)
     quality = float(quality or rs.get("quality") or 7)
     suffixed = replicas != [0]
-    ensure_taichi()
+    ensure_taichi(threads if threads is not None else info.threads)
     renderer = Renderer(int(size[0]), int(size[1]), supersample=supersample, camera=camera)
     written: list[Path] = []
 

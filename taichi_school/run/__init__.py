@@ -11,10 +11,22 @@
 - :mod:`.progress`: the progress bar or log lines.
 
 The loop knows writers only through :class:`taichi_school.writers.base.Writer` and the
-default list in :mod:`taichi_school.writers.defaults`.
+default list in :mod:`taichi_school.writers.defaults`. The names below are loaded on
+first use, so that :mod:`.signals` can be imported (by ``python -m taichi_school``,
+first of all) without the rest.
 """
-from .folder import default_run_folder
-from .loop import RunResult, run
-from .sanity import check_state
 
 __all__ = ["run", "RunResult", "check_state", "default_run_folder"]
+
+
+def __getattr__(name):
+    if name in ("run", "RunResult"):
+        from . import loop
+        return getattr(loop, name)
+    if name == "check_state":
+        from .sanity import check_state
+        return check_state
+    if name == "default_run_folder":
+        from .folder import default_run_folder
+        return default_run_folder
+    raise AttributeError(f"module 'taichi_school.run' has no attribute {name!r}")

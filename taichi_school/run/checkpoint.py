@@ -7,8 +7,10 @@ A checkpoint is a state file of :meth:`Simulation.save_state` (read back through
 - for every writer, in the run's order: ``records_<name>`` (the records it had written)
   and ``state_<name>__<key>`` for each array of its ``checkpoint_state()``.
 
-It is written atomically, so a run killed at any moment leaves the previous one whole.
-A resume truncates every writer's files to the stored record counts.
+It is written atomically, so a run killed at any moment, or a write that fails (disk
+full, file too large: :class:`~taichi_school.errors.OutputError` naming the file),
+leaves the previous one whole. A resume truncates every writer's files to the stored
+record counts.
 """
 from __future__ import annotations
 
@@ -18,14 +20,17 @@ from pathlib import Path
 import numpy as np
 
 from ..engine.statefile import read_state_file
-from ..errors import RunError, UsageError
+from ..errors import OutputError, RunError, UsageError
 from .meta import RUN_FORMAT, now_iso
 
 CHECKPOINT = "checkpoint.npz"
 
 
 def save_checkpoint(folder, sim, writers, start_step: int, end_step: int) -> dict:
-    """Write ``<folder>/checkpoint.npz``; returns its run.json ``checkpoint`` entry."""
+    """Write ``<folder>/checkpoint.npz``; returns its run.json ``checkpoint`` entry.
+
+    Raises :class:`~taichi_school.errors.OutputError` when the file cannot be written
+    (the previous checkpoint is kept), or a writer's when ``checkpoint_state`` fails."""
     payload = {}
     payload["run_format"] = np.array(RUN_FORMAT)
     payload["run_start_step"] = np.array(start_step, dtype=np.int64)
@@ -34,7 +39,11 @@ def save_checkpoint(folder, sim, writers, start_step: int, end_step: int) -> dic
         payload[f"records_{w.name}"] = np.array(w.count, dtype=np.int64)
         for key, value in w.checkpoint_state().items():  # accumulator state for a resume
             payload[f"state_{w.name}__{key}"] = np.asarray(value)
-    sim.save_state(Path(folder) / CHECKPOINT, extra=payload)
+    path = Path(folder) / CHECKPOINT
+    try:
+        sim.save_state(path, extra=payload)
+    except OSError as exc:
+        raise OutputError(path, exc, "the previous checkpoint is kept") from None
     step = sim.step_count
     return {"file": CHECKPOINT, "step": step, "t": float(sim.time_at(step)), "written": now_iso(),
             "records": {w.name: w.count for w in writers}}

@@ -1,7 +1,20 @@
 """The run folder: its default name, the lock that keeps a second process out, and what a
-new run, a ``--resume`` and a ``--force`` find and do there (:func:`plan_run`)."""
+new run, a ``--resume`` and a ``--force`` find and do there (:func:`plan_run`).
+
+A run folder is the run's alone. A run starts only in a folder that does not exist, is
+empty (a ``.lock`` left by a killed run aside) or holds a run of this project (a run.json
+object of format :data:`~.meta.RUN_FORMAT`); it refuses every other folder, ``--force``
+or not, and changes nothing there. ``--force`` removes only the files the run in the
+folder recorded (run.json ``files``, plus :data:`RUN_FILES` and the temporary files our
+writes leave beside them when killed), never another file, and refuses (removing
+nothing) when the new run would overwrite a file that run did not record. The lock
+file is removed when the run ends or is refused.
+"""
 from __future__ import annotations
 
+import contextlib
+import errno
+import glob
 import os
 import socket
 from pathlib import Path
@@ -9,11 +22,14 @@ from pathlib import Path
 from ..errors import RunError
 from ..files import display_path
 from .checkpoint import CHECKPOINT
-from .meta import CONFIG_YAML, RUN_JSON, read_run_json
+from .meta import CONFIG_YAML, RUN_FORMAT, RUN_JSON, read_run_json
 
 LOCK = ".lock"
-#: Files of a run that ``--force`` removes (besides each writer's own file patterns).
-RUN_FILE_PATTERNS = [RUN_JSON, CONFIG_YAML, CHECKPOINT, ".checkpoint-*.npz", "*.tmp"]
+#: The files every run writes, whatever its writers (``--force`` removes them with the
+#: files its run.json lists).
+RUN_FILES = (RUN_JSON, CONFIG_YAML, CHECKPOINT)
+#: How many file names a refusal lists.
+_SHOWN = 5
 
 
 def default_run_folder(cfg) -> Path:
@@ -21,8 +37,19 @@ def default_run_folder(cfg) -> Path:
     return Path("renders") / f"{cfg.name or 'config'}-{cfg.hash8()}"
 
 
+def _os_reason(exc: OSError) -> str:
+    if exc.errno == errno.ENAMETOOLONG:
+        longest = max((len(part) for part in Path(exc.filename or "").parts), default=0)
+        return (f"a name in the path is too long ({longest} characters; file systems allow "
+                "about 255)")
+    return exc.strerror or str(exc)
+
+
 class FolderLock:
-    """An exclusive flock on ``<folder>/.lock`` held for the whole run."""
+    """An exclusive flock on ``<folder>/.lock`` held for the whole run; :meth:`release`
+    removes the file (while still holding the lock: a process that opened the file
+    before then finds, once it has the lock, that the path no longer names that file,
+    and starts over with the path's new file)."""
 
     def __init__(self, folder: Path):
         self.path = folder / LOCK
@@ -33,57 +60,212 @@ class FolderLock:
             import fcntl
         except ImportError:  # not POSIX: no protection against two runs in one folder
             return
-        self.handle = open(self.path, "a+")
+        where = display_path(self.path.parent)
+        while True:
+            try:
+                handle = open(self.path, "a+")
+            except OSError as exc:
+                raise RunError(f"cannot write in the run folder {where}: {_os_reason(exc)}") from None
+            try:
+                fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                handle.seek(0)
+                who = handle.read().strip()
+                handle.close()
+                raise RunError(f"another taichi-school process ({who or 'unknown pid'}) is running in "
+                               f"{where}") from None
+            try:
+                same = os.path.samestat(os.fstat(handle.fileno()), os.stat(self.path))
+            except OSError:
+                same = False
+            if same:
+                break
+            handle.close()  # the holder before us removed this file: lock the path's new one
+        self.handle = handle
         try:
-            fcntl.flock(self.handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            self.handle.seek(0)
-            who = self.handle.read().strip()
-            self.handle.close()
-            self.handle = None
-            raise RunError(f"another taichi-school process ({who or 'unknown pid'}) is running in "
-                           f"{display_path(self.path.parent)}") from None
-        self.handle.seek(0)
-        self.handle.truncate()
-        self.handle.write(f"pid {os.getpid()} on {socket.gethostname()}\n")
-        self.handle.flush()
+            handle.seek(0)
+            handle.truncate()
+            handle.write(f"pid {os.getpid()} on {socket.gethostname()}\n")
+            handle.flush()
+        except OSError as exc:
+            self.release()
+            raise RunError(f"cannot write in the run folder {where}: {_os_reason(exc)}") from None
 
     def release(self) -> None:
         if self.handle is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(self.path)
             self.handle.close()
             self.handle = None
 
 
-def remove_if_empty(folder: Path) -> None:
-    try:
+def remove_if_empty(folder: Path, created=None) -> None:
+    """Remove ``folder`` if it is empty (or holds only the lock), then those of the
+    folders ``created`` (:func:`open_folder`'s list) that are empty."""
+    folder = Path(folder)
+    with contextlib.suppress(OSError):
         lock = folder / LOCK
         if lock.exists() and [p.name for p in folder.iterdir()] == [LOCK]:
             lock.unlink()
         folder.rmdir()
-    except OSError:
-        pass
+    for p in reversed(list(created or [])):
+        with contextlib.suppress(OSError):
+            p.rmdir()
 
 
-def open_folder(folder: Path) -> bool:
-    """Create the run folder when it does not exist; returns whether it was created."""
-    if folder.exists() and not folder.is_dir():
-        raise RunError(f"{display_path(folder)} exists and is not a folder")
-    created = not folder.exists()
-    folder.mkdir(parents=True, exist_ok=True)
+def open_folder(folder: Path) -> list[Path]:
+    """Create the run folder and its missing parents; returns those created, outermost
+    first (empty when the folder existed, so the result is true when it was created).
+
+    Raises :class:`RunError` when it cannot (not a folder, no permission, a name too
+    long ...), after removing what it created."""
+    folder = Path(folder)
+    where = display_path(folder)
+    created: list[Path] = []
+    try:
+        if folder.exists() and not folder.is_dir():
+            raise RunError(f"{where} exists and is not a folder")
+        missing = []
+        p = folder
+        while not p.exists():
+            missing.append(p)
+            if p.parent == p:
+                break
+            p = p.parent
+        for p in reversed(missing):
+            try:
+                p.mkdir()
+            except FileExistsError:
+                if not p.is_dir():
+                    raise
+                continue  # made by someone else meanwhile: not ours to remove
+            created.append(p)
+    except OSError as exc:
+        remove_if_empty(folder, created)
+        raise RunError(f"cannot create the run folder {where}: {_os_reason(exc)}") from None
+    except RunError:
+        remove_if_empty(folder, created)
+        raise
     return created
 
 
-def remove_run_files(folder: Path, writers) -> None:
-    """``--force``: remove the files of a run (:data:`RUN_FILE_PATTERNS` and every
-    writer's ``file_patterns``) and nothing else."""
-    paths = set()
-    for pattern in RUN_FILE_PATTERNS:
-        paths.update(folder.glob(pattern))
+# --------------------------------------------------------------------------- what is whose
+
+def _names(paths) -> str:
+    names = sorted(str(p) for p in paths)
+    more = f" and {len(names) - _SHOWN} more" if len(names) > _SHOWN else ""
+    return ", ".join(names[:_SHOWN]) + more
+
+
+def _inside(folder: Path, name) -> Path | None:
+    """``folder / name`` for a relative ``name`` that stays inside ``folder``, else None."""
+    if not isinstance(name, str) or not name or "\0" in name:
+        return None
+    rel = Path(name)
+    if rel.is_absolute() or ".." in rel.parts or rel.parts in ((), (".",)):
+        return None
+    path = folder / rel
+    try:
+        parent = path.parent.resolve()
+        top = folder.resolve()
+    except OSError:
+        return None
+    if parent != top and top not in parent.parents:
+        return None
+    return path
+
+
+def recorded_files(folder: Path, meta: dict) -> set[Path]:
+    """The files the run of ``meta`` (its run.json) wrote in ``folder``: :data:`RUN_FILES`
+    and every name of run.json ``files`` (a name or a list of names per writer) that
+    stays inside the folder; whether they exist or not."""
+    folder = Path(folder)
+    paths = {folder / n for n in RUN_FILES}
+    files = meta.get("files")
+    for value in (files.values() if isinstance(files, dict) else ()):
+        for name in (value if isinstance(value, list) else [value]):
+            p = _inside(folder, name)
+            if p is not None:
+                paths.add(p)
+    return paths
+
+
+def _leftovers(path: Path) -> list[Path]:
+    """Temporary files our writes of ``path`` leave beside it when killed:
+    ``.<name>.*.tmp`` (:func:`~taichi_school.files.atomic_write`) and
+    ``<name>.truncate.tmp`` (the GSD truncation of a resume)."""
+    name = glob.escape(path.name)
+    return sorted(path.parent.glob(f".{name}.*.tmp")) + sorted(path.parent.glob(f"{name}.truncate.tmp"))
+
+
+def _is_file(p: Path) -> bool:
+    return p.is_symlink() or p.is_file()
+
+
+def _relative(folder: Path, p) -> Path | None:
+    """``p`` as ``folder / <relative path>`` when it lies in ``folder``, else None."""
+    p = Path(p)
+    for a, b in ((p, folder), (p.absolute(), folder.absolute())):
+        try:
+            return folder / a.relative_to(b)
+        except ValueError:
+            pass
+    return None
+
+
+def foreign_entries(folder: Path) -> list[str]:
+    """What ``folder`` holds besides the lock (names, sorted)."""
+    return sorted(p.name for p in Path(folder).iterdir() if p.name != LOCK)
+
+
+def clear_run(folder: Path, meta: dict, writers) -> None:
+    """``--force``: remove the files the run of ``meta`` recorded (:func:`recorded_files`
+    and their temporary leftovers) and nothing else. Refuses, removing nothing, when a
+    file the new run (``writers``) writes exists but was not recorded: it is not the
+    run's to overwrite."""
+    folder = Path(folder)
+    where = display_path(folder)
+    recorded = recorded_files(folder, meta)
+    new = {folder / n for n in RUN_FILES}
     for w in writers:
-        paths.update(w.files(folder))
-    for p in sorted(paths):
-        if p.is_file():
+        for p in w.output_paths():
+            q = _relative(folder, p)
+            if q is not None:
+                new.add(q)
+    clash = sorted(p.relative_to(folder) for p in new - recorded if _is_file(p))
+    if clash:
+        raise RunError(f"{where} holds {_names(clash)}, which this run would overwrite but the "
+                       f"run in {where} did not record (its run.json 'files'); move "
+                       f"{'it' if len(clash) == 1 else 'them'} away or choose another folder "
+                       "with --out")
+    doomed = set()
+    for p in recorded:
+        if _is_file(p):
+            doomed.add(p)
+        doomed.update(q for q in _leftovers(p) if _is_file(q))
+    for p in sorted(doomed):
+        try:
             p.unlink()
+        except FileNotFoundError:
+            pass
+        except OSError as exc:
+            raise RunError(f"--force cannot remove {display_path(p)}: {_os_reason(exc)}") from None
+
+
+def read_own_run(folder: Path) -> dict | None:
+    """The run.json of the run in ``folder``, None when there is none; :class:`RunError`
+    when there is one that is not a run of this project (unreadable, not an object, not
+    of format :data:`~.meta.RUN_FORMAT`): no run may then use the folder."""
+    advice = ("it does not say which files here are a run's, so no run can use this folder "
+              "(--force neither): choose another folder with --out")
+    try:
+        meta = read_run_json(folder)
+    except RunError as exc:
+        raise RunError(f"{exc}; {advice}") from None
+    if meta is not None and meta.get("format") != RUN_FORMAT:
+        raise RunError(f"{display_path(Path(folder) / RUN_JSON)} is not a taichi-school run's "
+                       f"(format {meta.get('format')!r}, expected {RUN_FORMAT!r}); {advice}")
+    return meta
 
 
 def plan_run(folder: Path, cfg, writers, *, resume: bool, force: bool):
@@ -91,23 +273,26 @@ def plan_run(folder: Path, cfg, writers, *, resume: bool, force: bool):
 
     Returns ``(plan, prior)``: ``plan`` is the checkpoint to resume from, None (start
     at t = 0) or "completed" (a ``--resume`` of a finished run); ``prior`` is the
-    run.json to continue (a resume) or None. ``force`` removes the run's files first.
-    Raises :class:`RunError` for every other case (another config's run, an
-    unfinished run without ``--resume``, a completed one without ``--force`` ...)."""
+    run.json to continue (a resume) or None. ``force`` removes the files of the run in
+    the folder first (:func:`clear_run`). Raises :class:`RunError`, having changed
+    nothing, for every other case (a folder that is not empty and holds no run of this
+    project, another config's run, an unfinished run without ``--resume``, a completed
+    one without ``--force`` ...)."""
     where = display_path(folder)
-    if force:
-        remove_run_files(folder, writers)
-        return None, None
-    prior = read_run_json(folder)
-    ours = [p for w in writers for p in w.files(folder)] + \
-        [folder / n for n in (RUN_JSON, CHECKPOINT) if (folder / n).exists()]
+    prior = read_own_run(folder)
     if prior is None:
         if resume:
             raise RunError(f"nothing to resume in {where} (no run.json); run without --resume "
                            "to start the run")
-        if ours:
-            raise RunError(f"{where} holds output files ({', '.join(p.name for p in ours)}) but no "
-                           "run.json; use --force to overwrite them or --out to choose another folder")
+        others = foreign_entries(folder)
+        if others:
+            raise RunError(f"{where} is not empty ({_names(others)}) and holds no run.json, so it "
+                           "is not a taichi-school run folder; a run writes only into an empty "
+                           "folder or its own (--force removes only files a run recorded in "
+                           "its run.json): choose another folder with --out")
+        return None, None
+    if force:
+        clear_run(folder, prior, writers)
         return None, None
     status = prior.get("status", "unknown")
     if prior.get("hash") != cfg.hash8():

@@ -12,7 +12,11 @@ writers whose trigger fires there.
 Order of operations of :meth:`_Run.execute` (as ``hoomd.Simulation.run``):
 
 At the start
-    1. Folder (:mod:`.folder`): create it, take its lock (a second process is
+    0. The SIGINT/SIGTERM handlers (:mod:`.signals`) are installed, unless the command
+       line installed them already, before its imports (then a signal before step 1
+       stops the command at once: nothing written, no folder).
+    1. Folder (:mod:`.folder`): from here on a signal is recorded and served by a
+       clean stop (see "On a signal"). Create it, take its lock (a second process is
        refused), decide from its run.json: a new run, a resume from
        ``checkpoint.npz``, "already completed", or a refusal (:class:`RunError`,
        nothing changed); ``--force`` removes the run's own files first.
@@ -28,16 +32,16 @@ At the start
        the checkpoint's record counts); if one fails, those opened are closed.
     6. ``config.yaml`` and run.json are written.
 The loop
-    7. SIGINT/SIGTERM handlers are installed; the progress bar or log starts.
+    7. The handlers go to their running phase; the progress bar or log starts.
     8. A fresh start checks the initial state; the writers whose trigger fires at
        ``start`` get it after the first step (|L_i| of the initial state is known
        then), or at once when the run has no step to take.
     9. Per chunk: step to ``target = min(end, step + cap, every trigger's
-       next_after(step))`` (one step while a first record waits), sync, get the state
-       and check it (finite, speed <= :data:`SPEED_LIMIT` v0; otherwise the run
-       fails); call ``write`` of every writer whose trigger fires at ``target``;
-       update the progress; write a checkpoint when ``output.checkpoint_every`` wall
-       seconds passed (never at the end: that one follows). ``cap`` grows so a chunk
+       next_after(step))`` (one step while a first record waits, also after a signal),
+       sync, get the state and check it (finite, speed <= :data:`SPEED_LIMIT` v0;
+       otherwise the run fails); call ``write`` of every writer whose trigger fires at
+       ``target``; update the progress; write a checkpoint when
+       ``output.checkpoint_every`` wall seconds passed (never at the end: that one follows). ``cap`` grows so a chunk
        takes about :data:`CHUNK_TARGET_S` seconds.
    10. At the end or after a signal: ``flush`` every writer, then a checkpoint
        (``checkpoint_state`` of every writer; :mod:`.checkpoint`).
@@ -45,7 +49,12 @@ On a signal
     The first SIGINT or SIGTERM ends the loop after the current chunk (10 follows,
     status ``interrupted``, exit 130 / 143, the command that resumes is printed). A
     second one stops at once, without a new checkpoint (the last one is kept).
-    During the closing (11) signals are only reported.
+    During the closing (11) signals are only reported. One that comes during the
+    start-up (1-6) lets it finish (Taichi's compile cannot be cut short) and the loop
+    stop after its first step, so a new run keeps its t = 0 record and a resume
+    gives the files of an uninterrupted run. A second one during 1-2 stops at once
+    (nothing was written yet: the folder a new run created is removed, the run
+    being resumed is left as it was), one during 3-6 as soon as the loop starts.
 At the end (always, also after a failure)
    11. The progress closes; run.json gets the status (``completed``,
        ``interrupted`` or ``failed`` with ``reason``), ``close(meta)`` of every
@@ -67,7 +76,7 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import RunError
+from ..errors import OutputError, RunError
 from ..files import display_path
 from ..writers.base import RunContext, Snapshot, check_names
 from ..writers.defaults import default_writers
@@ -86,7 +95,7 @@ from .meta import (
 )
 from .progress import Progress
 from .sanity import SPEED_LIMIT, Blowup, check_state
-from .signals import StopSignals, HardStop, signal_name
+from .signals import CLOSING, OPENING, RUNNING, STARTING, HardStop, StopSignals, signal_name
 
 __all__ = ["run", "RunResult", "check_state", "SPEED_LIMIT", "CHUNK_TARGET_S", "EXIT_COMPLETED",
            "EXIT_FAILED", "EXIT_USAGE", "EXIT_SIGINT", "EXIT_SIGTERM"]
@@ -115,7 +124,7 @@ class _Run:
     """One invocation of a run in a folder; :meth:`execute` does it (see the module)."""
 
     def __init__(self, cfg, folder: Path, *, resume: bool, force: bool, writers, progress: str,
-                 resume_command: str | None, command: list[str] | None):
+                 resume_command: str | None, command: list[str] | None, signals=None):
         self.cfg = cfg
         self.folder = Path(folder)
         self.resume = resume
@@ -130,7 +139,7 @@ class _Run:
         self.agents = int(cfg.model.N) * int(cfg.n_replicas)
         self.sim = None
         self.lock = FolderLock(self.folder)
-        self.signals = StopSignals()
+        self.signals = signals if signals is not None else StopSignals()
         self.progress = None
         self.opened = []
         self.meta: dict = {}
@@ -162,6 +171,7 @@ class _Run:
     def prepare(self):
         """1: create the folder, take its lock and decide (see :func:`plan_run`). Returns
         the checkpoint to resume from, None (start at t = 0) or "completed"."""
+        self.signals.enter(STARTING)  # from here on a signal is served by a clean stop
         self._created_folder = open_folder(self.folder)
         self.lock.acquire()
         plan, prior = plan_run(self.folder, self.cfg, self.writers, resume=self.resume,
@@ -216,6 +226,7 @@ class _Run:
     def execute(self) -> RunResult:
         where = display_path(self.folder)
         self.opened = []
+        self.signals.install(self.log)
         try:
             plan = self.prepare()                                       # 1
             if plan == "completed":
@@ -223,6 +234,7 @@ class _Run:
                                  f"the run in {where} is already completed; nothing to resume")
             fresh_meta = not self.meta
             counts = self._start_simulation(plan)                       # 2
+            self.signals.enter(OPENING)
             for w in self.writers:                                      # 3
                 w.trigger = w.trigger.anchored(self.start_step)
             if fresh_meta:                                              # 4
@@ -248,6 +260,7 @@ class _Run:
             return self._run_loop(fresh_start=counts is None)
         finally:
             self.lock.release()
+            self.signals.restore()
 
     def _close_writers(self, meta) -> None:
         opened, self.opened = self.opened, []
@@ -287,13 +300,14 @@ class _Run:
     def _run_loop(self, fresh_start: bool) -> RunResult:
         import taichi as ti
         sim, cfg = self.sim, self.cfg
+        sim.check_steps = False  # step(check=False): self._check below checks, speed included
         status, reason, exit_code = "running", None, EXIT_COMPLETED
         self._good_step = sim.step_count
         self._last_ckpt_wall = time.monotonic()
         ckpt_every = float(cfg.output.checkpoint_every)
-        self.signals.install(self.log)                                  # 7
         try:
             try:
+                self.signals.enter(RUNNING)                             # 7
                 self.progress = Progress(self, self.progress_mode)
                 verb = "running" if fresh_start else "resuming"
                 self.log(f"{verb} {cfg.name} ({cfg.model.N} agents x {cfg.n_replicas} replica"
@@ -313,7 +327,8 @@ class _Run:
                             snap.state["neighbour_count"] = sim.neighbour_lists()[1]
                             self._fire(snap)
                 cap = 1
-                while step < end and self.signals.stop_signal is None:           # 9
+                # 9; a signal before the first step still lets it give the first record
+                while step < end and (self.signals.stop_signal is None or pending is not None):
                     target = min([end, step + cap] + [w.trigger.next_after(step) for w in self.writers])
                     if pending is not None:
                         target = step + 1
@@ -342,6 +357,9 @@ class _Run:
                     signum = self.signals.stop_signal
                     status, exit_code = "interrupted", 128 + int(signum)
                     reason = f"{signal_name(signum)} at t = {self.time_of(step):.6g}"
+                    if self.signals.stop_phase != RUNNING:
+                        reason = f"{signal_name(signum)} during the start-up, stopped at " \
+                                 f"t = {self.time_of(step):.6g}"
                 for w in self.opened:
                     w.flush()
                 self.checkpoint()
@@ -356,12 +374,14 @@ class _Run:
             except KeyboardInterrupt:
                 status, exit_code = "interrupted", EXIT_SIGINT
                 reason = "KeyboardInterrupt: stopped without a new checkpoint"
+            except OutputError as exc:  # a full disk is the machine's state, not a bug: no traceback
+                status, reason, exit_code = "failed", str(exc), EXIT_FAILED
             except Exception as exc:  # noqa: BLE001 - recorded, then reported as one line
                 status, exit_code = "failed", EXIT_FAILED
                 reason = f"{type(exc).__name__}: {exc}"
                 self.meta["traceback"] = traceback.format_exc()
         finally:                                                         # 11
-            self.signals.closing = True
+            self.signals.enter(CLOSING)
             try:
                 if self.progress is not None:
                     self.progress.close()
@@ -377,6 +397,17 @@ class _Run:
             finally:
                 self.signals.restore()
         return self._result(status, reason, exit_code)                   # 12
+
+    def stopped_at_start(self, signum: int) -> RunResult:
+        """The result of a second signal during the start-up (before any file was written)."""
+        what = f"second {signal_name(signum)} during the start-up: stopped at once"
+        if self.meta:  # a run already in the folder: left as it was
+            msg = (f"interrupted ({what}; {display_path(self.folder)} is as it was); resume "
+                   f"with:\n    {self.resume_command}")
+        else:
+            again = f"; start it again with:\n    {shlex.join(self.command)}" if self.command else ""
+            msg = f"interrupted ({what}, nothing was written){again}"
+        return RunResult("interrupted", 128 + int(signum), self.folder, msg)
 
     def _result(self, status: str, reason: str | None, exit_code: int) -> RunResult:
         where = display_path(self.folder)
@@ -395,7 +426,7 @@ class _Run:
 
 def run(cfg, out=None, *, resume: bool = False, force: bool = False, writers=None,
         progress: str = "auto", resume_command: str | None = None,
-        command: list[str] | None = None, log_result: bool = True) -> RunResult:
+        command: list[str] | None = None, log_result: bool = True, signals=None) -> RunResult:
     """Run ``cfg`` (a :class:`~taichi_school.config.RunConfig`) into ``out``
     (default :func:`default_run_folder`).
 
@@ -405,7 +436,9 @@ def run(cfg, out=None, *, resume: bool = False, force: bool = False, writers=Non
     e.g. ``default_writers(cfg, out) + [mine]``). ``progress``: "auto"
     (a tqdm bar when stderr is a terminal, else log lines), "bar", "log" or
     "none". ``resume_command`` is the command printed on interruption
-    (default ``taichi-school run <folder> --resume``).
+    (default ``taichi-school run <folder> --resume``). ``signals``: the
+    :class:`~taichi_school.run.signals.StopSignals` to use (the command line's, installed
+    before its imports; default: new ones, installed when the run starts).
 
     Returns a :class:`RunResult`; raises :class:`RunError` for a mistake in
     how the run was asked for (nothing is changed then).
@@ -417,13 +450,17 @@ def run(cfg, out=None, *, resume: bool = False, force: bool = False, writers=Non
     if writers is None:
         writers = default_writers(cfg, folder)
     job = _Run(cfg, folder, resume=resume, force=force, writers=writers, progress=progress,
-               resume_command=resume_command, command=command)
+               resume_command=resume_command, command=command, signals=signals)
     try:
         result = job.execute()
     except RunError:
         if getattr(job, "_created_folder", False):
-            remove_if_empty(folder)
+            remove_if_empty(folder, job._created_folder)
         raise
+    except HardStop as exc:  # a second signal during the start-up: nothing was written yet
+        if getattr(job, "_created_folder", False):
+            remove_if_empty(folder, job._created_folder)
+        result = job.stopped_at_start(exc.signum)
     if log_result and result.message:
         print(f"taichi-school: {result.message}", file=sys.stderr, flush=True)
     return result

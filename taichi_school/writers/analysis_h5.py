@@ -40,6 +40,13 @@ can be read during the run: its results are refreshed at every checkpoint):
   vortex axis M/|M| through r_G, a time series (one record per
   swirl_every, from t = 0).
 
+Write errors (disk full, file too large, I/O error): the file is a
+:class:`~taichi_school.writers.h5.RecordFile`, put on disk after each swirl record
+and each refresh of the results, so a failed write leaves it readable as it was
+after the last complete one; the writer raises
+:class:`~taichi_school.errors.OutputError` naming the file and the OS error and
+writes nothing more to it.
+
 Interruption and resume: the writer keeps its whole state (correlator
 buffers, histogram counts, sample times) in the run's checkpoint (the
 ``checkpoint_state``/``restore_state`` hooks of :class:`taichi_school.writers.base.Writer`),
@@ -68,7 +75,7 @@ from ..engine.geometry import relative_positions
 from ..errors import RunError
 from ..observables import polar_order, rotational_order
 from .base import Periodic, Writer
-from .h5 import open_h5, reopen_h5_for_resume, write_replica_table
+from .h5 import RecordFile, reopen_h5_for_resume, write_replica_table
 
 ANALYSIS_FORMAT = "taichi-school-analysis-1"
 ANALYSIS_FILE = "analysis.h5"
@@ -159,7 +166,8 @@ class OnlineAnalysisWriter(Writer):
         self.R = int(cfg.n_replicas)
         self.N = int(cfg.model.N)
         self.start = float(self.a.start)
-        self._file = None
+        self._file = None  # the h5py.File of self._out
+        self._out: RecordFile | None = None
         self._restored: dict | None = None
         self._reset()
 
@@ -184,9 +192,7 @@ class OnlineAnalysisWriter(Writer):
             state.update({f"msd.{k}": v for k, v in self.msd.state_dict().items()})
         if self.density is not None and self.density.counts is not None:
             state.update({f"density.{k}": v for k, v in self.density.state_dict().items()})
-        if self._file is not None:
-            self._write_results()
-            self._file.flush()
+        self.flush()
         return state
 
     def restore_state(self, state: dict) -> None:
@@ -222,19 +228,19 @@ class OnlineAnalysisWriter(Writer):
         if resume_count:
             self._load_state(self._restored or {}, int(resume_count))
             swirl = bool(self.strides["swirl"])
-            f = reopen_h5_for_resume(self.path, resume_count, clock="swirl/t" if swirl else None,
-                                     keep=self.swirl_count, what="swirl records")
+            out = reopen_h5_for_resume(self.path, resume_count, clock="swirl/t" if swirl else None,
+                                       keep=self.swirl_count, what="swirl records")
+            self._out, self._file = out, out.h5
             if swirl:
                 # the three series grow together, so swirl/t's length vouches for all of them
                 for key in ("t", "step", "w"):
-                    f["swirl"][key].resize(self.swirl_count, axis=0)
-            self._file = f
-            self._write_results()
-            f.flush()
+                    out.h5["swirl"][key].resize(self.swirl_count, axis=0)
+            self._commit_or_close(results=True)
             return
         self._reset()
         self.count = 0
-        self._file = f = open_h5(self.path, "w")
+        self._out = RecordFile(self.path, "w")
+        self._file = f = self._out.h5
         cfg = self.cfg
         f.attrs["format"] = ANALYSIS_FORMAT
         f.attrs["name"] = cfg.name or ""
@@ -254,7 +260,30 @@ class OnlineAnalysisWriter(Writer):
                 ds = g.create_dataset(key, shape=(0,) + shape, maxshape=(None,) + shape,
                                       chunks=(256,) + shape, dtype=dtype)
                 ds.attrs["units"] = units
-        f.flush()
+        self._commit_or_close()
+
+    def _kept(self) -> str:
+        swirl = (f" ({self.swirl_count} swirl record{'s' if self.swirl_count != 1 else ''})"
+                 if self.strides["swirl"] else "")
+        return f"the file stays readable as it was after its last complete write{swirl}"
+
+    def _commit(self, results: bool = False) -> None:
+        """Refresh the results (``results``) and put the file on disk; raises
+        :class:`~taichi_school.errors.OutputError` (also for every call after a failure)."""
+        out = self._out
+        if out.broken:
+            raise out.error
+        if results:
+            self._write_results()
+        out.commit(self._kept())
+
+    def _commit_or_close(self, results: bool = False) -> None:
+        """:meth:`_commit` for :meth:`open`; on failure the file is closed (then raise)."""
+        try:
+            self._commit(results)
+        except BaseException:
+            self.close()
+            raise
 
     def _write_results(self) -> None:
         f = self._file
@@ -316,32 +345,38 @@ class OnlineAnalysisWriter(Writer):
             self.density_times[1] = snap.time
         if due["swirl"]:
             w = mean_swirl_weight(c, v, rotational_order(c, v))
+            if self._out.broken:  # a write failed: nothing more goes to this file
+                raise self._out.error
             g = self._file["swirl"]
             n = self.swirl_count
             for key, value in (("t", snap.time), ("step", snap.step), ("w", w)):
                 g[key].resize(n + 1, axis=0)
                 g[key][n] = value
+            self._commit()  # OutputError: the file holds the n records before
             self.swirl_count = n + 1
         self.count += 1
         self.seconds += time.perf_counter() - t0
 
     def flush(self):
-        if self._file is not None:
-            self._write_results()
-            self._file.flush()
+        if self._out is not None:
+            self._commit(results=True)
 
     def output_paths(self):
         return [self.path]
 
     def close(self, meta=None):
-        if self._file is None:
+        """Refresh the results and close the file; after a failed write only close it
+        (HDF5, then the file), writing nothing more."""
+        out, self._out, self._file = self._out, None, None
+        if out is None:
             return
         try:
-            self._write_results()
-            self._file.flush()
+            if not out.broken:
+                self._file = out.h5
+                self._write_results()
         finally:
-            self._file.close()
             self._file = None
+            out.close(self._kept())
 
 
 def online_analysis_writer(cfg, folder):

@@ -157,8 +157,8 @@ class Writer:
     A subclass sets the class attributes ``name`` (unique in a run: the checkpoint
     stores ``records_<name>`` and run.json ``records.<name>``, ``files.<name>`` and
     ``timing.writers_s.<name>``) and ``file_patterns`` (globs relative to the run
-    folder: the files ``--force`` removes and whose presence without a run.json makes
-    a folder refuse a new run), passes its :class:`Trigger` to ``__init__`` and
+    folder naming the files it may write; what ``--force`` removes is only what run.json
+    lists, from ``output_paths()``), passes its :class:`Trigger` to ``__init__`` and
     implements ``open`` and ``write``; everything else has a default.
 
     The loop calls, in this order:

@@ -1,18 +1,37 @@
-"""HDF5 helpers shared by every HDF5 writer and reader: the one opener, the reopening
-for a resume, chunk sizes, the replica table."""
+"""HDF5 helpers shared by every HDF5 writer and reader: the one opener, the files a run
+appends records to (:class:`RecordFile`), the reopening for a resume, chunk sizes, the
+replica table.
+
+Writes that cannot corrupt what was already recorded
+----------------------------------------------------
+A writer's HDF5 file is a :class:`RecordFile`: HDF5 reads and writes it through
+h5py's ``fileobj`` driver and an :class:`_OverlayFile`, which keeps every write in
+memory until :meth:`RecordFile.commit` (after each complete record). HDF5 itself
+never meets a failing write, so its state stays defined whatever the disk does. A
+commit first appends what lies past the file's end (a failure cuts the file back to
+its old length), then overwrites in place what changed before it (a failure writes
+the old bytes back). So when a write fails (ENOSPC, EFBIG, EIO) the file on disk is
+the one of the last complete record, readable; the :class:`RecordFile` raises an
+:class:`~taichi_school.errors.OutputError` naming the file and the OS error, writes
+nothing to it any more, and its close releases HDF5 (into memory) and then the file.
+"""
 from __future__ import annotations
 
+import os
+import signal
+import threading
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import RunError
+from ..errors import OutputError, RunError
 
 
 def open_h5(path, mode: str = "r"):
     """``h5py.File(path, mode)`` without HDF5 file locking, so that a file a run is
     writing can be read at the same time (up to its last flush); h5py versions
-    without the ``locking`` option open it with their default."""
+    without the ``locking`` option open it with their default. (A run writes its
+    files as :class:`RecordFile`; this opener is for reading.)"""
     import h5py
     try:
         return h5py.File(path, mode, locking=False)
@@ -20,9 +39,246 @@ def open_h5(path, mode: str = "r"):
         return h5py.File(path, mode)
 
 
+def ignore_sigxfsz() -> None:
+    """Ignore SIGXFSZ (as CPython does at start-up), so that a write past the file-size
+    limit (``ulimit -f``) fails with EFBIG instead of killing the process. Only the
+    main thread can set a handler; elsewhere nothing changes."""
+    sig = getattr(signal, "SIGXFSZ", None)
+    if sig is None or threading.current_thread() is not threading.main_thread():
+        return
+    try:
+        if signal.getsignal(sig) is not signal.SIG_IGN:
+            signal.signal(sig, signal.SIG_IGN)
+    except (ValueError, OSError):
+        pass
+
+
+def _pwrite_all(fd: int, data, offset: int) -> None:
+    view = memoryview(data).cast("B")
+    while len(view):
+        n = os.pwrite(fd, view, offset)
+        if n <= 0:  # pragma: no cover - pwrite raises rather than return 0
+            raise OSError(5, "Input/output error")
+        view, offset = view[n:], offset + n
+
+
+def _pread_into(fd: int, view: memoryview, offset: int) -> int:
+    """Read into ``view`` from ``offset``; returns the bytes read (fewer at the end of the file)."""
+    done = 0
+    while done < len(view):
+        chunk = os.pread(fd, len(view) - done, offset + done)
+        if not chunk:
+            break
+        view[done:done + len(chunk)] = chunk
+        done += len(chunk)
+    return done
+
+
+class _OverlayFile:
+    """The file object h5py's ``fileobj`` driver reads and writes: the file ``path``
+    on disk as of the last :meth:`commit`, with every write since then kept in memory
+    (``pending``, in order) and seen by every read. :meth:`commit` puts them on disk
+    so that a failure leaves the file as it was (see the module)."""
+
+    def __init__(self, path, create: bool):
+        flags = os.O_RDWR | (os.O_CREAT | os.O_TRUNC if create else 0)
+        self.fd = os.open(path, flags | getattr(os, "O_CLOEXEC", 0), 0o666)
+        self.disk_size = os.fstat(self.fd).st_size  # the file on disk
+        self.valid = self.disk_size   # its prefix still part of the file (after truncations)
+        self.size = self.disk_size    # the file HDF5 sees
+        self.pos = 0
+        self.pending: list[tuple[int, bytes]] = []
+
+    # ------------------------------------------------------------ the file-object protocol
+    def readable(self) -> bool:
+        return True
+
+    def writable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def seek(self, offset: int, whence: int = 0) -> int:
+        base = {0: 0, 1: self.pos, 2: self.size}[whence]
+        self.pos = base + int(offset)
+        return self.pos
+
+    def tell(self) -> int:
+        return self.pos
+
+    def readinto(self, buffer) -> int:
+        view = memoryview(buffer).cast("B")
+        self._fill(self.pos, view)
+        self.pos += len(view)
+        return len(view)
+
+    def read(self, size: int = -1) -> bytes:
+        if size is None or size < 0:
+            size = max(0, self.size - self.pos)
+        out = bytearray(size)
+        self.readinto(out)
+        return bytes(out)
+
+    def write(self, data) -> int:
+        data = bytes(memoryview(data).cast("B"))
+        self.pending.append((self.pos, data))
+        self.pos += len(data)
+        self.size = max(self.size, self.pos)
+        return len(data)
+
+    def truncate(self, size: int | None = None) -> int:
+        size = self.pos if size is None else int(size)
+        if size < self.size:
+            self.valid = min(self.valid, size)
+            self.pending = [(o, d[:size - o]) for o, d in self.pending if o < size]
+        self.size = size
+        return size
+
+    def flush(self) -> None:
+        """Nothing: what HDF5 flushes stays in memory until :meth:`commit`."""
+
+    def _fill(self, offset: int, view: memoryview) -> None:
+        end = offset + len(view)
+        disk_end = min(self.valid, self.size, end)
+        got = _pread_into(self.fd, view[:disk_end - offset], offset) if offset < disk_end else 0
+        if got < len(view):
+            view[got:] = bytes(len(view) - got)
+        for o, d in self.pending:
+            lo, hi = max(o, offset), min(o + len(d), end, self.size)
+            if lo < hi:
+                view[lo - offset:hi - offset] = d[lo - o:hi - o]
+
+    # ------------------------------------------------------------ disk
+    def commit(self) -> None:
+        """Put the writes since the last commit on disk; raises OSError when that fails,
+        after putting the file back as it was."""
+        old, new = self.disk_size, self.size
+        if not self.pending and new == old and self.valid == old:
+            return
+        fd = self.fd
+        if new > old:  # 1. append: everything past the old end, zeros where nothing was written
+            tail = bytearray(new - old)
+            for o, d in self.pending:
+                lo, hi = max(o, old), min(o + len(d), new)
+                if lo < hi:
+                    tail[lo - old:hi - old] = d[lo - o:hi - o]
+            try:
+                _pwrite_all(fd, tail, old)
+            except OSError:
+                self._cut(old)
+                raise
+        top = min(old, new)  # 2. in place, keeping the old bytes to put back on failure
+        segments = []
+        if self.valid < top:
+            segments.append((self.valid, bytes(top - self.valid)))
+        segments += [(o, d[:top - o]) for o, d in self.pending if o < top]
+        undo = []
+        try:
+            for o, d in segments:
+                before = bytearray(len(d))
+                _pread_into(fd, memoryview(before), o)
+                undo.append((o, before))
+                _pwrite_all(fd, d, o)
+        except OSError:
+            for o, before in reversed(undo):
+                try:
+                    _pwrite_all(fd, before, o)
+                except OSError:
+                    pass
+            self._cut(old)
+            raise
+        if new < old:  # 3. shrink
+            os.ftruncate(fd, new)
+        self.disk_size = self.valid = new
+        self.pending = []
+
+    def _cut(self, size: int) -> None:
+        try:
+            os.ftruncate(self.fd, size)
+        except OSError:
+            pass
+
+    def close(self) -> None:
+        if self.fd is not None:
+            fd, self.fd = self.fd, None
+            self.pending = []
+            os.close(fd)
+
+
+class RecordFile:
+    """An HDF5 file a writer appends records to, written so that a failed write cannot
+    corrupt what was already recorded (see the module).
+
+    ``h5`` is the ``h5py.File`` (mode ``"w"``: a new file, ``"r+"``: an existing one).
+    Call :meth:`commit` after each complete record: it flushes HDF5 and puts the file
+    on disk. When that fails, it raises :class:`~taichi_school.errors.OutputError`
+    (``note`` says what the file still holds), the file on disk stays as of the last
+    commit, and every later :meth:`commit` raises that error again without writing.
+    :meth:`close` closes HDF5 and then the file (committing unless a commit failed).
+    """
+
+    def __init__(self, path, mode: str = "r+"):
+        if mode not in ("w", "r+"):
+            raise ValueError(f"RecordFile mode must be 'w' or 'r+', got {mode!r}")
+        import h5py
+        ignore_sigxfsz()
+        self.path = Path(path)
+        self.error: OutputError | None = None
+        self._store = _OverlayFile(self.path, create=mode == "w")
+        try:
+            try:
+                self.h5 = h5py.File(self._store, mode, locking=False)
+            except TypeError:  # h5py without the locking option
+                self.h5 = h5py.File(self._store, mode)
+        except BaseException:
+            self._store.close()
+            raise
+        if mode == "w":  # an empty HDF5 file on disk from the start
+            try:
+                self.commit("the file is empty")
+            except BaseException:
+                self.close()
+                raise
+
+    @property
+    def broken(self) -> bool:
+        """Whether a write to the file failed (nothing is written to it any more)."""
+        return self.error is not None
+
+    def commit(self, note: str | None = None) -> None:
+        """Flush HDF5 and put the file on disk (see the class)."""
+        if self.error is not None:
+            raise self.error
+        self.h5.flush()
+        self._commit(note)
+
+    def _commit(self, note: str | None) -> None:
+        try:
+            self._store.commit()
+        except OSError as exc:
+            self.error = OutputError(self.path, exc, note)
+            raise self.error from None
+
+    def close(self, note: str | None = None) -> None:
+        """Close HDF5 (its last writes go to memory), then commit them unless a commit
+        failed, then close the file. Raises :class:`OutputError` when that commit fails
+        (the file is closed all the same)."""
+        h5, self.h5 = getattr(self, "h5", None), None
+        if h5 is None:
+            return
+        try:
+            h5.close()
+            if self.error is None:
+                self._commit(note)
+        finally:
+            self._store.close()
+
+
 def reopen_h5_for_resume(path, resume_count: int, *, clock: str | None = "t",
                          keep: int | None = None, what: str = "records"):
-    """The HDF5 file ``path`` of a run being resumed, opened to append to (``r+``).
+    """The HDF5 file ``path`` of a run being resumed, opened to append to: a
+    :class:`RecordFile` (``r+``).
 
     ``resume_count`` is the writer's record count in the checkpoint. ``clock`` is the
     time series whose length tells how many records the file holds (None: do not
@@ -38,13 +294,13 @@ def reopen_h5_for_resume(path, resume_count: int, *, clock: str | None = "t",
         raise RunError(f"cannot resume: {path} is missing but the checkpoint counts "
                        f"{resume_count} records in it; use --force to start over")
     try:
-        f = open_h5(path, "r+")
+        f = RecordFile(path, "r+")
     except OSError as exc:
         raise RunError(f"cannot resume: {path} cannot be opened ({exc}); use --force "
                        "to start over") from None
     keep = resume_count if keep is None else keep
     if clock is not None:
-        have = f[clock].shape[0] if clock in f else 0
+        have = f.h5[clock].shape[0] if clock in f.h5 else 0
         if have < keep:
             f.close()
             raise RunError(f"cannot resume: {path} holds {have} {what} but the checkpoint "

@@ -158,10 +158,23 @@ class MovieFrames(Writer):
         self._restored = dict(state)
 
     # ------------------------------------------------------------ files
-    def _remove_stale(self) -> None:
-        for p in self.files(self.folder):
-            if p.is_file():
-                p.unlink()
+    def _remove_stale(self, previous: dict | None) -> None:
+        """Remove the pictures that a previous run of this folder recorded in its run.json
+        (``movie``: its movie parts, snapshots and latest images), so a run started over
+        from t = 0 shows no stale frames; never a file that no run of ours wrote."""
+        if not isinstance(previous, dict):
+            return
+        names = []
+        for part in previous.get("parts", []):
+            if isinstance(part, dict) and isinstance(part.get("file"), str):
+                names.append(part["file"])
+                replica = part.get("replica", 0)
+                names.append(picture_names(int(replica), "-r" in part["file"])["latest"])
+        names += [n for n in previous.get("snapshots", []) if isinstance(n, str)]
+        for name in names:
+            path = self.folder / name
+            if Path(name).name == name and path.is_file():  # a plain name inside the folder
+                path.unlink()
 
     def open(self, ctx, resume_count):
         from ..render.renderer import Renderer
@@ -178,7 +191,7 @@ class MovieFrames(Writer):
         self.trigger = stills if self.frame_trigger is None else Or(self.frame_trigger, stills)
         info = meta.get("movie") if isinstance(meta.get("movie"), dict) else None
         if resume_count is None:  # a new run (or one restarted from t = 0): no old pictures
-            self._remove_stale()
+            self._remove_stale(info)
             info = None
             self.count = 0
         else:

@@ -9,7 +9,7 @@ import numpy as np
 
 from ..errors import RunError
 from .base import Periodic, Writer
-from .h5 import chunk_rows, open_h5, reopen_h5_for_resume, write_replica_table
+from .h5 import RecordFile, chunk_rows, open_h5, reopen_h5_for_resume, write_replica_table
 
 OBSERVABLES_FORMAT = "taichi-school-observables-1"
 
@@ -52,6 +52,12 @@ class ObservablesWriter(Writer):
     can be read while the run goes on. Each record's values are also left in
     ``snap.cache["observables"]`` for the writers after this one.
 
+    Write errors (disk full, file too large, I/O error): the file is a
+    :class:`~taichi_school.writers.h5.RecordFile`, put on disk after each complete
+    record, so a failed write leaves it readable with every record before;
+    :meth:`write` raises :class:`~taichi_school.errors.OutputError` naming the file,
+    the OS error and the records it holds, and nothing more is written to it.
+
     Resume: the file is reopened and every dataset cut back to the checkpoint's record
     count; :class:`~taichi_school.errors.RunError` when the file is missing, cannot be
     opened or holds fewer records.
@@ -66,30 +72,45 @@ class ObservablesWriter(Writer):
         self.path = Path(folder) / self.filename
         self.L = np.asarray(cfg.box.L, dtype=np.float64)
         self.link = float(cfg.cluster_link_distance)
-        self._file = None
+        self._file = None  # the h5py.File of self._out
+        self._out: RecordFile | None = None
         self.observe_seconds = 0.0
+
+    def _kept(self, count: int | None = None) -> str:
+        n = self.count if count is None else count
+        return (f"the file stays readable with its first {n} record{'s' if n != 1 else ''}" if n
+                else "the file stays readable, with no record")
 
     def open(self, ctx, resume_count):
         if resume_count:
-            f = reopen_h5_for_resume(self.path, resume_count)
+            out = reopen_h5_for_resume(self.path, resume_count)
+            f = out.h5
             for name in self._series(f):
                 ds = f[name]
                 # resize would pad a short dataset with zeros, records that never were
                 if ds.shape[0] < resume_count:
                     have = ds.shape[0]  # read before closing: a closed file's datasets are gone
-                    f.close()
+                    out.close()
                     raise RunError(f"cannot resume: {self.path}: dataset {name} holds {have} "
                                    f"records, the checkpoint counts {resume_count}; use --force")
                 ds.resize(resume_count, axis=0)
-            f.flush()
-            self._file = f
+            self._out, self._file = out, f
             self.count = resume_count
+            self._commit_or_close()
         else:
-            f = open_h5(self.path, "w")
-            self._write_root(f, ctx)
-            f.flush()
-            self._file = f
+            self._out = out = RecordFile(self.path, "w")
+            self._file = out.h5
             self.count = 0
+            self._write_root(out.h5, ctx)
+            self._commit_or_close()
+
+    def _commit_or_close(self) -> None:
+        """Commit the file opened by :meth:`open`; on failure close it (then raise)."""
+        try:
+            self._out.commit(self._kept())
+        except BaseException:
+            self.close()
+            raise
 
     @staticmethod
     def _series(f):
@@ -143,6 +164,8 @@ class ObservablesWriter(Writer):
         snap.cache["observables"] = values
         t1 = time.perf_counter()
         f = self._file
+        if self._out.broken:  # a write failed: nothing more goes to this file
+            raise self._out.error
         if "t" not in f:
             self._create(values)
         n = self.count
@@ -151,14 +174,14 @@ class ObservablesWriter(Writer):
             ds = f[name]
             ds.resize(n + 1, axis=0)
             ds[n] = value
-        f.flush()
+        self._out.commit(self._kept(n))  # OutputError: the file holds the n records before
         self.count = n + 1
         self.observe_seconds += t1 - t0
         self.seconds += time.perf_counter() - t0
 
     def flush(self):
-        if self._file is not None:
-            self._file.flush()
+        if self._out is not None:
+            self._out.commit(self._kept())
 
     def output_paths(self):
         return [self.path]
@@ -184,15 +207,16 @@ class ObservablesWriter(Writer):
         return lines
 
     def close(self, meta=None):
-        if self._file is None:
+        """Write run.json into the root's ``run`` attribute and close the file; after a
+        failed write only close it (HDF5, then the file), writing nothing more."""
+        out, self._out, self._file = self._out, None, None
+        if out is None:
             return
         try:
-            if meta is not None:
-                self._file.attrs["run"] = json.dumps(meta)
-            self._file.flush()
+            if meta is not None and not out.broken:
+                out.h5.attrs["run"] = json.dumps(meta)
         finally:
-            self._file.close()
-            self._file = None
+            out.close(self._kept())
 
 
 def observables_writer(cfg, folder) -> ObservablesWriter:

@@ -7,15 +7,19 @@
 """
 from __future__ import annotations
 
+import errno
 import os
+import struct
 import time
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
-from ..errors import RunError, UsageError
+from ..errors import OutputError, RunError, UsageError
+from ..files import give_usual_mode
 from .base import Periodic, Writer
+from .h5 import ignore_sigxfsz
 
 
 def trajectory_paths(folder, n_replicas: int) -> list[Path]:
@@ -45,10 +49,83 @@ def truncate_gsd(path, n_frames: int) -> int:
                         dst.write_chunk(name, src.read_chunk(frame, name))
                 dst.end_frame()
             dst.flush()
+    give_usual_mode(tmp)  # GSD creates its files 0640
     with open(tmp, "rb+") as handle:
         os.fsync(handle.fileno())
     os.replace(tmp, path)
     return have
+
+
+# --------------------------------------------------------------------------- room for a frame
+#
+# GSD (gsd.fl, C) cannot take a failed write everywhere: when growing its chunk index
+# fails it goes on writing index entries over the old index, and the file is corrupt.
+# So before a frame is handed to GSD, the writer checks that the file may grow by
+# everything the frame can take (its data, its index entries, and when the index is
+# nearly full the doubled index GSD writes at the end): under the file-size limit
+# (``ulimit -f``) and within the free space of the filesystem. When it may not, the
+# frame is not written and the run stops with the file whole.
+
+#: Bytes beyond a frame's data that a flush may write (index entries, a grown name list).
+GSD_FRAME_MARGIN = 64 * 1024
+#: At most this many chunks per frame (index entries) are counted on.
+GSD_MAX_CHUNKS = 64
+_INDEX_ENTRY = 32  # bytes of a gsd_index_entry
+
+
+def _gsd_index(fd: int) -> tuple[int, int]:
+    """(entries allocated, entries used) of the chunk index of the GSD file ``fd``, from
+    its header and a bisection of the index (entries are written in order, unused ones
+    are zero)."""
+    head = os.pread(fd, 24, 0)
+    if len(head) < 24:
+        return 0, 0
+    _, location, allocated = struct.unpack("<QQQ", head)
+    lo, hi = 0, int(allocated)  # the first unused entry lies in [lo, hi]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        raw = os.pread(fd, 8, location + mid * _INDEX_ENTRY + 16)  # its location field
+        if len(raw) == 8 and struct.unpack("<q", raw)[0] != 0:
+            lo = mid + 1
+        else:
+            hi = mid
+    return int(allocated), lo
+
+
+def _frame_bytes(frame) -> int:
+    """The bytes of every array of a gsd.hoomd.Frame."""
+    total = 0
+    for part in (frame.configuration, frame.particles):
+        for value in vars(part).values():
+            if isinstance(value, np.ndarray):
+                total += value.nbytes
+    for value in frame.log.values():
+        total += np.asarray(value).nbytes
+    return total
+
+
+def no_room_for(fd: int, data_bytes: int) -> OSError | None:
+    """Why the GSD file ``fd`` may not grow by a frame of ``data_bytes`` (see above):
+    an OSError EFBIG (over the file-size limit) or ENOSPC (not enough free space), or
+    None when it may."""
+    try:
+        import resource
+    except ImportError:  # not POSIX: no file-size limit to look at
+        resource = None
+    allocated, used = _gsd_index(fd)
+    need = data_bytes + GSD_FRAME_MARGIN
+    if used + GSD_MAX_CHUNKS > allocated:  # this flush may double the index, at the end
+        need += 2 * max(allocated, GSD_MAX_CHUNKS) * _INDEX_ENTRY
+    soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0] if resource is not None else -1
+    if soft >= 0 and soft != resource.RLIM_INFINITY and os.fstat(fd).st_size + need > soft:
+        return OSError(errno.EFBIG, os.strerror(errno.EFBIG))
+    if not hasattr(os, "fstatvfs"):
+        return None
+    st = os.fstatvfs(fd)
+    free = (st.f_bfree if hasattr(os, "geteuid") and os.geteuid() == 0 else st.f_bavail) * st.f_frsize
+    if st.f_blocks and need > free:
+        return OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    return None
 
 
 class TrajectoryWriter(Writer):
@@ -85,6 +162,13 @@ class TrajectoryWriter(Writer):
     Resume: every file is cut back to the checkpoint's frame count
     (:func:`truncate_gsd`) and appended to; :class:`~taichi_school.errors.RunError`
     when a file is missing, cannot be read or holds fewer frames.
+
+    Write errors: a frame goes to GSD only when the file has room for it
+    (:func:`no_room_for`), so a full disk or the file-size limit stops the run with
+    every earlier frame readable; :meth:`write` raises
+    :class:`~taichi_school.errors.OutputError` naming the file, the OS error and the
+    frames it keeps (also when GSD itself reports a failed write), and nothing more
+    is written to the files.
     """
     name = "trajectory"
     file_patterns = ["trajectory.gsd", "trajectory-r*.gsd", "trajectory*.gsd.truncate.tmp"]
@@ -95,9 +179,13 @@ class TrajectoryWriter(Writer):
         self.paths = trajectory_paths(folder, cfg.n_replicas)
         self.L = np.asarray(cfg.box.L, dtype=np.float64)
         self._files = []
+        self._fds = []  # read-only, to look at each file's size and index
+        self.error: OutputError | None = None
 
     def open(self, ctx, resume_count):
         import gsd.hoomd
+        ignore_sigxfsz()
+        self.error = None
         if resume_count:
             for path in self.paths:
                 if not path.is_file():
@@ -114,8 +202,12 @@ class TrajectoryWriter(Writer):
             self._files = [gsd.hoomd.open(str(p), "r+") for p in self.paths]
             self.count = resume_count
         else:
-            self._files = [gsd.hoomd.open(str(p), "w") for p in self.paths]
+            self._files = []
+            for p in self.paths:
+                self._files.append(gsd.hoomd.open(str(p), "w"))
+                give_usual_mode(p)  # GSD creates its files 0640, whatever the umask
             self.count = 0
+        self._fds = [os.open(p, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0)) for p in self.paths]
 
     def frame(self, snap, r: int):
         """The gsd.hoomd.Frame of replica ``r`` of ``snap``."""
@@ -148,26 +240,59 @@ class TrajectoryWriter(Writer):
 
     def write(self, snap):
         t0 = time.perf_counter()
+        if self.error is not None:  # a write failed: nothing more goes to the files
+            raise self.error
         for r, traj in enumerate(self._files):
-            traj.append(self.frame(snap, r))
-            traj.flush()
+            frame = self.frame(snap, r)
+            short = no_room_for(self._fds[r], _frame_bytes(frame))
+            if short is not None:
+                self._fail(self.paths[r], short)
+            try:
+                traj.append(frame)
+                traj.flush()
+            except (OSError, RuntimeError) as exc:
+                self._fail(self.paths[r], exc)
         self.count += 1
         self.seconds += time.perf_counter() - t0
 
+    def _fail(self, path, exc) -> None:
+        if not isinstance(exc, OSError):
+            exc = OSError(errno.EIO, str(exc))
+        n = self.count
+        self.error = OutputError(path, exc, f"the file stays readable with its first {n} frame"
+                                 f"{'s' if n != 1 else ''}" if n else
+                                 "the file stays readable, with no frame")
+        raise self.error
+
     def flush(self):
-        for traj in self._files:
-            traj.flush()
+        if self.error is not None:
+            raise self.error
+        for path, traj in zip(self.paths, self._files):
+            try:
+                traj.flush()
+            except (OSError, RuntimeError) as exc:
+                self._fail(path, exc)
 
     def output_paths(self):
         return list(self.paths)
 
     def close(self, meta=None):
+        """Close every file (after a failed write too: GSD then writes nothing it had
+        not already taken); raises :class:`~taichi_school.errors.OutputError` when a
+        close fails and no write had."""
         files, self._files = self._files, []
-        for traj in files:
+        fds, self._fds = self._fds, []
+        for fd in fds:
+            os.close(fd)
+        first = None
+        for path, traj in zip(self.paths, files):
             try:
-                traj.flush()
-            finally:
                 traj.close()
+            except (OSError, RuntimeError) as exc:
+                if first is None and self.error is None:
+                    first = (path, exc)
+        if first is not None:
+            self._fail(*first)
 
 
 def trajectory_writer(cfg, folder):
