@@ -206,3 +206,16 @@ def sigterm_at_step(monkeypatch, step_count: int):
 
     monkeypatch.setattr(Simulation, "step", step)
     return original
+
+
+def command(*args) -> list[str]:
+    """The ``taichi-school`` command line as a subprocess of this Python."""
+    return [sys.executable, "-m", "taichi_school", *args]
+
+
+def subprocess_env() -> dict:
+    """The environment for a ``taichi-school`` subprocess: the installed package, not a
+    checkout on PYTHONPATH shadowing it."""
+    env = dict(os.environ)
+    env.pop("PYTHONPATH", None)
+    return env

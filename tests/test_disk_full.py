@@ -37,7 +37,7 @@ from taichi_school.run.meta import RUN_JSON_RESERVE, write_json_atomic  # noqa: 
 from taichi_school.writers import h5 as h5_module  # noqa: E402
 from taichi_school.writers.h5 import RecordFile  # noqa: E402
 
-from conftest import tiny_config  # noqa: E402
+from conftest import subprocess_env, tiny_config  # noqa: E402
 
 #: Two replicas of 80 agents, every writer but the movie; the GSD files grow the most (a
 #: frame every 0.01), checkpoints every 0.1 wall seconds.
@@ -55,9 +55,8 @@ KIB = 1024
 
 # --------------------------------------------------------------------------- helpers
 
-def subprocess_env() -> dict:
-    env = dict(os.environ)
-    env.pop("PYTHONPATH", None)  # the installed package, not the checkout's shadowing copy
+def quiet_subprocess_env() -> dict:
+    env = subprocess_env()
     env.setdefault("TI_LOG_LEVEL", "error")
     return env
 
@@ -92,7 +91,7 @@ def run_cli(workdir: Path, *args, fsize: int | None = None, inject=None) -> subp
         cmd = [sys.executable, "-m", "taichi_school", *args]
     else:
         cmd = [sys.executable, "-c", INJECT_EIO, inject[0], str(inject[1]), *args]
-    return subprocess.run(cmd, cwd=workdir, env=subprocess_env(), capture_output=True, text=True,
+    return subprocess.run(cmd, cwd=workdir, env=quiet_subprocess_env(), capture_output=True, text=True,
                           timeout=240, preexec_fn=limit if fsize is not None else None)
 
 

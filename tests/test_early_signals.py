@@ -31,21 +31,11 @@ from taichi_school.cli import run as cli_run  # noqa: E402
 from taichi_school.engine.simulation import Simulation  # noqa: E402
 from taichi_school.run import loop as run_loop  # noqa: E402
 
-from conftest import tiny_config  # noqa: E402
+from conftest import command, subprocess_env, tiny_config  # noqa: E402
 
 #: Two replicas of 40 agents, 800 steps: ~2-3 s of stepping after a compile of a few s.
 EARLY = tiny_config("early", t_end=4, replicas=2, seed=3, output={"checkpoint_every": 0.2})
 N_OBS, N_TRAJ = 81, 17  # records of an uninterrupted run (t = 0, 0.05, ..., 4; 0, 0.25, ..., 4)
-
-
-def command(*args) -> list[str]:
-    return [sys.executable, "-m", "taichi_school", *args]
-
-
-def subprocess_env() -> dict:
-    env = dict(os.environ)
-    env.pop("PYTHONPATH", None)  # the installed package, not the checkout's shadowing copy
-    return env
 
 
 @pytest.fixture(scope="module")

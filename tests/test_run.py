@@ -13,7 +13,6 @@ import shlex
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -36,7 +35,7 @@ from taichi_school.writers.defaults import default_writers  # noqa: E402
 from taichi_school.writers.trajectory_gsd import trajectory_paths  # noqa: E402
 from taichi_school.writers.trajectory_gsd import truncate_gsd  # noqa: E402
 
-from conftest import sigterm_at_step, tiny_config  # noqa: E402
+from conftest import command, subprocess_env, sigterm_at_step, tiny_config  # noqa: E402
 
 #: Two replicas of 40 agents: ~1 s of stepping after the compile.
 TINY = tiny_config("tiny", t_end=4, replicas=2, seed=3, output={"checkpoint_every": 0.2})
@@ -45,16 +44,6 @@ SMALL = tiny_config("small", N=30, replicas=1, seed=5, output={"checkpoint_every
 
 SERIES = ["t", "step", "P", "P_abs", "M", "M_abs", "R_o", "S", "axes", "Theta_z", "centre_of_mass",
           "n_clusters", "largest_cluster_fraction", "attraction_on_fraction", "mean_neighbour_count"]
-
-
-def command(*args) -> list[str]:
-    return [sys.executable, "-m", "taichi_school", *args]
-
-
-def subprocess_env() -> dict:
-    env = dict(os.environ)
-    env.pop("PYTHONPATH", None)  # the installed package, not the checkout's shadowing copy
-    return env
 
 
 @pytest.fixture(scope="module")
@@ -509,7 +498,6 @@ class Counter(Writer):
     (at steps 0, 7, 14, ... from the start, plus 3 and 101), and an accumulator (the
     sum of the recorded steps) that must survive an interruption."""
     name = "counter"
-    file_patterns = ["counter.txt"]
 
     def __init__(self, folder):
         super().__init__(Or(Periodic(7), AtSteps([3, 101])))

@@ -151,7 +151,6 @@ class OnlineAnalysisWriter(Writer):
     """
     name = "analysis"
     filename = ANALYSIS_FILE
-    file_patterns = [ANALYSIS_FILE]
 
     def __init__(self, cfg, folder):
         self.strides = {key: cfg.analysis_stride(f"{key}_every") for key in MEASUREMENTS}

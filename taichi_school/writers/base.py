@@ -156,9 +156,8 @@ class Writer:
 
     A subclass sets the class attributes ``name`` (unique in a run: the checkpoint
     stores ``records_<name>`` and run.json ``records.<name>``, ``files.<name>`` and
-    ``timing.writers_s.<name>``) and ``file_patterns`` (globs relative to the run
-    folder naming the files it may write; what ``--force`` removes is only what run.json
-    lists, from ``output_paths()``), passes its :class:`Trigger` to ``__init__`` and
+    ``timing.writers_s.<name>``; ``--force`` removes only the files run.json lists, from
+    ``output_paths()``), passes its :class:`Trigger` to ``__init__`` and
     implements ``open`` and ``write``; everything else has a default.
 
     The loop calls, in this order:
@@ -189,7 +188,7 @@ class Writer:
     ...) and units, its trigger and what a resume does to the files::
 
         class Counter(Writer):
-            name, file_patterns = "counter", ["counter.txt"]
+            name = "counter"
             def __init__(self, folder):
                 super().__init__(Periodic(100))
                 self.path = Path(folder) / "counter.txt"
@@ -203,7 +202,6 @@ class Writer:
             return Counter(folder)
     """
     name = "writer"
-    file_patterns: list[str] = []
 
     def __init__(self, trigger: Trigger):
         self.trigger = trigger
@@ -243,13 +241,6 @@ class Writer:
     def summary(self) -> list[str]:
         """Lines for the user at the end of a completed run (default: none)."""
         return []
-
-    def files(self, folder) -> list[Path]:
-        """The files of this writer that exist in ``folder`` (by ``file_patterns``)."""
-        out = []
-        for pattern in self.file_patterns:
-            out.extend(sorted(Path(folder).glob(pattern)))
-        return out
 
 
 def check_names(writers) -> None:

@@ -100,8 +100,6 @@ def _log(message: str) -> None:
     print(f"taichi-school: {message}", file=sys.stderr, flush=True)
 
 
-# --------------------------------------------------------------------------- names
-
 # --------------------------------------------------------------------------- the run's writer
 
 class MovieFrames(Writer):
@@ -110,8 +108,6 @@ class MovieFrames(Writer):
     frames (per replica) written so far by the whole run."""
 
     name = "movie"
-    file_patterns = ["movie.mp4", "movie.part*.mp4", "movie-r*.mp4", "latest.png", "latest-r*.png",
-                     "snapshot-*.png", ".latest*.tmp", ".snapshot-*.tmp"]
 
     def __init__(self, cfg, folder):
         stride = cfg.render_stride

@@ -64,7 +64,6 @@ class ObservablesWriter(Writer):
     """
     name = "observables"
     filename = "observables.h5"
-    file_patterns = [filename]
 
     def __init__(self, cfg, folder):
         super().__init__(Periodic(cfg.observe_stride))

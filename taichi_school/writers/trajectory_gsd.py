@@ -171,7 +171,6 @@ class TrajectoryWriter(Writer):
     is written to the files.
     """
     name = "trajectory"
-    file_patterns = ["trajectory.gsd", "trajectory-r*.gsd", "trajectory*.gsd.truncate.tmp"]
 
     def __init__(self, cfg, folder):
         super().__init__(Periodic(cfg.trajectory_stride))
