@@ -75,68 +75,71 @@ def rk4_stage_kernel(stage: ti.i32, step_index: ti.i32, state: ti.template(), wo
                                       cells, candidates)
                 candidates.origin[r, i] = work.positions[0, r, i]
     for r, i in state.positions:
-        N_u = replica.N_u[r]
-        x = work.positions[source, r, i]
-        v = work.velocities[source, r, i]
-        exact = replica.exact[r] != 0 and stage > 0
-        neighbours = ti.Vector([-1] * capacity)
-        count = 0
-        # The ball about the start-of-step position, widened once agents have moved
-        # (each by less than skin/4 within the step).
-        query = state.positions[r, i]
-        query_radius = model.r_a + 0.5 * grid.skin
-        if stage == 0:
-            query_radius = model.r_a
-        if exact:
-            neighbours, _, count = nearest_in_cells(work.positions, source, r, i,
-                                                    cell_coordinates(x, grid), N_u,
-                                                    model.r_e * model.r_e, grid, cells, capacity)
-            query = x
-            query_radius = model.r_a
-        else:
-            neighbours, _, count = nearest_in_candidates(work.positions, source, r, i, N_u,
-                                                         model.r_e * model.r_e, grid, cells,
-                                                         candidates, capacity)
-        alignment, repulsion = local_interactions(work.positions, work.velocities, source, r, i,
-                                                  neighbours, count, grid, model, capacity)
-        if stage == 0:
-            if i == 0:
-                replica.rebuild[r] = 0  # the lists are fresh; nobody reads the flag in this loop
-            work.neighbour_count[r, i] = count
-            strength, timer = attraction_timer_rule(count, N_u, replica.lambda_[r],
-                                                    state.attraction[r, i], state.timer[r, i], model)
-            state.attraction[r, i] = strength
-            state.timer[r, i] = timer
-        strength = state.attraction[r, i]
-        attraction = ti.Vector([0.0, 0.0, 0.0])
-        if strength != 0:
-            shell_sum, shell_size = attraction_shell(work.positions, work.velocities, source, r, i,
-                                                     query, query_radius, grid, model, cells)
-            attraction = attraction_term(strength, shell_sum, shell_size)
-        acceleration = acceleration_from_terms(self_propulsion(v, model), alignment, repulsion,
-                                               attraction, gravity(v, replica.zeta[r]), model)
-        # dr/dt = v, dv/dt = acceleration; y0 is the state at the start of the step.
-        x0 = state.positions[r, i]
-        x_next, x_sum = rk4_stage(stage, x0, v, work.position_sum[r, i], model.dt)
-        v_next, v_sum = rk4_stage(stage, state.velocities[r, i], acceleration,
-                                  work.velocity_sum[r, i], model.dt)
-        work.position_sum[r, i] = x_sum
-        work.velocity_sum[r, i] = v_sum
-        if stage < 3:
-            work.positions[target, r, i] = x_next
-            work.velocities[target, r, i] = v_next
-            if replica.exact[r] == 0:
-                moved = x_next - x0
-                if moved.dot(moved) >= grid.move_limit2:
-                    ti.atomic_min(replica.violation[r], step_index)
-        else:
-            wrapped, images = wrap_into_box(x_next, state.images[r, i], grid)
-            state.positions[r, i] = wrapped
-            state.images[r, i] = images
-            state.velocities[r, i] = v_next
-            state.timer[r, i] = attraction_timer_advance(state.timer[r, i], model)
-            work.positions[0, r, i] = wrapped
-            work.velocities[0, r, i] = v_next
+        if replica.frozen[r] == 0:  # a failed replica is held where it was
+            N_u = replica.N_u[r]
+            x = work.positions[source, r, i]
+            v = work.velocities[source, r, i]
+            exact = replica.exact[r] != 0 and stage > 0
+            neighbours = ti.Vector([-1] * capacity)
+            count = 0
+            # The ball about the start-of-step position, widened once agents have moved
+            # (each by less than skin/4 within the step).
+            query = state.positions[r, i]
+            query_radius = model.r_a + 0.5 * grid.skin
+            if stage == 0:
+                query_radius = model.r_a
+            if exact:
+                neighbours, _, count = nearest_in_cells(work.positions, source, r, i,
+                                                        cell_coordinates(x, grid), N_u,
+                                                        model.r_e * model.r_e, grid, cells, capacity)
+                query = x
+                query_radius = model.r_a
+            else:
+                neighbours, _, count = nearest_in_candidates(work.positions, source, r, i, N_u,
+                                                             model.r_e * model.r_e, grid, cells,
+                                                             candidates, capacity)
+            alignment, repulsion = local_interactions(work.positions, work.velocities, source, r, i,
+                                                      neighbours, count, grid, model, capacity)
+            if stage == 0:
+                if i == 0:
+                    replica.rebuild[r] = 0  # the lists are fresh; nobody reads the flag in this loop
+                work.neighbour_count[r, i] = count
+                strength, timer = attraction_timer_rule(count, N_u, replica.lambda_[r],
+                                                        state.attraction[r, i], state.timer[r, i], model)
+                state.attraction[r, i] = strength
+                state.timer[r, i] = timer
+            strength = state.attraction[r, i]
+            attraction = ti.Vector([0.0, 0.0, 0.0])
+            if strength != 0:
+                shell_sum, shell_size = attraction_shell(work.positions, work.velocities, source, r, i,
+                                                         query, query_radius, grid, model, cells)
+                attraction = attraction_term(strength, shell_sum, shell_size)
+            acceleration = acceleration_from_terms(self_propulsion(v, model), alignment, repulsion,
+                                                   attraction, gravity(v, replica.zeta[r]), model)
+            # dr/dt = v, dv/dt = acceleration; y0 is the state at the start of the step.
+            x0 = state.positions[r, i]
+            x_next, x_sum = rk4_stage(stage, x0, v, work.position_sum[r, i], model.dt)
+            v_next, v_sum = rk4_stage(stage, state.velocities[r, i], acceleration,
+                                      work.velocity_sum[r, i], model.dt)
+            work.position_sum[r, i] = x_sum
+            work.velocity_sum[r, i] = v_sum
+            if stage < 3:
+                work.positions[target, r, i] = x_next
+                work.velocities[target, r, i] = v_next
+                if replica.exact[r] == 0:
+                    moved = x_next - x0
+                    if moved.dot(moved) >= grid.move_limit2:
+                        ti.atomic_min(replica.violation[r], step_index)
+            else:
+                wrapped, images = wrap_into_box(x_next, state.images[r, i], grid)
+                state.positions[r, i] = wrapped
+                state.images[r, i] = images
+                state.velocities[r, i] = v_next
+                state.timer[r, i] = attraction_timer_advance(state.timer[r, i], model)
+                work.positions[0, r, i] = wrapped
+                work.velocities[0, r, i] = v_next
+        elif stage == 0 and i == 0:
+            replica.rebuild[r] = 0  # a held replica never needs its lists again
 
 
 @ti.kernel

@@ -110,8 +110,18 @@ def no_run_info(folder) -> RunInfo:
                    params={}, seeds=None, config=None, L=None, dt=None, status="unknown")
 
 
+def folders_inside(path: Path) -> list[Path]:
+    """The folders a folder of runs holds: its subfolders, or for a sweep (a signac
+    project: ``.signac/`` and ``workspace/``) the job folders of its ``workspace/``."""
+    path = Path(path)
+    if (path / ".signac").is_dir() and (path / "workspace").is_dir():
+        path = path / "workspace"
+    return sorted(q for q in path.iterdir() if q.is_dir())
+
+
 def expand_run_folders(paths) -> list[Path]:
-    """Run folders (with run.json) named by ``paths``: each one, or the run folders inside it."""
+    """Run folders (with run.json) named by ``paths``: each one, or the run folders inside it
+    (:func:`folders_inside`: a sweep's job folders too)."""
     from ..run.meta import RUN_JSON
     out = []
     for p in paths:
@@ -119,7 +129,7 @@ def expand_run_folders(paths) -> list[Path]:
         if (p / RUN_JSON).is_file():
             out.append(p)
         elif p.is_dir():
-            inner = sorted(q for q in p.iterdir() if (q / RUN_JSON).is_file())
+            inner = [q for q in folders_inside(p) if (q / RUN_JSON).is_file()]
             if not inner:
                 raise UsageError(f"{p}: neither a run folder (no run.json) nor a folder of run folders")
             out.extend(inner)
@@ -146,7 +156,7 @@ def find_run_folders(paths) -> list[Path]:
         if _is_run_folder(path):
             found = [path]
         elif path.is_dir():
-            found = sorted(p for p in path.iterdir() if p.is_dir() and _is_run_folder(p))
+            found = [p for p in folders_inside(path) if _is_run_folder(p)]
             if not found:
                 raise UsageError(f"{raw}: not a run folder (no observables.h5 in it or in its "
                                  "subfolders)")

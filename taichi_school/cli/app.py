@@ -27,6 +27,7 @@ from ..run.signals import EarlyStop, early_stop_line, install_early
 from .analyze import add_analyze_arguments, cmd_analyze
 from .common import PROG
 from .configs import add_configs_arguments, cmd_configs
+from .export import add_export_arguments, cmd_export
 from .pictures import add_figure_arguments, add_render_arguments, cmd_figure, cmd_render
 from .plot import add_plot_arguments, cmd_plot
 from .run import add_run_arguments, cmd_run
@@ -90,10 +91,26 @@ register("analyze", "tabulate the paper's measurements of run folders (CSV and J
 register("plot", "draw the paper's figure types from run folders (needs the plot extra)",
          add_plot_arguments, cmd_plot)
 
+register("sweep", "run a parameter sweep (state points x samples) locally or on SLURM",
+         "taichi_school.cli.sweep:add_sweep_arguments", "taichi_school.cli.sweep:cmd_sweep",
+         description="Create or update a sweep's signac data space (default renders/sweeps/<name>/) "
+                     "and run every job that is not completed: with --executor local in worker "
+                     "processes here, with --executor slurm as a SLURM job array (checkpointed and "
+                     "requeued at the time limit). Run it again to resume, extend or add samples.")
+register("status", "show a sweep's progress: samples per state point by state",
+         "taichi_school.cli.sweep:add_status_arguments", "taichi_school.cli.sweep:cmd_status",
+         description="One row per state point: samples completed, running, interrupted, failed and "
+                     "pending, the time reached and the agent-steps per second; exit code 0 only "
+                     "when every sample is completed.")
 register("render", "re-render a run's movie and snapshots from its trajectory, with another camera",
          add_render_arguments, cmd_render)
 register("figure", "compose the final snapshots of several runs into one panel figure",
          add_figure_arguments, cmd_figure)
+register("export", "write the scalar observables of run folders as one table (CSV or parquet)",
+         add_export_arguments, cmd_export,
+         description="Write one tidy table of every scalar observable of a run folder or of the "
+                     "run folders in a sweep folder: one row per time and replica, with the run, "
+                     "the control parameters, N and the seed (pandas; parquet needs pyarrow).")
 
 
 # --------------------------------------------------------------------------- main

@@ -154,8 +154,8 @@ def replica_parameters(model, ensemble) -> dict[str, np.ndarray]:
     return {p.key: np.asarray(out[p.key], dtype=p.dtype) for p in table}
 
 
-def replica_seeds(seed: int, n: int) -> list[int]:
+def replica_seeds(seed: int, n: int, first: int = 0) -> list[int]:
     """One 32-bit seed per replica: replica r uses
-    ``int(np.random.SeedSequence([seed, r]).generate_state(1)[0])``, so a replica's
-    seed depends only on the base seed and its index r."""
-    return [int(np.random.SeedSequence([seed, r]).generate_state(1)[0]) for r in range(n)]
+    ``int(np.random.SeedSequence([seed, first + r]).generate_state(1)[0])``, so a
+    replica's seed depends only on the base seed and its sample index ``first + r``."""
+    return [int(np.random.SeedSequence([seed, first + r]).generate_state(1)[0]) for r in range(n)]

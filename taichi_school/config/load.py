@@ -31,7 +31,8 @@ from .ensemble import control_parameters
 from .messages import format_value
 from .schema import INITIAL_OPTIONS, ModelConfig, RunConfig
 
-__all__ = ["load_config", "list_shipped_configs", "shipped_config_text"]
+__all__ = ["load_config", "list_shipped_configs", "shipped_config_text", "read_yaml_file",
+           "list_shipped_sweeps", "shipped_sweep_path"]
 
 #: Override keys whose string values are taken as they are (not parsed as YAML).
 STRING_KEYS = {"name", "initial.kind", "initial.path", "backend.arch", "backend.precision"}
@@ -209,6 +210,13 @@ def _read_text(path: Path, label: str) -> str:
         raise ConfigError(f"cannot read {label}: {exc}") from None
 
 
+def read_yaml_file(path) -> Any:
+    """The data of a YAML file, read with the limits and the loader of configs (also for
+    sweep files); :class:`ConfigError` naming the file when it cannot be read or parsed."""
+    label = str(path)
+    return _yaml_load(_read_text(Path(path), label), label)
+
+
 # --------------------------------------------------------------------------- shipped configs
 
 def _configs_root():
@@ -221,15 +229,50 @@ def _configs_root():
         return Path(__file__).resolve().parents[2] / "configs"
 
 
+#: The folder of the shipped configs that holds sweep files (not run configs).
+SWEEPS_FOLDER = "sweeps"
+
+
+def shipped_sweep_path(name: str):
+    """The shipped sweep file ``sweeps/<name>.yaml`` (``name`` with or without the
+    ``sweeps/`` prefix and ``.yaml``), or None."""
+    stem = name[: -len(".yaml")] if name.endswith(".yaml") else name
+    stem = stem.removeprefix(SWEEPS_FOLDER + "/")
+    if stem not in list_shipped_sweeps():
+        return None
+    node = _configs_root() / SWEEPS_FOLDER
+    parts = stem.split("/")
+    for part in parts[:-1]:
+        node = node / part
+    return node / (parts[-1] + ".yaml")
+
+
+def list_shipped_sweeps() -> list[str]:
+    """Names of the sweep files shipped in the package (``demo``, ``paper/fig2`` ...)."""
+    names = []
+    root = _configs_root() / SWEEPS_FOLDER
+
+    def walk(node, prefix):
+        for child in node.iterdir():
+            if child.is_dir() and not child.name.startswith(("_", ".")):
+                walk(child, prefix + child.name + "/")
+            elif child.name.endswith(".yaml"):
+                names.append(prefix + child.name[: -len(".yaml")])
+    if root.is_dir():
+        walk(root, "")
+    return sorted(names)
+
+
 def list_shipped_configs() -> list[str]:
     """Names of the configs shipped in the package, e.g. ``["paper/nu1_lambda9_zeta0.1",
-    ..., "quickstart"]``; each is accepted by :func:`load_config` in place of a path."""
+    ..., "quickstart"]``; each is accepted by :func:`load_config` in place of a path
+    (the sweep files in ``sweeps/`` are not configs: :func:`list_shipped_sweeps`)."""
     names = []
 
     def walk(node, prefix):
         for child in node.iterdir():
             if child.is_dir():
-                if not child.name.startswith(("_", ".")):
+                if not child.name.startswith(("_", ".")) and prefix + child.name != SWEEPS_FOLDER:
                     walk(child, prefix + child.name + "/")
             elif child.name.endswith(".yaml"):
                 names.append(prefix + child.name[: -len(".yaml")])

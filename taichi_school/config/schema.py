@@ -17,7 +17,6 @@ value types (YAML numbers, lists, single-value rules) are those of :mod:`.fields
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from collections.abc import Mapping
@@ -33,6 +32,7 @@ from ..errors import ConfigError
 from ..kernels.limits import MAX_INTERACTION_CAPACITY
 from ..render.presets import DEFAULT_CAMERA, check_run_camera
 from . import ensemble
+from . import identity as run_identity
 from .ensemble import PerReplica
 from .fields import (FilePath, NonNegFloat, NonNegInt, PosFloat, PosInt, Range, RunName, Vector3,
                      attraction_period_problems, expected, integer, list_of, note, rule, state_file_problems)
@@ -203,12 +203,22 @@ class InitialConfig(_Section):
 
 
 class EnsembleConfig(_Section):
-    """``replicas`` per grid point, the base ``seed`` and an optional ``grid`` of
-    control parameters (any of the keys N_u, lambda, zeta, each a non-empty list)."""
+    """``replicas`` per grid point, the base ``seed``, an optional ``grid`` of
+    control parameters (any of the keys N_u, lambda, zeta, each a non-empty list) and
+    ``first_sample``, the sample index of replica 0 (a sweep job holding samples 8-15
+    of its state point has ``first_sample: 8``; left out of the config's dict at 0)."""
 
     replicas: PosInt = 1
     seed: NonNegInt = 0
     grid: ensemble.grid_field_type(ModelConfig) = None
+    first_sample: NonNegInt = 0
+
+    @model_serializer(mode="wrap")
+    def _omit_first_sample(self, handler):
+        data = handler(self)
+        if isinstance(data, dict) and self.first_sample == 0:
+            data.pop("first_sample", None)
+        return data
 
 
 class BackendConfig(_Section):
@@ -405,10 +415,10 @@ class RunConfig(_Section):
 
     def replica_seeds(self) -> list[int]:
         """One 32-bit seed per replica: replica r uses
-        ``int(np.random.SeedSequence([ensemble.seed, r]).generate_state(1)[0])``,
-        so a replica's seed depends only on the base seed and its index r (e.g.
+        ``int(np.random.SeedSequence([ensemble.seed, ensemble.first_sample + r]).generate_state(1)[0])``,
+        so a replica's seed depends only on the base seed and its sample index (e.g.
         ``np.random.default_rng(seeds[r])`` draws its random initial state)."""
-        return ensemble.replica_seeds(self.ensemble.seed, self.n_replicas)
+        return ensemble.replica_seeds(self.ensemble.seed, self.n_replicas, self.ensemble.first_sample)
 
     # ---------------------------------------------------------------- output helpers
     def _stride(self, t: float | None) -> int | None:
@@ -461,9 +471,15 @@ class RunConfig(_Section):
         return json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"), ensure_ascii=True,
                           allow_nan=False)
 
+    def identity(self) -> dict:
+        """The run's identity: the keys that change the physics (:mod:`.identity`)."""
+        return run_identity.identity(self)
+
     def hash8(self) -> str:
-        """First 8 hex digits of the SHA-256 of :meth:`canonical_json` (name included)."""
-        return hashlib.sha256(self.canonical_json().encode("utf-8")).hexdigest()[:8]
+        """The run's hash: 8 hex digits of the SHA-256 of its identity (the keys that
+        change the physics, :mod:`.identity`; not the name, threads, arch, output
+        cadence, checkpoint interval or t_end)."""
+        return run_identity.identity_hash(self)
 
     def to_yaml(self) -> str:
         """The resolved config as YAML (sections in their usual order)."""

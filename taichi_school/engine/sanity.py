@@ -12,7 +12,7 @@ import numpy as np
 
 from ..errors import ConfigError
 
-__all__ = ["SPEED_LIMIT", "NonFiniteStateError", "FieldsTooLargeError", "check_state",
+__all__ = ["SPEED_LIMIT", "NonFiniteStateError", "FieldsTooLargeError", "check_state", "check_replicas",
            "count_nonfinite", "field_bytes", "machine_memory", "check_fields_fit", "TAICHI_INDEX_LIMIT"]
 
 #: A speed above SPEED_LIMIT * v0 is far beyond any the model reaches: the run stops.
@@ -46,29 +46,44 @@ def check_state(state: dict, v0: float, limit: float | None = SPEED_LIMIT):
     test when ``limit`` is None), else ``(replica, agent, description)`` of the first
     offending agent. ``state`` needs ``velocities``, ``wrapped_positions`` (R, N, 3),
     ``attraction`` and ``timer`` (R, N)."""
+    bad = check_replicas(state, v0, limit)
+    return bad[0] if bad else None
+
+
+def check_replicas(state: dict, v0: float, limit: float | None = SPEED_LIMIT) -> list:
+    """``(replica, agent, description)`` for every replica that fails :func:`check_state`
+    (its first non-finite agent, or when all are finite its first agent faster than
+    ``limit * v0``), in replica order; empty when all pass. Replicas marked in
+    ``state["frozen"]`` (held after an earlier failure) are not checked."""
     v = state["velocities"]
     bad_v = ~np.all(np.isfinite(v), axis=-1)
     bad_x = ~np.all(np.isfinite(state["wrapped_positions"]), axis=-1)
     bad_a = ~(np.isfinite(state["attraction"]) & np.isfinite(state["timer"]))
     bad = bad_v | bad_x | bad_a
-    if np.any(bad):
-        r, i = (int(k) for k in np.argwhere(bad)[0])
-        if bad_v[r, i]:
-            what = f"velocity {tuple(float(x) for x in v[r, i])} is not finite"
-        elif bad_x[r, i]:
-            what = f"position {tuple(float(x) for x in state['wrapped_positions'][r, i])} is not finite"
-        else:
-            what = (f"attraction {float(state['attraction'][r, i])} / timer "
-                    f"{float(state['timer'][r, i])} is not finite")
-        return r, i, what
-    if limit is None:
-        return None
-    speed = np.sqrt(np.sum(np.asarray(v, dtype=np.float64) ** 2, axis=-1))
-    fast = speed > limit * v0
-    if np.any(fast):
-        r, i = (int(k) for k in np.argwhere(fast)[0])
-        return r, i, f"speed {float(speed[r, i]):.6g} exceeds {limit:g} v0 = {limit * v0:g}"
-    return None
+    fast = np.zeros_like(bad)
+    if limit is not None:
+        speed = np.sqrt(np.sum(np.asarray(v, dtype=np.float64) ** 2, axis=-1))
+        with np.errstate(invalid="ignore"):
+            fast = speed > limit * v0
+    held = np.asarray(state.get("frozen", np.zeros(bad.shape[0], dtype=bool)), dtype=bool)
+    found = []
+    for r in range(bad.shape[0]):
+        if held[r]:
+            continue
+        if np.any(bad[r]):
+            i = int(np.argmax(bad[r]))
+            if bad_v[r, i]:
+                what = f"velocity {tuple(float(x) for x in v[r, i])} is not finite"
+            elif bad_x[r, i]:
+                what = f"position {tuple(float(x) for x in state['wrapped_positions'][r, i])} is not finite"
+            else:
+                what = (f"attraction {float(state['attraction'][r, i])} / timer "
+                        f"{float(state['timer'][r, i])} is not finite")
+            found.append((r, i, what))
+        elif np.any(fast[r]):
+            i = int(np.argmax(fast[r]))
+            found.append((r, i, f"speed {float(speed[r, i]):.6g} exceeds {limit:g} v0 = {limit * v0:g}"))
+    return found
 
 
 def count_nonfinite(fields, precision: str) -> int:

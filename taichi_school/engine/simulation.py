@@ -214,6 +214,8 @@ class Simulation:
         fields.images.from_numpy(np.ascontiguousarray(images, dtype=np.int32))
         self._kernels.load_stage_buffer(fields, self._school.work)
         self._school.replica.rebuild.fill(1)
+        self._school.replica.frozen.fill(0)
+        self.frozen = np.zeros(R, dtype=bool)
         self._time_origin = float(time)
         self._step_origin = int(step)
         self.step_count = int(step)
@@ -246,9 +248,32 @@ class Simulation:
             "timer": f.timer.to_numpy(),
             "images": images,
             "neighbour_count": self._school.work.neighbour_count.to_numpy(),
+            "frozen": self.frozen.copy(),
             "time": self.time,
             "step": self.step_count,
         }
+
+    def freeze_replicas(self, replicas) -> None:
+        """Hold ``replicas`` (indices) where they are from now on: the stepping kernels
+        skip them, so a replica whose state blew up cannot touch the others (each
+        replica's result never depends on the others). Their NaN and infinite values
+        become 0 (a position 0 lies in the box), so that binning them stays safe; the
+        other replicas' state is left bit for bit as it is. ``state()["frozen"]`` says
+        which replicas are held; it is saved and loaded with the state; :meth:`set_state`
+        releases them all."""
+        replicas = sorted({int(r) for r in replicas})
+        if not replicas:
+            return
+        if replicas[0] < 0 or replicas[-1] >= self.n_replicas:
+            raise ValueError(f"freeze_replicas: replica indices must lie in [0, {self.n_replicas})")
+        f = self._school.fields
+        for field in (f.positions, f.velocities, f.attraction, f.timer):
+            values = field.to_numpy()
+            values[replicas] = np.nan_to_num(values[replicas], nan=0.0, posinf=0.0, neginf=0.0)
+            field.from_numpy(values)
+        self._kernels.load_stage_buffer(f, self._school.work)
+        self.frozen[replicas] = True
+        self._school.replica.frozen.from_numpy(self.frozen.astype(np.int32))
 
     # ------------------------------------------------------------- dynamics
     def step(self, n: int = 1, check: bool | None = None):
@@ -395,6 +420,7 @@ class Simulation:
             "time_origin": np.array(self._time_origin),
             "step_origin": np.array(self._step_origin),
             "step": np.array(self.step_count),
+            "frozen": self.frozen.copy(),
             "box": self.box,
             "precision": np.array(self.cfg.backend.precision),
             "config": np.array(self.cfg.canonical_json()),
@@ -414,6 +440,9 @@ class Simulation:
                                data["timer"], images=data["images"],
                                time=float(data["time_origin"]), step=int(data["step_origin"]))
                 self.step_count = self._finite_step = int(data["step"])
+                if "frozen" in data and np.shape(data["frozen"]) == (self.n_replicas,) and \
+                        np.any(data["frozen"]):
+                    self.freeze_replicas(np.flatnonzero(np.asarray(data["frozen"])))
             else:
                 self.set_state(data["positions"], data["velocities"],
                                data["attraction"] if "attraction" in data else None,

@@ -9,7 +9,9 @@ Host-side shapes (what :meth:`SchoolState.to_numpy` returns and
 - ``timer`` (R, N): time left in the running attraction period, in tau0;
 - ``images`` (R, N, 3) int: periodic image counters, so that
   unwrapped = wrapped + images * L;
-- ``time`` (float) and ``step`` (int), shared by all replicas.
+- ``time`` (float) and ``step`` (int), shared by all replicas;
+- ``frozen`` (R,) bool: replicas held where they were after they failed
+  (``Simulation.freeze_replicas``).
 
 On the device positions are held wrapped into [0, L) (``positions`` field)
 next to ``images``; the wrapped values and the counters together are saved
@@ -63,8 +65,9 @@ class CandidateFields(NamedTuple):
 #: Per-replica fields the engine keeps besides the control parameters: i32, shape (R,).
 #: ``exact``: 1 = bin at every stage this step (set by the host); ``violation``: first step
 #: of the chunk where an agent moved skin/4 or more; ``rebuild``: 1 = rebuild the Verlet
-#: lists at the next step start.
-ENGINE_REPLICA_FIELDS = ("exact", "violation", "rebuild")
+#: lists at the next step start; ``frozen``: 1 = the replica failed (its state blew up) and
+#: is held where it was: the stepping kernels skip it, so it cannot touch the others.
+ENGINE_REPLICA_FIELDS = ("exact", "violation", "rebuild", "frozen")
 
 
 def replica_field_name(parameter: str) -> str:

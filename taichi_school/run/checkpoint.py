@@ -14,11 +14,13 @@ record counts.
 """
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ..config.identity import identity_json
 from ..engine.statefile import read_state_file
 from ..errors import OutputError, RunError, UsageError
 from .meta import RUN_FORMAT, now_iso
@@ -52,7 +54,7 @@ def save_checkpoint(folder, sim, writers, start_step: int, end_step: int) -> dic
 @dataclass
 class Resume:
     """What :func:`load_checkpoint` found: the simulation at the checkpoint, the run's
-    start and end steps, every writer's record count and the run.json ``checkpoint`` entry."""
+    start step and this session's end step (the config's ``integrator.n_steps`` after the start), every writer's record count and the run.json ``checkpoint`` entry."""
     sim: object
     start_step: int
     end_step: int
@@ -74,9 +76,9 @@ def load_checkpoint(path, cfg, writers) -> Resume:
         raise RunError(f"cannot resume: {path} cannot be read ({exc.__cause__ or exc}); use "
                        "--force to start over") from None
     stored = str(data.get("config", ""))
-    if stored and stored != cfg.canonical_json():
-        raise RunError(f"cannot resume: {path} was written for another config; use --force to "
-                       "start over")
+    if stored and _identity_of(stored) != identity_json(cfg):
+        raise RunError(f"cannot resume: {path} was written for other physics (another identity, "
+                       "see taichi_school.config.identity); use --force to start over")
     counts = {}
     for w in writers:
         key = f"records_{w.name}"
@@ -93,4 +95,13 @@ def load_checkpoint(path, cfg, writers) -> Resume:
     step = sim.step_count
     entry = {"file": CHECKPOINT, "step": step, "t": float(sim.time_at(step)), "written": None,
              "records": counts}
-    return Resume(sim, int(data["run_start_step"]), int(data["run_end_step"]), counts, entry)
+    start = int(data["run_start_step"])
+    # The end is this session's: a later integrator.t_end extends the run.
+    return Resume(sim, start, start + int(cfg.integrator.n_steps), counts, entry)
+
+
+def _identity_of(canonical: str) -> str | None:
+    try:
+        return identity_json(json.loads(canonical))
+    except ValueError:
+        return None

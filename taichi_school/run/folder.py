@@ -2,7 +2,7 @@
 new run, a ``--resume`` and a ``--force`` find and do there (:func:`plan_run`).
 
 A run folder is the run's alone. A run starts only in a folder that does not exist, is
-empty (a ``.lock`` left by a killed run aside) or holds a run of this project (a run.json
+empty (a ``.lock`` left by a killed run and a sweep job's signac files aside) or holds a run of this project (a run.json
 object of format :data:`~.meta.RUN_FORMAT`); it refuses every other folder, ``--force``
 or not, and changes nothing there. ``--force`` removes only the files the run in the
 folder recorded (run.json ``files``, plus :data:`RUN_FILES` and the temporary files our
@@ -22,7 +22,7 @@ from pathlib import Path
 from ..errors import RunError
 from ..files import display_path
 from .checkpoint import CHECKPOINT
-from .meta import CONFIG_YAML, RUN_FORMAT, RUN_JSON, read_run_json
+from .meta import CONFIG_YAML, OLD_RUN_FORMATS, RUN_FORMAT, RUN_FORMATS, RUN_JSON, read_run_json
 
 LOCK = ".lock"
 #: The files every run writes, whatever its writers (``--force`` removes them with the
@@ -185,7 +185,7 @@ def recorded_files(folder: Path, meta: dict) -> set[Path]:
     for value in (files.values() if isinstance(files, dict) else ()):
         for name in (value if isinstance(value, list) else [value]):
             p = _inside(folder, name)
-            if p is not None:
+            if p is not None and not p.name.startswith(SIGNAC_PREFIX):
                 paths.add(p)
     return paths
 
@@ -213,9 +213,16 @@ def _relative(folder: Path, p) -> Path | None:
     return None
 
 
+#: Files a run folder may hold that are not the run's: a sweep job's signac state point
+#: and document (``signac_statepoint.json``, ``signac_job_document.json``), which a run
+#: leaves alone (``--force`` too).
+SIGNAC_PREFIX = "signac_"
+
+
 def foreign_entries(folder: Path) -> list[str]:
-    """What ``folder`` holds besides the lock (names, sorted)."""
-    return sorted(p.name for p in Path(folder).iterdir() if p.name != LOCK)
+    """What ``folder`` holds besides the lock and a sweep job's signac files (names, sorted)."""
+    return sorted(p.name for p in Path(folder).iterdir()
+                  if p.name != LOCK and not p.name.startswith(SIGNAC_PREFIX))
 
 
 def clear_run(folder: Path, meta: dict, writers) -> None:
@@ -262,10 +269,27 @@ def read_own_run(folder: Path) -> dict | None:
         meta = read_run_json(folder)
     except RunError as exc:
         raise RunError(f"{exc}; {advice}") from None
-    if meta is not None and meta.get("format") != RUN_FORMAT:
+    if meta is not None and meta.get("format") not in RUN_FORMATS:
         raise RunError(f"{display_path(Path(folder) / RUN_JSON)} is not a taichi-school run's "
                        f"(format {meta.get('format')!r}, expected {RUN_FORMAT!r}); {advice}")
     return meta
+
+
+def _identity_differences(prior: dict, cfg) -> str:
+    """The identity keys in which ``cfg`` differs from the run of ``prior`` (its run.json)."""
+    from ..config.identity import flatten, identity
+    stored = prior.get("config")
+    if not isinstance(stored, dict):
+        return "its run.json holds no config"
+    old, new = flatten(identity(stored)), flatten(identity(cfg))
+    keys = [k for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
+    return ", ".join(f"{k} = {new.get(k)!r} here, {old.get(k)!r} there" for k in keys[:_SHOWN]) + (
+        f" and {len(keys) - _SHOWN} more" if len(keys) > _SHOWN else "")
+
+
+def _end_step(prior: dict, cfg) -> int:
+    """The end step a session of ``cfg`` gives the run of ``prior``."""
+    return int(prior.get("start_step", 0)) + int(cfg.integrator.n_steps)
 
 
 def plan_run(folder: Path, cfg, writers, *, resume: bool, force: bool):
@@ -273,7 +297,10 @@ def plan_run(folder: Path, cfg, writers, *, resume: bool, force: bool):
 
     Returns ``(plan, prior)``: ``plan`` is the checkpoint to resume from, None (start
     at t = 0) or "completed" (a ``--resume`` of a finished run); ``prior`` is the
-    run.json to continue (a resume) or None. ``force`` removes the files of the run in
+    run.json to continue (a resume, or the extension of a completed run to a later
+    ``integrator.t_end``) or None. The run in the folder must have the same identity
+    (physics) and recording settings (:mod:`taichi_school.config.identity`); threads,
+    arch, checkpoint interval and the end may differ. ``force`` removes the files of the run in
     the folder first (:func:`clear_run`). Raises :class:`RunError`, having changed
     nothing, for every other case (a folder that is not empty and holds no run of this
     project, another config's run, an unfinished run without ``--resume``, a completed
@@ -295,18 +322,48 @@ def plan_run(folder: Path, cfg, writers, *, resume: bool, force: bool):
         clear_run(folder, prior, writers)
         return None, None
     status = prior.get("status", "unknown")
+    if prior.get("format") in OLD_RUN_FORMATS:
+        raise RunError(f"{where} holds a run made by an older taichi-school (run format "
+                       f"{prior.get('format')!r}, whose hash covered the whole config, not only its "
+                       "physics): it can be analysed and rendered, but not resumed or extended; "
+                       "use --force to run it again there or --out to choose another folder")
     if prior.get("hash") != cfg.hash8():
-        raise RunError(f"{where} holds a run of another config (hash {prior.get('hash')}, this "
-                       f"config {cfg.hash8()}); use --force to overwrite it or --out to "
-                       "choose another folder")
-    if not resume:
-        if status == "completed":
+        raise RunError(f"{where} holds a run of other physics (hash {prior.get('hash')}, this "
+                       f"config {cfg.hash8()}: {_identity_differences(prior, cfg)}); use --force "
+                       "to overwrite it or --out to choose another folder")
+    from ..config.identity import recording_changes
+    changes = recording_changes(prior.get("config") or {}, cfg)
+    if changes:
+        raise RunError(f"the run in {where} recorded its files with other settings: "
+                       f"{'; '.join(changes)}; a run continues only with the settings it "
+                       "recorded with (remove those --set), or use --force to start over or "
+                       "--out to choose another folder")
+    end = _end_step(prior, cfg)
+    done = int(prior.get("end_step", end))
+    t_end = cfg.integrator.duration
+    if status == "completed":
+        if end < done:
+            raise RunError(f"the run in {where} is completed at t = {prior.get('t', '?')}; "
+                           f"integrator.t_end = {t_end:g} would end it earlier, and a run is never "
+                           "shortened; use --force to run it again or --out to choose another folder")
+        if end == done:
+            if resume:
+                return "completed", None
             raise RunError(f"a completed run of this config is already in {where}; use --force "
-                           "to run it again or --out to choose another folder")
+                           "to run it again or --out to choose another folder (to continue it "
+                           "further, give a later end, e.g. --set integrator.t_end="
+                           f"{2 * t_end:g})")
+        ckpt = folder / CHECKPOINT
+        if not ckpt.is_file():
+            raise RunError(f"the completed run in {where} has no {CHECKPOINT} to continue from; "
+                           "use --force to run it again to the new end")
+        return ckpt, prior  # an extension to the later end
+    if not resume:
         raise RunError(f"an unfinished run of this config (status {status}, t = "
                        f"{prior.get('t', '?')}) is in {where}; use --resume to continue it or "
                        "--force to start over")
-    if status == "completed":
-        return "completed", None
+    if end < int(prior.get("step", 0)):
+        raise RunError(f"the run in {where} is at t = {prior.get('t', '?')}, past "
+                       f"integrator.t_end = {t_end:g}; give a later end, or use --force to start over")
     ckpt = folder / CHECKPOINT
     return (ckpt if ckpt.is_file() else None), prior

@@ -76,6 +76,8 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import OutputError, RunError
 from ..files import display_path
 from ..writers.base import RunContext, Snapshot, check_names
@@ -94,7 +96,7 @@ from .meta import (
     write_json_atomic,
 )
 from .progress import Progress
-from .sanity import SPEED_LIMIT, Blowup, check_state
+from .sanity import SPEED_LIMIT, Blowup, check_replicas, check_state
 from .signals import CLOSING, OPENING, RUNNING, STARTING, HardStop, StopSignals, signal_name
 
 __all__ = ["run", "RunResult", "check_state", "SPEED_LIMIT", "CHUNK_TARGET_S", "EXIT_COMPLETED",
@@ -178,6 +180,7 @@ class _Run:
                                force=self.force)
         if prior is not None:
             self.meta = prior
+        self.extending = prior is not None and prior.get("status") == "completed"
         return plan
 
     def _start_simulation(self, plan) -> dict | None:
@@ -242,7 +245,7 @@ class _Run:
             files = {"run": RUN_JSON, "config": CONFIG_YAML, "checkpoint": CHECKPOINT,
                      **{w.name: [self._relative(p) for p in w.output_paths()] for w in self.writers}}
             self._wall0 = time.perf_counter()
-            self.session = begin_session(self.meta, resume_command=self.resume_command,
+            self.session = begin_session(self.meta, self.cfg, resume_command=self.resume_command,
                                          files=files, resumed=counts is not None or not fresh_meta,
                                          step=self.sim.step_count, command=self.command)
             self._update_meta("running")
@@ -282,20 +285,36 @@ class _Run:
             time.perf_counter() - t0
         return st
 
-    def _check(self, state: dict, step: int) -> None:
+    def _check(self, state: dict, step: int) -> dict:
+        """Check ``state`` (:func:`check_replicas`). A replica that fails while others of
+        the batch go on is recorded in run.json ``failed_replicas`` and held
+        (``Simulation.freeze_replicas``); when none is left the run fails
+        (:class:`Blowup`). Returns the state to record (fresh after a freeze)."""
         t0 = time.perf_counter()
-        bad = check_state(state, float(self.cfg.model.v0))
+        bad = check_replicas(state, float(self.cfg.model.v0))
         self.timing["checking_s"] += time.perf_counter() - t0
-        if bad is not None:
-            r, i, what = bad
-            t = self.time_of(step)
-            good = self.time_of(self._good_step)
+        if not bad:
+            self._good_step = step
+            return state
+        t, good = self.time_of(step), self.time_of(self._good_step)
+        held = set(np.flatnonzero(state["frozen"])) if "frozen" in state else set()
+        left = [r for r in range(self.cfg.n_replicas) if r not in held and r not in {b[0] for b in bad}]
+        if not left:
+            r, i, what = bad[0]
             ck = self.last_checkpoint
             kept = (f"the last good checkpoint (t = {ck['t']:.6g}) is kept" if ck
                     else "there is no checkpoint")
+            more = f"; {len(bad) - 1} other replica(s) failed with it" if len(bad) > 1 else ""
             raise Blowup(f"replica {r}, agent {i}, t = {t:.6g}: {what} (the state was good at "
-                          f"t = {good:.6g}; {kept})")
+                         f"t = {good:.6g}; {kept}){more}")
+        failed = self.meta.setdefault("failed_replicas", {})
+        for r, i, what in bad:
+            failed[str(r)] = f"agent {i}, t = {t:.6g}: {what} (the state was good at t = {good:.6g})"
+            self.log(f"replica {r} failed: {failed[str(r)]}; it is held from here on (its "
+                     f"observables are NaN), the other {len(left)} go on")
+        self.sim.freeze_replicas([b[0] for b in bad])
         self._good_step = step
+        return self._state()
 
     def _run_loop(self, fresh_start: bool) -> RunResult:
         import taichi as ti
@@ -309,7 +328,7 @@ class _Run:
             try:
                 self.signals.enter(RUNNING)                             # 7
                 self.progress = Progress(self, self.progress_mode)
-                verb = "running" if fresh_start else "resuming"
+                verb = "running" if fresh_start else ("extending" if self.extending else "resuming")
                 self.log(f"{verb} {cfg.name} ({cfg.model.N} agents x {cfg.n_replicas} replica"
                          f"{'s' if cfg.n_replicas != 1 else ''}, t = {self.time_of(sim.step_count):.6g}"
                          f" -> {self.time_of(self.end_step):.6g}) in {display_path(self.folder)}")
@@ -317,8 +336,7 @@ class _Run:
                 end = self.end_step
                 pending = None
                 if fresh_start:                                         # 8
-                    st = self._state()
-                    self._check(st, step)
+                    st = self._check(self._state(), step)
                     if any(w.trigger(step) for w in self.writers):
                         snap = Snapshot(step, self.time_of(step), st, cfg, sim)
                         if step < end:
@@ -341,8 +359,7 @@ class _Run:
                     step = target
                     grow = max(4 * cap, 4)
                     cap = int(min(max(1.0, CHUNK_TARGET_S / per_step), grow)) if per_step > 0 else grow
-                    st = self._state()
-                    self._check(st, step)
+                    st = self._check(self._state(), step)
                     if pending is not None:
                         pending.state["neighbour_count"] = st["neighbour_count"]
                         self._fire(pending)
@@ -416,7 +433,10 @@ class _Run:
             rate = m.get("agent_steps_per_s")
             msg = (f"completed {self.cfg.name} in {where} (t = {m['t']:.6g}, "
                    f"{m['wall_time_s']:.1f} s" + (f", {rate:.3g} agent-steps/s" if rate else "") + ")"
-                   + "".join(f"\n    {line}" for line in final_summary(self.folder, self.writers)))
+                   + "".join(f"\n    {line}" for line in final_summary(self.folder, self.writers))
+                   + "".join(f"\n    replica {r} failed: {why}"
+                             for r, why in sorted((m.get("failed_replicas") or {}).items(),
+                                                  key=lambda kv: int(kv[0]))))
         elif status == "interrupted":
             msg = f"interrupted ({reason}); resume with:\n    {self.resume_command}"
         else:

@@ -5,9 +5,14 @@ replica seeds and control parameters, versions (taichi-school, Taichi, NumPy, Py
 arch, precision, threads, host, start and end times, wall time, agent-steps per
 second, the time spent stepping and in each writer (``timing``), the record count of
 every writer, the last checkpoint, and ``status``: ``running``, ``completed``,
-``interrupted`` or ``failed`` (with ``reason``). ``sessions`` lists every invocation
-(the first one and each ``--resume``; one that died without a word is marked
-``killed`` by the next). The loop writes it at the start, at every checkpoint and at
+``interrupted`` or ``failed`` (with ``reason``), and ``failed_replicas`` (replica index
+to reason) for the replicas of a batch that failed while the others went on. ``config``
+is the config of the latest session; ``identity`` its physics (the keys ``hash`` is
+made of). ``sessions`` lists every invocation (the first one, each ``--resume`` and
+each extension to a later t_end; one that died without a word is marked ``killed`` by
+the next), each with its ``settings`` (the session keys of
+:data:`taichi_school.config.identity.SESSION_KEYS`: name, t_end or steps, arch, threads,
+checkpoint interval). The loop writes it at the start, at every checkpoint and at
 the end, interruption or failure.
 
 So that the last word can be written on a full disk, a running run keeps a little
@@ -31,7 +36,13 @@ import numpy as np
 from ..errors import OutputError, RunError
 from ..files import atomic_write, display_path
 
-RUN_FORMAT = "taichi-school-run-1"
+#: The format of run.json written now: a run's ``hash`` is that of its identity (its
+#: physics, :mod:`taichi_school.config.identity`). Format 1 (taichi-school 0.1) hashed the
+#: whole config: its runs are read and analysed, not resumed or extended.
+RUN_FORMAT = "taichi-school-run-2"
+OLD_RUN_FORMATS = ("taichi-school-run-1",)
+#: Every run.json format this version reads.
+RUN_FORMATS = OLD_RUN_FORMATS + (RUN_FORMAT,)
 
 RUN_JSON = "run.json"
 CONFIG_YAML = "config.yaml"
@@ -162,9 +173,11 @@ def base_meta(cfg, folder, resume_command: str) -> dict:
         "format": RUN_FORMAT,
         "name": cfg.name,
         "hash": cfg.hash8(),
+        "identity": cfg.identity(),
         "folder": str(Path(folder).absolute()),
         "status": "running",
         "reason": None,
+        "failed_replicas": {},
         "config": cfg.to_dict(),
         "config_yaml": cfg.to_yaml(),
         "seeds": cfg.replica_seeds(),
@@ -193,12 +206,27 @@ def base_meta(cfg, folder, resume_command: str) -> dict:
     }
 
 
-def begin_session(meta: dict, *, resume_command: str, files: dict, resumed: bool, step: int,
+def session_settings(cfg) -> dict:
+    """The session keys of ``cfg`` (:data:`~taichi_school.config.identity.SESSION_KEYS`),
+    by dotted key."""
+    from ..config.identity import SESSION_KEYS, flatten
+    flat = flatten(cfg.to_dict())
+    return {k: flat.get(k) for k in SESSION_KEYS}
+
+
+def begin_session(meta: dict, cfg, *, resume_command: str, files: dict, resumed: bool, step: int,
                   command) -> dict:
-    """Mark ``meta`` running for a new session and append that session's entry (returned).
+    """Mark ``meta`` running for a new session of ``cfg`` and append that session's entry
+    (returned): ``config`` becomes this session's, and so do arch, threads and the
+    versions; the session records its :func:`session_settings`.
 
     An earlier session still marked running died without updating run.json: it
     becomes ``killed``."""
+    from ..engine import backend
+    meta["config"], meta["config_yaml"], meta["name"] = cfg.to_dict(), cfg.to_yaml(), cfg.name
+    meta["arch"], meta["threads"] = cfg.backend.arch, cfg.backend.threads
+    meta["versions"] = backend.versions()
+    meta.setdefault("failed_replicas", {})
     meta["status"], meta["reason"], meta["ended"] = "running", None, None
     meta["resume_command"] = resume_command
     meta["files"] = files
@@ -208,7 +236,8 @@ def begin_session(meta: dict, *, resume_command: str, files: dict, resumed: bool
             s["status"] = "killed"  # that process died without updating run.json
     session = {"started": now_iso(), "ended": None, "status": "running", "resumed": resumed,
                "start_step": step, "end_step": step, "pid": os.getpid(), "host": platform.node(),
-               "command": command, "wall_time_s": 0.0}
+               "command": command, "settings": session_settings(cfg),
+               "versions": meta["versions"], "wall_time_s": 0.0}
     meta.setdefault("sessions", []).append(session)
     return session
 

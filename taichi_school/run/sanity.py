@@ -5,9 +5,9 @@ behind ``Simulation.step(check=True)``); the run adds the speed limit and its ow
 """
 from __future__ import annotations
 
-from ..engine.sanity import SPEED_LIMIT, check_state
+from ..engine.sanity import SPEED_LIMIT, check_replicas, check_state
 
-__all__ = ["SPEED_LIMIT", "Blowup", "check_state"]
+__all__ = ["SPEED_LIMIT", "Blowup", "check_state", "check_replicas"]
 
 
 class Blowup(Exception):

@@ -1,0 +1,176 @@
+"""The SLURM executor: a sweep's jobs as one SLURM job array, through submitit.
+
+Each array task runs :class:`SweepTask`, which starts the job's worker
+(``python -m taichi_school.sweep.worker JOB_FOLDER --threads CPUS``) as a child process
+and waits for it. Jobs are checkpointable:
+
+- at the time-limit warning (submitit asks SLURM for SIGUSR2 ``signal_delay_s`` before
+  the limit) submitit calls :meth:`SweepTask.checkpoint`, which sends the worker SIGTERM
+  (it writes its checkpoint and exits 143) and hands submitit the same task again;
+  submitit requeues the job, and the requeued task resumes the run from its checkpoint,
+  bit for bit;
+- on preemption or ``scontrol requeue`` SLURM sends SIGTERM to the job's processes: the
+  worker checkpoints and exits; SLURM starts the job again later and it resumes.
+
+A job that dies without a result (killed, node failure, out of memory ...) is found by
+``taichi-school status`` through ``sacct`` (:func:`slurm_job_states`) and reported
+failed; the next ``sweep`` call submits it again, and it resumes from its last checkpoint.
+
+Options (sweep file ``slurm:`` or command-line flags): partition, time_min,
+cpus_per_task, mem_gb, account, array_parallelism, signal_delay_s and any other sbatch
+option (``sbatch: {qos: normal}``). submitit's logs are in ``slurm/`` of the sweep folder.
+"""
+from __future__ import annotations
+
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from ..errors import UsageError
+
+__all__ = ["SweepTask", "submit_slurm", "slurm_job_states", "wait_slurm", "SLURM_LOGS",
+           "ACTIVE_STATES"]
+
+SLURM_LOGS = "slurm"
+#: SLURM states in which a job will still run (or is running).
+ACTIVE_STATES = ("PENDING", "RUNNING", "REQUEUED", "RESIZING", "SUSPENDED", "CONFIGURING",
+                 "COMPLETING", "REQUEUE_HOLD", "REQUEUE_FED", "SIGNALING", "STAGE_OUT")
+#: How long a checkpoint request waits for the worker's clean stop.
+STOP_WAIT_S = 60.0
+
+
+def _submitit():
+    try:
+        import submitit
+    except ImportError:
+        raise UsageError("--executor slurm needs submitit: pip install submitit") from None
+    return submitit
+
+
+class SweepTask:
+    """The callable of one SLURM array task: run one job's worker (see the module)."""
+
+    def __init__(self, folder: str, threads: int):
+        self.folder = str(folder)
+        self.threads = int(threads)
+        self._proc = None
+
+    def __getstate__(self):
+        return {"folder": self.folder, "threads": self.threads}
+
+    def __setstate__(self, state):
+        self.__init__(state["folder"], state["threads"])
+
+    def __call__(self) -> int:
+        cmd = [sys.executable, "-m", "taichi_school.sweep.worker", self.folder,
+               "--threads", str(self.threads), "--progress", "log"]
+        self._proc = subprocess.Popen(cmd)
+        rc = self._proc.wait()
+        if rc not in (0, 130, 143):
+            raise RuntimeError(f"the run in {self.folder} ended with exit code {rc}; see its run.json")
+        return rc
+
+    def checkpoint(self, *args, **kwargs):
+        """submitit's hook at the time-limit warning: stop the worker cleanly (it writes its
+        checkpoint) and give submitit this task to requeue."""
+        submitit = _submitit()
+        proc = self._proc
+        if proc is not None and proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=STOP_WAIT_S)
+            except subprocess.TimeoutExpired:
+                proc.kill()  # its last checkpoint is kept
+        return submitit.helpers.DelayedSubmission(SweepTask(self.folder, self.threads))
+
+
+def _executor(folder: Path, spec, options: dict):
+    submitit = _submitit()
+    if shutil.which("sbatch") is None:
+        raise UsageError("--executor slurm: no sbatch on this machine's PATH (SLURM is not "
+                         "installed here); use --executor local, or run on the cluster's login node")
+    o = spec.slurm.model_copy(update={k: v for k, v in options.items() if v is not None})
+    executor = submitit.SlurmExecutor(folder=str(folder / SLURM_LOGS / "%j"), max_num_timeout=1000)
+    params = dict(time=int(o.time_min), cpus_per_task=int(o.cpus_per_task),
+                  mem=f"{int(round(o.mem_gb * 1024))}M", array_parallelism=int(o.array_parallelism),
+                  signal_delay_s=int(o.signal_delay_s), job_name=f"taichi-school-{spec.name}",
+                  additional_parameters=dict(o.sbatch))
+    if o.partition:
+        params["partition"] = o.partition
+    if o.account:
+        params["account"] = o.account
+    executor.update_parameters(**params)
+    return executor, o
+
+
+def submit_slurm(plan, todo, options: dict) -> list:
+    """Submit the jobs ``todo`` of ``plan`` as one job array; records each SLURM job id in
+    its signac document (``slurm``); returns the submitit jobs."""
+    from ..run.meta import now_iso
+    executor, o = _executor(Path(plan.folder), plan.spec, options)
+    with executor.batch():
+        handles = [executor.submit(SweepTask(str(j.path), o.cpus_per_task)) for j in todo]
+    for job, handle in zip(todo, handles):
+        job.job.doc["slurm"] = {"job_id": str(handle.job_id), "submitted": now_iso(),
+                                "logs": str(Path(plan.folder) / SLURM_LOGS / str(handle.job_id))}
+    return handles
+
+
+def _expand(jid: str) -> list[str]:
+    """``123_[0-2,5%4]`` to ``["123_0", "123_1", "123_2", "123_5"]``; others as they are."""
+    base, _, rest = jid.partition("_[")
+    if not rest:
+        return [jid]
+    out = []
+    for part in rest.rstrip("]").split("%")[0].split(","):
+        a, _, b = part.partition("-")
+        if a.isdigit() and (not b or b.isdigit()):
+            out += [f"{base}_{k}" for k in range(int(a), int(b or a) + 1)]
+    return out
+
+
+def _query(cmd: list[str], wanted: set, out: dict) -> None:
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.SubprocessError):
+        return
+    for line in p.stdout.splitlines():
+        jid, _, state = line.strip().partition("|")
+        for one in _expand(jid):
+            if one in wanted and one not in out:
+                out[one] = state.split()[0] if state.strip() else ""
+
+
+def slurm_job_states(job_ids) -> dict:
+    """SLURM's state of each job id (``"123_4"`` for array tasks) from ``sacct`` (and
+    ``squeue`` for those accounting does not know yet); ids SLURM does not know are left
+    out."""
+    ids = {str(x) for x in job_ids}
+    if not ids:
+        return {}
+    bases = ",".join(sorted({i.split("_")[0] for i in ids}))
+    out: dict = {}
+    if shutil.which("squeue"):  # squeue first: a requeued job's live state
+        _query(["squeue", "-h", "-r", "-o", "%i|%T", "-j", bases], ids, out)
+    if shutil.which("sacct"):
+        _query(["sacct", "-n", "-P", "-X", "-o", "JobID,State", "-j", bases], ids, out)
+    return out
+
+
+def wait_slurm(job_ids, poll_s: float = 5.0, log=None) -> dict:
+    """Wait until none of ``job_ids`` is in an :data:`ACTIVE_STATES` state; returns the
+    final states. A job SLURM no longer reports counts as ended."""
+    ids = [str(x) for x in job_ids]
+    last = None
+    while True:
+        states = slurm_job_states(ids)
+        active = [i for i in ids if states.get(i, "").rstrip("+") in ACTIVE_STATES]
+        if log is not None and len(active) != last:
+            log(f"{len(active)} of {len(ids)} SLURM job(s) still queued or running")
+            last = len(active)
+        if not active:
+            return states
+        time.sleep(poll_s)
