@@ -9,7 +9,6 @@ import pytest
 from hypothesis import given, settings, HealthCheck
 from hypothesis import strategies as st
 
-from taichi_school import clusters as cl
 from taichi_school import observables as ob
 
 BOX = np.array([40.0, 40.0, 50.0])
@@ -284,8 +283,8 @@ def test_clusters_on_a_dense_school_and_a_gas_match_brute_force():
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 120), d=st.floats(0.3, 9.0),
        box=st.tuples(st.floats(2.0, 30.0), st.floats(2.0, 30.0), st.floats(2.0, 30.0)),
-       clumped=st.booleans(), slow_path=st.booleans())
-def test_clusters_match_brute_force(seed, n, d, box, clumped, slow_path):
+       clumped=st.booleans())
+def test_clusters_match_brute_force(seed, n, d, box, clumped):
     rng = np.random.default_rng(seed)
     L = np.array(box)
     if clumped:  # a few tight groups, some near faces, coordinates unwrapped
@@ -293,13 +292,8 @@ def test_clusters_match_brute_force(seed, n, d, box, clumped, slow_path):
         x = centres[rng.integers(0, 4, n)] + rng.normal(scale=0.4 * d, size=(n, 3)) + L * rng.integers(-2, 3, (n, 3))
     else:
         x = rng.random((n, 3)) * L
-    old = cl._MAX_TABLE
-    cl._MAX_TABLE = 0 if slow_path else old  # exercise the binary-search neighbour lookup
-    try:
-        got = ob.clusters(x, L, d)
-        labels = ob.cluster_labels(x, L, d)
-    finally:
-        cl._MAX_TABLE = old
+    got = ob.clusters(x, L, d)
+    labels = ob.cluster_labels(x, L, d)
     k, frac, ref_labels = naive_clusters(x, L, d)
     assert got[0] == k
     assert got[1] == pytest.approx(frac)

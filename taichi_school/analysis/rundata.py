@@ -119,6 +119,18 @@ def folders_inside(path: Path) -> list[Path]:
     return sorted(q for q in path.iterdir() if q.is_dir())
 
 
+def _along_t(ds, t) -> bool:
+    """Whether the observables.h5 dataset ``ds`` is a record series (its first axis is
+    ``t``): by its ``dims`` attribute (``"t replica component"``, also in files without
+    dimension scales), else by its length."""
+    dims = ds.attrs.get("dims")
+    if isinstance(dims, bytes):
+        dims = dims.decode()
+    if isinstance(dims, str) and dims.strip():
+        return dims.replace(",", " ").split()[0] == "t"
+    return ds.ndim >= 1 and ds.shape[0] in (t.shape[0], t.shape[0] - 1)
+
+
 def expand_run_folders(paths) -> list[Path]:
     """Run folders (with run.json) named by ``paths``: each one, or the run folders inside it
     (:func:`folders_inside`: a sweep's job folders too)."""
@@ -223,7 +235,7 @@ def load_run(folder) -> RunData:
         if "t" not in f:
             raise UsageError(f"{display_path(path)} holds no records yet")
         try:
-            obs = {k: f[k][()] for k in f if isinstance(f[k], h5py.Dataset)}
+            obs = {k: f[k][()] for k in f if isinstance(f[k], h5py.Dataset) and _along_t(f[k], f["t"])}
             attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
             params = {k: f["replicas"][k][()] for k in f["replicas"]} if "replicas" in f else {}
         except (OSError, KeyError, ValueError, TypeError) as exc:  # a damaged file

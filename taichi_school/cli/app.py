@@ -61,6 +61,8 @@ def _resolve(target):
     return getattr(importlib.import_module(module), func)
 
 
+#: The commands that run a simulation: the early signal handlers pass to the run.
+RUN_COMMANDS = ("run", "sweep-job")
 #: Every subcommand, in the order ``taichi-school --help`` lists them.
 COMMANDS: dict[str, Command] = {}
 
@@ -102,6 +104,9 @@ register("status", "show a sweep's progress: samples per state point by state",
          description="One row per state point: samples completed, running, interrupted, failed and "
                      "pending, the time reached and the agent-steps per second; exit code 0 only "
                      "when every sample is completed.")
+register("sweep-job", argparse.SUPPRESS, "taichi_school.cli.sweep:add_job_arguments",
+         "taichi_school.cli.sweep:cmd_job",
+         description="One job of a sweep in its job folder (started by the sweep's executors).")
 register("render", "re-render a run's movie and snapshots from its trajectory, with another camera",
          add_render_arguments, cmd_render)
 register("figure", "compose the final snapshots of several runs into one panel figure",
@@ -127,7 +132,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for cmd in COMMANDS.values():
-        p = sub.add_parser(cmd.name, help=cmd.help, description=cmd.description or cmd.help)
+        if cmd.help == argparse.SUPPRESS:  # a hidden command: no line in --help
+            p = sub.add_parser(cmd.name, description=cmd.description)
+        else:
+            p = sub.add_parser(cmd.name, help=cmd.help, description=cmd.description or cmd.help)
         cmd.add_to(p)
         p.set_defaults(_command=cmd)
     return parser
@@ -155,7 +163,7 @@ def _main(argv, early) -> int:
     args = parser.parse_args(argv)
     args.argv = argv
     cmd = getattr(args, "_command", None)
-    if cmd is None or cmd.name != "run":
+    if cmd is None or cmd.name not in RUN_COMMANDS:
         early.restore()  # Ctrl-C is a KeyboardInterrupt again
     if cmd is None:
         parser.print_help(sys.stderr)

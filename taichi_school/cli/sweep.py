@@ -68,3 +68,16 @@ def cmd_status(args: argparse.Namespace) -> int:
         print(f"{PROG}: not every sample is completed; run the sweep command again to go on",
               file=sys.stderr)
     return code
+
+
+def add_job_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("folder", metavar="JOB_FOLDER")
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--progress", choices=("auto", "bar", "log", "none"), default="log")
+
+
+def cmd_job(args: argparse.Namespace) -> int:
+    """The hidden ``sweep-job`` command: one job of a sweep (the executors start it)."""
+    from ..run.signals import take_early
+    from ..sweep.worker import run_job
+    return run_job(args.folder, args.threads, args.progress, signals=take_early())

@@ -31,8 +31,7 @@ from .ensemble import control_parameters
 from .messages import format_value
 from .schema import INITIAL_OPTIONS, ModelConfig, RunConfig
 
-__all__ = ["load_config", "list_shipped_configs", "shipped_config_text", "read_yaml_file",
-           "list_shipped_sweeps", "shipped_sweep_path"]
+__all__ = ["load_config", "list_shipped_configs", "shipped_config_text", "read_yaml_file", "configs_root"]
 
 #: Override keys whose string values are taken as they are (not parsed as YAML).
 STRING_KEYS = {"name", "initial.kind", "initial.path", "backend.arch", "backend.precision"}
@@ -219,7 +218,7 @@ def read_yaml_file(path) -> Any:
 
 # --------------------------------------------------------------------------- shipped configs
 
-def _configs_root():
+def configs_root():
     """The shipped configs: package ``taichi_school.configs`` (installed), or the
     top-level ``configs/`` folder of a source checkout."""
     import importlib.resources as resources
@@ -229,38 +228,9 @@ def _configs_root():
         return Path(__file__).resolve().parents[2] / "configs"
 
 
-#: The folder of the shipped configs that holds sweep files (not run configs).
+#: The folder of the shipped configs that holds sweep files (not run configs: see
+#: :mod:`taichi_school.sweep.spec`).
 SWEEPS_FOLDER = "sweeps"
-
-
-def shipped_sweep_path(name: str):
-    """The shipped sweep file ``sweeps/<name>.yaml`` (``name`` with or without the
-    ``sweeps/`` prefix and ``.yaml``), or None."""
-    stem = name[: -len(".yaml")] if name.endswith(".yaml") else name
-    stem = stem.removeprefix(SWEEPS_FOLDER + "/")
-    if stem not in list_shipped_sweeps():
-        return None
-    node = _configs_root() / SWEEPS_FOLDER
-    parts = stem.split("/")
-    for part in parts[:-1]:
-        node = node / part
-    return node / (parts[-1] + ".yaml")
-
-
-def list_shipped_sweeps() -> list[str]:
-    """Names of the sweep files shipped in the package (``demo``, ``paper/fig2`` ...)."""
-    names = []
-    root = _configs_root() / SWEEPS_FOLDER
-
-    def walk(node, prefix):
-        for child in node.iterdir():
-            if child.is_dir() and not child.name.startswith(("_", ".")):
-                walk(child, prefix + child.name + "/")
-            elif child.name.endswith(".yaml"):
-                names.append(prefix + child.name[: -len(".yaml")])
-    if root.is_dir():
-        walk(root, "")
-    return sorted(names)
 
 
 def list_shipped_configs() -> list[str]:
@@ -276,7 +246,7 @@ def list_shipped_configs() -> list[str]:
                     walk(child, prefix + child.name + "/")
             elif child.name.endswith(".yaml"):
                 names.append(prefix + child.name[: -len(".yaml")])
-    root = _configs_root()
+    root = configs_root()
     if root.is_dir():
         walk(root, "")
     return sorted(names)
@@ -286,7 +256,7 @@ def _shipped_node(name: str):
     stem = name[: -len(".yaml")] if name.endswith(".yaml") else name
     if stem not in list_shipped_configs():
         return None
-    node = _configs_root()
+    node = configs_root()
     parts = stem.split("/")
     for part in parts[:-1]:
         node = node / part

@@ -4,7 +4,7 @@
   options, named scales), validated like a config.
 - :mod:`.plan`: state points and jobs (blocks of samples) in the signac data space; a
   job's state point is its run's identity, its folder an ordinary run folder.
-- :mod:`.worker`: one job in one process (``python -m taichi_school.sweep.worker``).
+- :mod:`.worker`: one job in one process (``taichi-school sweep-job``).
 - :mod:`.local`: K worker processes on this machine; :mod:`.slurm`: SLURM job arrays
   through submitit, checkpointed and requeued at the time limit.
 - :mod:`.jobs` and :mod:`.status`: what each job folder says; the status table.

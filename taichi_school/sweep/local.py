@@ -1,8 +1,7 @@
 """The embedded executor: the jobs of a sweep in K worker processes on this machine.
 
 Every job that is not completed and not running (:mod:`.jobs`) goes to a worker
-(``python -m taichi_school.sweep.worker JOB_FOLDER --threads T``, its own process
-group), at most ``jobs`` at a time; the machine's cores are split between them
+(``taichi-school sweep-job JOB_FOLDER --threads T``, its own process group), at most ``jobs`` at a time; the machine's cores are split between them
 (``T = max(1, cores // jobs)``). A worker's output goes to ``logs/<job id>.log`` in the
 sweep folder. Progress: one line per job that ends (or a tqdm bar on a terminal).
 
@@ -23,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .jobs import job_state
+from .worker import worker_command
 
 __all__ = ["run_local", "LocalResult", "LOGS", "usable_cores"]
 
@@ -94,8 +94,7 @@ def run_local(plan, jobs: int = 1, progress: str = "auto", threads: int | None =
             while queue and len(running) < jobs and not signals:
                 job = queue.pop(0)
                 log = open(logs / f"{job.id}.log", "ab")
-                cmd = [sys.executable, "-m", "taichi_school.sweep.worker", str(job.path),
-                       "--threads", str(threads), "--progress", "log"]
+                cmd = worker_command(job.path, threads)
                 proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
                                         start_new_session=True)
                 running[job.id] = (proc, job, log, time.monotonic())

@@ -226,13 +226,6 @@ def _write(plan: Plan, project) -> None:
         if {k: j.job.doc().get(k) for k in doc} != doc:
             j.job.doc.update(doc)
 
-
-def document_point(doc) -> dict | None:
-    """The grid point of a job document (see the module), or None."""
-    pairs = doc.get("point")
-    if not isinstance(pairs, list) or not all(isinstance(p, list) and len(p) == 2 for p in pairs):
-        return None
-    return {str(k): v for k, v in pairs}
     import yaml
     data = plan.spec.model_dump(mode="json", exclude={"folder"})
     data["base"] = load_config(_base_source(plan.spec)).to_dict()  # the file stands on its own
@@ -251,3 +244,11 @@ def varying_keys(state_points: list[dict]) -> list[str]:
     flat = [flatten(sp) for sp in state_points]
     keys = sorted({k for f in flat for k in f})
     return [k for k in keys if len({json.dumps(f.get(k), sort_keys=True) for f in flat}) > 1]
+
+
+def document_point(doc) -> dict | None:
+    """The grid point of a job document (see the module), or None."""
+    pairs = doc.get("point")
+    if not isinstance(pairs, list) or not all(isinstance(p, list) and len(p) == 2 for p in pairs):
+        return None
+    return {str(k): v for k, v in pairs}

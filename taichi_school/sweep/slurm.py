@@ -1,7 +1,7 @@
 """The SLURM executor: a sweep's jobs as one SLURM job array, through submitit.
 
 Each array task runs :class:`SweepTask`, which starts the job's worker
-(``python -m taichi_school.sweep.worker JOB_FOLDER --threads CPUS``) as a child process
+(``taichi-school sweep-job JOB_FOLDER --threads CPUS``) as a child process
 and waits for it. Jobs are checkpointable:
 
 - at the time-limit warning (submitit asks SLURM for SIGUSR2 ``signal_delay_s`` before
@@ -25,7 +25,6 @@ from __future__ import annotations
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -65,9 +64,8 @@ class SweepTask:
         self.__init__(state["folder"], state["threads"])
 
     def __call__(self) -> int:
-        cmd = [sys.executable, "-m", "taichi_school.sweep.worker", self.folder,
-               "--threads", str(self.threads), "--progress", "log"]
-        self._proc = subprocess.Popen(cmd)
+        from .worker import worker_command
+        self._proc = subprocess.Popen(worker_command(self.folder, self.threads))
         rc = self._proc.wait()
         if rc not in (0, 130, 143):
             raise RuntimeError(f"the run in {self.folder} ended with exit code {rc}; see its run.json")

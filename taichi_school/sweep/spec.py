@@ -42,10 +42,11 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from ..config.fields import NonNegInt, PosFloat, PosInt, list_of
 from ..config.identity import is_identity_key
-from ..config.load import list_shipped_sweeps, read_yaml_file, shipped_sweep_path
+from ..config.load import SWEEPS_FOLDER, configs_root, read_yaml_file
 from ..errors import ConfigError
 
 __all__ = ["SweepSpec", "SlurmOptions", "LocalOptions", "load_sweep_spec", "grid_key",
+           "list_shipped_sweeps", "shipped_sweep_path",
            "DEFAULT_REPLICAS_PER_JOB", "DEFAULT_MAX_AGENTS_PER_JOB"]
 
 #: Samples per job when the file does not say: the engine's batch of 8 replicas runs
@@ -135,6 +136,36 @@ class SweepSpec(_Strict):
     def grid_keys(self) -> list[str]:
         """The grid's dotted config keys, in file order."""
         return [grid_key(k) for k in self.grid]
+
+
+def shipped_sweep_path(name: str):
+    """The shipped sweep file ``sweeps/<name>.yaml`` (``name`` with or without the
+    ``sweeps/`` prefix and ``.yaml``), or None."""
+    stem = name[: -len(".yaml")] if name.endswith(".yaml") else name
+    stem = stem.removeprefix(SWEEPS_FOLDER + "/")
+    if stem not in list_shipped_sweeps():
+        return None
+    node = configs_root() / SWEEPS_FOLDER
+    parts = stem.split("/")
+    for part in parts[:-1]:
+        node = node / part
+    return node / (parts[-1] + ".yaml")
+
+
+def list_shipped_sweeps() -> list[str]:
+    """Names of the sweep files shipped in the package (``demo``, ``paper/fig2`` ...)."""
+    names = []
+    root = configs_root() / SWEEPS_FOLDER
+
+    def walk(node, prefix):
+        for child in node.iterdir():
+            if child.is_dir() and not child.name.startswith(("_", ".")):
+                walk(child, prefix + child.name + "/")
+            elif child.name.endswith(".yaml"):
+                names.append(prefix + child.name[: -len(".yaml")])
+    if root.is_dir():
+        walk(root, "")
+    return sorted(names)
 
 
 def _problems(exc: ValidationError, prefix: str = "") -> list[str]:
