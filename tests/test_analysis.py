@@ -9,6 +9,8 @@ import pytest
 
 from taichi_school import analysis as an
 from taichi_school import observables as ob
+from taichi_school.analysis.averages import wilson_interval
+from taichi_school.analysis.msd import MIN_FIT_POINTS
 
 
 # --------------------------------------------------------------------------- averages, p_m
@@ -58,6 +60,31 @@ def test_rotating_fraction_on_a_hand_made_table():
     np.testing.assert_array_equal(later, [True, True, True, True, False, True])
     none = an.rotating_fraction([True], [False])
     assert np.isnan(none["p_m"]) and none["n_used"] == 0
+    assert np.isnan(none["p_m_low"]) and np.isnan(none["p_m_high"])
+    assert (out["p_m_low"], out["p_m_high"]) == wilson_interval(2, 4)
+
+
+def test_wilson_interval_by_hand_and_against_scipy():
+    # k = 1 of n = 2, z = 1.959963984540054: p = 1/2, z^2 = 3.841458820694124,
+    # centre = (1/2 + z^2/4) / (1 + z^2/2) = 1/2, half = z/(1 + z^2/2) sqrt(1/8 + z^2/16)
+    z = 1.959963984540054
+    half = z / (1 + z * z / 2) * math.sqrt(1 / 8 + z * z / 16)
+    low, high = wilson_interval(1, 2)
+    assert low == pytest.approx(0.5 - half, rel=1e-14) and high == pytest.approx(0.5 + half, rel=1e-14)
+    assert low == pytest.approx(0.0945312057342307, rel=1e-12)
+    # k = 0 of n = 1 (the "0+-0" of a single sample): [0, z^2/(1 + z^2)] = [0, 0.7934...]
+    assert wilson_interval(0, 1) == (0.0, pytest.approx(z * z / (1 + z * z), rel=1e-14))
+    assert wilson_interval(1, 1) == (pytest.approx(1 / (1 + z * z), rel=1e-14), 1.0)
+    stats = pytest.importorskip("scipy.stats")
+    for k, n in [(0, 1), (1, 1), (1, 2), (3, 10), (7, 10), (0, 50), (50, 50), (17, 100), (99, 100)]:
+        ci = stats.binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+        lo, hi = wilson_interval(k, n)
+        assert lo == pytest.approx(ci.low, rel=1e-12, abs=1e-15), (k, n)
+        assert hi == pytest.approx(ci.high, rel=1e-12, abs=1e-15), (k, n)
+        assert 0 <= lo <= k / n <= hi <= 1 and hi > lo
+    assert all(math.isnan(v) for v in wilson_interval(0, 0))
+    with pytest.raises(ValueError):
+        wilson_interval(3, 2)
 
 
 # --------------------------------------------------------------------------- MSD
@@ -126,8 +153,24 @@ def test_fit_power_law_vectorised_and_degenerate():
     np.testing.assert_allclose(fit.gamma, [1.3, 0.5], rtol=1e-12)
     np.testing.assert_allclose(fit.D, [0.7, 2.0], rtol=1e-12)
     np.testing.assert_allclose(fit.gamma_err, 0, atol=1e-10)
-    two = an.fit_power_law(lags, msd[0], fit_range=(5, 10))
-    assert two.gamma == pytest.approx(1.3) and np.isnan(two.gamma_err)
+    # two points always lie on a line: the fit is refused (NaN everywhere), with its count
+    two = an.fit_power_law(lags, msd, fit_range=(5, 10))
+    np.testing.assert_array_equal(two.n_points, [2, 2])
+    for value in (two.D, two.gamma, two.D_err, two.gamma_err):
+        assert np.all(np.isnan(value))
+    three = an.fit_power_law(lags, msd[0], fit_range=(5, 20))
+    assert three.n_points == 3 == MIN_FIT_POINTS
+    assert three.gamma == pytest.approx(1.3, rel=1e-12) and three.D == pytest.approx(0.7, rel=1e-12)
+    assert three.gamma_err == pytest.approx(0, abs=1e-10)
+    noisy = msd[0] * np.array([1.0, 1.1, 0.9, 1.05, 1.0, 1.0])  # one point off the line
+    fit3 = an.fit_power_law(lags, noisy, fit_range=(5, 20))
+    x, y = np.log(lags[1:4]), np.log(noisy[1:4])
+    slope, intercept = np.polyfit(x, y, 1)
+    resid = y - (slope * x + intercept)
+    sxx = ((x - x.mean()) ** 2).sum()
+    assert fit3.gamma == pytest.approx(slope, rel=1e-12)
+    assert fit3.D == pytest.approx(math.exp(intercept) / 2, rel=1e-12)
+    assert fit3.gamma_err == pytest.approx(math.sqrt((resid ** 2).sum() / 1 / sxx), rel=1e-10)
 
 
 def test_multiple_tau_equals_direct_msd_within_its_documented_error():

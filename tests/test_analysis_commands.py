@@ -7,6 +7,7 @@ import argparse
 import csv
 import json
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -41,11 +42,13 @@ def main(argv) -> int:
         return 2
 
 
-def make_run(folder: Path, t, params, series, *, status="completed", N=50, analysis=None):
+def make_run(folder: Path, t, params, series, *, status="completed", N=50, analysis=None, config=None,
+             meta=None):
     """A run folder with observables.h5 (datasets (T, R, ...)) and run.json.
 
     params: list of (N_u, lambda, zeta) per replica; series: name -> (T, R[, 3]) arrays for
-    P_abs, M_abs, R_o, S, Theta_z, n_clusters (defaults: constants)."""
+    P_abs, M_abs, R_o, S, Theta_z, n_clusters (defaults: constants); config: sections merged
+    key by key into run.json's config (model N and r_e, box L); meta: more run.json entries."""
     folder.mkdir(parents=True)
     t = np.asarray(t, dtype=np.float64)
     T, R = t.size, len(params)
@@ -65,7 +68,9 @@ def make_run(folder: Path, t, params, series, *, status="completed", N=50, analy
         g.create_dataset("seed", data=np.arange(R, dtype=np.uint32) + 100)
     meta = {"format": "taichi-school-run-1", "status": status, "n_agents": N, "n_replicas": R,
             "t": float(t[-1]), "t_end": float(t[-1]) if status == "completed" else float(t[-1]) * 2,
-            "config": {"model": {"N": N, "r_e": 1.0}, "box": {"L": [40.0, 40.0, 50.0]}}}
+            "config": {"model": {"N": N, "r_e": 1.0}, "box": {"L": [40.0, 40.0, 50.0]}}, **(meta or {})}
+    for section, values in (config or {}).items():
+        meta["config"].setdefault(section, {}).update(values)
     (folder / "run.json").write_text(json.dumps(meta))
     if analysis is not None:
         with h5py.File(folder / "analysis.h5", "w") as f:
@@ -161,7 +166,9 @@ def test_group_by_zeta_only_and_none(two_runs, tmp_path, monkeypatch, capsys):
                  "--out", "x", "--quiet"]) == 0
     groups = read_csv(tmp_path / "x-groups.csv")
     assert len(groups) == 1 and groups[0]["n_samples"] == "4" and groups[0]["n_used"] == "2"
-    assert list(groups[0])[:2] == ["lambda", "n_samples"]
+    # the asked-for key, then the keys every group is split by (here all equal), then counts
+    assert list(groups[0])[:7] == ["lambda", "N", "L", "dt", "window_start", "window_end", "n_samples"]
+    assert (groups[0]["N"], groups[0]["L"], groups[0]["dt"]) == ("50", "40 40 50", "")
     assert main(["analyze", "runs", "--window", "2", "4", "--group-by", "none", "--out", "y", "--quiet"]) == 0
     assert not (tmp_path / "y-groups.csv").exists() and (tmp_path / "y.json").exists()
     assert main(["analyze", "runs", "--group-by", "zeta,foo"]) == 2
@@ -368,7 +375,7 @@ def test_columns_come_from_the_table_in_the_historic_order():
     ones every earlier output had, in the same order."""
     from taichi_school.analysis import report, table
     assert table.row_columns() == [
-        "run", "replica", "N_u", "lambda", "zeta", "seed", "N", "status", "t_last", "window_start",
+        "run", "replica", "N_u", "lambda", "zeta", "seed", "N", "L", "dt", "status", "t_last", "window_start",
         "window_end", "n_window", "window_note", "P", "P_std", "M", "M_std", "R_o", "R_o_std", "S_1",
         "S_2", "S_3", "rotating", "single_cluster", "max_n_clusters", "used", "excluded", "D_z",
         "D_z_err", "gamma", "gamma_err", "msd_points", "msd_source", "msd_note", "abs_Theta_z",
@@ -376,9 +383,9 @@ def test_columns_come_from_the_table_in_the_historic_order():
     assert [(q.key, q.units) for q in table.quantities()] == [
         ("P", "1"), ("M", "1"), ("R_o", "r_e"), ("S_1", "r_e"), ("S_2", "r_e"), ("S_3", "r_e"),
         ("D_z", "r_e^2/tau0^gamma"), ("gamma", "1"), ("abs_Theta_z", "1"), ("w", "1"), ("M_cylinder", "1")]
-    assert report.group_columns(("zeta",))[:13] == [
-        "zeta", "n_samples", "n_used", "n_excluded", "n_rotating", "p_m", "p_m_err", "P", "P_std", "P_n",
-        "M", "M_std", "M_n"]
+    assert report.group_columns(("zeta",))[:15] == [
+        "zeta", "n_samples", "n_used", "n_excluded", "n_rotating", "p_m", "p_m_err", "p_m_low", "p_m_high",
+        "P", "P_std", "P_n", "M", "M_std", "M_n"]
     assert report.group_columns(("zeta",))[-3:] == ["M_cylinder", "excluded_reasons", "runs"]
 
 
@@ -437,3 +444,172 @@ def test_a_new_observable_is_one_table_row(tmp_path, monkeypatch, capsys):
     doc = json.loads((tmp_path / "speed.json").read_text())
     assert doc["units"]["v_mean"] == "r_e/tau0" and doc["descriptions"]["v_mean"].startswith("mean speed")
     assert list(doc["rows"][0]).index("v_mean") == list(doc["rows"][0]).index("S_3") + 1
+
+
+# --------------------------------------------------------------------------- unlike runs, fits, p_m, failures
+
+def test_runs_of_other_sizes_are_never_pooled_and_group_by_N_works(tmp_path, monkeypatch, capsys):
+    """N = 100 and N = 300 at the same (N_u, lambda, zeta): two groups, each named by its N,
+    and a warning naming the difference; --group-by N (or model.N) groups by N alone."""
+    monkeypatch.chdir(tmp_path)
+    T = T_GRID.size
+    make_run(tmp_path / "runs" / "small", T_GRID, [(3, 9.0, 0.5)], {"R_o": np.full((T, 1), 2.0)}, N=100,
+             config={"integrator": {"dt": 0.005}})
+    make_run(tmp_path / "runs" / "big", T_GRID, [(3, 9.0, 0.5), (3, 9.0, 1.0)],
+             {"R_o": np.full((T, 2), 3.5)}, N=300, config={"integrator": {"dt": 0.005}})
+    assert main(["analyze", "runs", "--window", "2", "4", "--out", "a", "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert ("warning: N_u = 3, lambda = 9, zeta = 0.5: N differs (300: runs/big; 100: runs/small); "
+            "not pooled, grouped by N as well") in err
+    groups = read_csv(tmp_path / "a-groups.csv")
+    got = sorted((g["zeta"], g["N"], g["n_samples"], float(g["R_o"])) for g in groups)
+    assert got == [("0.5", "100", "1", 2.0), ("0.5", "300", "1", 3.5), ("1", "300", "1", 3.5)]
+    assert all(g["dt"] == "0.005" and g["L"] == "40 40 50" for g in groups)
+    doc = json.loads((tmp_path / "a.json").read_text())
+    assert doc["settings"]["group_by"] == ["N_u", "lambda", "zeta"]
+    assert doc["settings"]["group_columns"] == ["N_u", "lambda", "zeta", "N", "L", "dt", "window_start",
+                                                "window_end"]
+    assert any("N differs" in n for n in doc["notes"])
+    for spelling in ("N", "model.N"):
+        assert main(["analyze", "runs", "--window", "2", "4", "--group-by", spelling, "--out", "n",
+                     "--quiet"]) == 0
+        groups = read_csv(tmp_path / "n-groups.csv")
+        assert [(g["N"], g["n_samples"]) for g in groups] == [("100", "1"), ("300", "2")]
+        assert float(groups[1]["R_o"]) == 3.5 and "split" not in capsys.readouterr().err
+    assert main(["analyze", "runs", "--window", "2", "4", "--group-by", "zeta,box.L,integrator.dt",
+                 "--out", "z", "--quiet"]) == 0
+    groups = read_csv(tmp_path / "z-groups.csv")
+    assert list(groups[0])[:3] == ["zeta", "L", "dt"]
+    assert sorted((g["zeta"], g["N"]) for g in groups) == [("0.5", "100"), ("0.5", "300"), ("1", "300")]
+
+
+def test_group_by_accepts_every_state_point_key_and_names_unknown_ones(tmp_path, monkeypatch, capsys):
+    """Runs that differ only in a model key other than the control parameters (r_a), in the
+    initial density or in the precision are split by it with a note; --group-by takes short
+    and dotted names, initial.*, ensemble.seed, precision; an unknown key lists the allowed."""
+    monkeypatch.chdir(tmp_path)
+    for name, r_a, density, precision, seed in (("a", 5.0, 1.0, "f64", 1), ("b", 4.0, 1.0, "f64", 2),
+                                                 ("c", 5.0, 2.0, "f32", 3)):
+        make_run(tmp_path / "runs" / name, T_GRID, [(3, 9.0, 0.5)], {}, config={
+            "model": {"r_a": r_a}, "initial": {"kind": "sphere", "density": density},
+            "backend": {"precision": precision}, "ensemble": {"seed": seed}})
+    assert main(["analyze", "runs", "--window", "2", "4", "--out", "d", "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "model.r_a differs (5: runs/a, runs/c; 4: runs/b); not pooled" in err
+    assert "initial.density differs" in err and "precision differs" in err and "ensemble.seed" not in err
+    groups = read_csv(tmp_path / "d-groups.csv")
+    assert len(groups) == 3 and all(g["n_samples"] == "1" for g in groups)
+    assert {"model.r_a", "initial.density", "precision"} <= set(groups[0])
+    for spelling, column, expected in (("r_a", "model.r_a", ["4", "5"]), ("model.r_a", "model.r_a", ["4", "5"]),
+                                       ("initial.density", "initial.density", ["1", "2"]),
+                                       ("backend.precision", "precision", ["f32", "f64"]),
+                                       ("ensemble.seed", "ensemble.seed", ["1", "2", "3"])):
+        assert main(["analyze", "runs", "--window", "2", "4", "--group-by", spelling, "--out", "g",
+                     "--quiet"]) == 0, spelling
+        groups = read_csv(tmp_path / "g-groups.csv")
+        assert list(groups[0])[0] == column
+        assert sorted(dict.fromkeys(g[column] for g in groups)) == expected, spelling
+    capsys.readouterr()
+    assert main(["analyze", "runs", "--group-by", "zeta,temperature"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown key 'temperature'" in err and "allowed: " in err
+    for key in ("N_u", "model.zeta", "box.L", "integrator.dt", "initial.kind", "ensemble.seed", "precision"):
+        assert key in err
+    assert main(["analyze", "runs", "--group-by", "zeta,model.zeta"]) == 2
+    assert "given twice" in capsys.readouterr().err
+
+
+def test_runs_averaged_over_other_windows_are_not_pooled(tmp_path, monkeypatch, capsys):
+    """A run shorter than the window falls back to its last sixth: never pooled with a run
+    averaged over the asked-for window."""
+    monkeypatch.chdir(tmp_path)
+    make_run(tmp_path / "runs" / "long", np.arange(0, 12.01, 0.5), [(3, 9.0, 0.5)], {})
+    make_run(tmp_path / "runs" / "short", np.arange(0, 6.01, 0.5), [(3, 9.0, 0.5)], {})
+    assert main(["analyze", "runs", "--window", "9", "12", "--out", "w", "--quiet"]) == 0
+    assert "window_start differs (9: runs/long; 5: runs/short)" in capsys.readouterr().err
+    groups = read_csv(tmp_path / "w-groups.csv")
+    assert sorted((g["window_start"], g["window_end"], g["n_samples"]) for g in groups) == [
+        ("5", "6", "1"), ("9", "12", "1")]
+
+
+def test_a_two_point_msd_fit_is_refused_loudly(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    lags = np.array([1.0, 5.0, 10.0, 100.0])  # two lags in the default fit range [5, 50]
+    msd = np.stack([2 * 0.3 * lags, 2 * 0.3 * lags])
+    t = np.arange(0, 3000.1, 10.0)
+    analysis = {"msd": {"lags": lags, "msd": msd, "counts": np.ones(4, dtype=np.int64), "n_samples": 100,
+                        "t_first": 2500.0, "t_last": 3000.0}}
+    make_run(tmp_path / "m", t, [(1, 9.0, 0.5), (1, 9.0, 0.5)], {}, analysis=analysis)
+    assert main(["analyze", "m", "--out", "m"]) == 0
+    out, err = capsys.readouterr()
+    assert ("warning: m: D_z and gamma are NaN for every replica: fit refused: 2 MSD points in the fit "
+            "range [5, 50] (lags 1 .. 100), at least 3 needed") in err
+    assert "fit_n" in out.splitlines()[0]
+    for row in read_csv(tmp_path / "m.csv"):
+        assert row["D_z"] == row["gamma"] == row["D_z_err"] == row["gamma_err"] == "nan"
+        assert row["msd_points"] == "2" and "fit refused" in row["msd_note"]
+    g = read_csv(tmp_path / "m-groups.csv")[0]
+    assert g["D_z"] == "nan" and g["D_z_n"] == "0" and g["gamma_n"] == "0"
+    assert main(["analyze", "m", "--fit-range", "1", "10", "--out", "m3"]) == 0  # three points: fitted
+    assert "fit refused" not in capsys.readouterr().err
+    for row in read_csv(tmp_path / "m3.csv"):
+        assert row["msd_points"] == "3" and float(row["D_z"]) == pytest.approx(0.3, rel=1e-12)
+        assert float(row["gamma"]) == pytest.approx(1.0, rel=1e-12) and row["msd_note"] == ""
+
+
+def test_p_m_comes_with_its_count_and_wilson_interval(tmp_path, monkeypatch, capsys):
+    """One polarized sample: p_m = 0 of n = 1 is [0, 0.793], never "0+-0"; 1 rotating of 2
+    used: the interval of scipy's binomtest (Wilson)."""
+    stats = pytest.importorskip("scipy.stats")
+    monkeypatch.chdir(tmp_path)
+    T = T_GRID.size
+    make_run(tmp_path / "runs" / "one", T_GRID, [(3, 9.0, 0.5)], {})  # M 0.2 < P 0.5: not rotating
+    M = np.stack([np.full(T, 0.9), np.full(T, 0.1), np.full(T, 0.9)], axis=1)
+    ncl = np.ones((T, 3), dtype=np.int64)
+    ncl[2, 2] = 3  # replica 2 splits: excluded
+    make_run(tmp_path / "runs" / "three", T_GRID, [(3, 9.0, 1.0)] * 3, {"M_abs": M, "n_clusters": ncl})
+    assert main(["analyze", "runs", "--window", "2", "4", "--out", "p"]) == 0
+    out = capsys.readouterr().out
+    z = 1.959963984540054
+    header, *lines = [re.split(r"\s{2,}", line.strip()) for line in out.split("\n\n")[1].splitlines()]
+    i = header.index("p_m [95% CI]")
+    assert header[i - 2:i] == ["n", "used"]
+    assert lines[0][i - 2:i + 1] == ["1", "1", f"0 [0, {z * z / (1 + z * z):.2g}]"]  # never "0+-0"
+    assert lines[1][i - 2:i + 1] == ["3", "2", "0.5 [0.095, 0.91]"]
+    g1, g2 = read_csv(tmp_path / "p-groups.csv")
+    assert (g1["n_used"], g1["n_rotating"], float(g1["p_m"]), float(g1["p_m_low"])) == ("1", "0", 0.0, 0.0)
+    assert float(g1["p_m_high"]) == pytest.approx(z * z / (1 + z * z), rel=1e-9)
+    ci = stats.binomtest(1, 2).proportion_ci(method="wilson")
+    assert (g2["n_samples"], g2["n_used"], g2["n_rotating"], float(g2["p_m"])) == ("3", "2", "1", 0.5)
+    assert float(g2["p_m_low"]) == pytest.approx(ci.low, rel=1e-9)
+    assert float(g2["p_m_high"]) == pytest.approx(ci.high, rel=1e-9)
+    doc = json.loads((tmp_path / "p.json").read_text())
+    assert doc["groups"][1]["p_m_low"] == pytest.approx(0.0945312057342307, rel=1e-9)
+
+
+def test_failed_replicas_are_excluded_with_their_reason(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    T = T_GRID.size
+    M = np.full((T, 3), 0.9)  # all three rotate
+    M[:, 1] = np.nan  # the failed replica's record is garbage
+    make_run(tmp_path / "runs" / "f", T_GRID, [(3, 9.0, 0.5)] * 3, {"M_abs": M},
+             meta={"failed_replicas": {"1": "non-finite positions at t = 1.5; stopped"}})
+    assert main(["analyze", "runs", "--window", "2", "4", "--out", "f"]) == 0
+    err = capsys.readouterr().err
+    assert ("excluded from p_m and the group means: runs/f replica 1: the replica failed: non-finite "
+            "positions at t = 1.5, stopped") in err
+    assert "note: runs/f: replica 1 failed" in err
+    rows = read_csv(tmp_path / "f.csv")
+    assert [r["used"] for r in rows] == ["True", "False", "True"]
+    assert rows[1]["excluded"].startswith("the replica failed: non-finite positions")
+    g = read_csv(tmp_path / "f-groups.csv")[0]
+    assert (g["n_samples"], g["n_used"], g["n_excluded"], float(g["p_m"]), g["M_n"]) == ("3", "2", "1", 1.0, "2")
+    assert "the replica failed: 1" in g["excluded_reasons"]
+    doc = json.loads((tmp_path / "f.json").read_text())
+    assert doc["runs"][0]["failed_replicas"] == {"1": "non-finite positions at t = 1.5, stopped"}
+    assert doc["excluded"] == [{"run": "runs/f", "replica": 1, "reason": rows[1]["excluded"]}]
+    # a malformed entry: the run is skipped with a warning naming it (or an error when alone)
+    make_run(tmp_path / "runs" / "g", T_GRID, [(3, 9.0, 0.5)], {}, meta={"failed_replicas": {"4": "x"}})
+    assert main(["analyze", "runs", "--window", "2", "4", "--out", "h", "--quiet"]) == 1
+    assert "failed_replicas must map replica indices 0 .. 0 to reasons, got the key '4'" in capsys.readouterr().err
+    assert main(["analyze", "runs/g", "--window", "2", "4", "--out", "h", "--quiet"]) == 2

@@ -174,3 +174,18 @@ def test_citations_of_the_model_document_resolve():
             if m.group(1) not in numbers:
                 broken.append(f"{path.relative_to(ROOT)}: docs/model.md §{m.group(1)} (no such section)")
     assert not broken, "citations of docs/model.md that do not resolve:\n" + "\n".join(broken)
+
+
+def test_the_readme_configuration_table_is_the_schema():
+    """Every key of the schema has a description and a row in the README's table, which
+    is exactly what ``python -m taichi_school.config.reference`` prints."""
+    from taichi_school.config.reference import (DESCRIPTIONS, README_BEGIN, README_END,
+                                                config_keys, config_table)
+    keys = set(config_keys())
+    assert keys == set(DESCRIPTIONS), (sorted(keys - set(DESCRIPTIONS)), sorted(set(DESCRIPTIONS) - keys))
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert README_BEGIN in text and README_END in text
+    block = text.split(README_BEGIN, 1)[1].split(README_END, 1)[0].strip()
+    assert block == config_table(), "README table is stale: python -m taichi_school.config.reference"
+    for key in keys:
+        assert f"| `{key}` |" in block

@@ -14,7 +14,7 @@ import yaml
 
 import taichi_school as ts
 from taichi_school import cli
-from taichi_school.config.identity import identity, recording_changes
+from taichi_school.config.identity import identity, recording_changes, recording_settings
 from taichi_school.engine.simulation import Simulation
 
 TINY = {
@@ -75,9 +75,13 @@ def _h5_equal(a: Path, b: Path) -> None:
     with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:
         def walk(ga, gb, where):
             assert sorted(ga.keys()) == sorted(gb.keys()), where
-            for key in ("config", "hash", "name"):
+            for key in ("hash", "name"):
                 if key in ga.attrs:
                     assert ga.attrs[key] == gb.attrs[key], f"{where} attribute {key}"
+            if "config" in ga.attrs:  # the same but for the session settings (threads ...)
+                a, b = (json.loads(g.attrs["config"]) for g in (ga, gb))
+                assert identity(a) == identity(b) and recording_settings(a) == recording_settings(b)
+                assert a["integrator"] == b["integrator"], f"{where}: t_end"
             for k in ga:
                 if isinstance(ga[k], h5py.Dataset):
                     x, y = ga[k][()], gb[k][()]
@@ -101,14 +105,20 @@ def _npz_equal(a: Path, b: Path, skip=("versions",)) -> None:
     with np.load(a) as x, np.load(b) as y:
         assert sorted(x.files) == sorted(y.files)
         for k in x.files:
-            if k not in skip:
+            if k == "config":  # the same but for the session settings (threads ...)
+                ca, cb = json.loads(str(x[k])), json.loads(str(y[k]))
+                assert identity(ca) == identity(cb) and ca["integrator"] == cb["integrator"]
+            elif k not in skip:
                 assert np.array_equal(x[k], y[k]), k
 
 
 def _files_equal(a: Path, b: Path) -> None:
-    _h5_equal(a / "observables.h5", b / "observables.h5")
-    _gsd_equal(a / "trajectory.gsd", b / "trajectory.gsd")
-    _npz_equal(a / "checkpoint.npz", b / "checkpoint.npz")
+    """Every HDF5, GSD and checkpoint file of run folder ``a`` equals ``b``'s."""
+    names = sorted(p.name for p in a.iterdir() if p.suffix in (".h5", ".gsd", ".npz"))
+    assert names == sorted(p.name for p in b.iterdir() if p.suffix in (".h5", ".gsd", ".npz"))
+    assert "observables.h5" in names and "checkpoint.npz" in names
+    for name in names:
+        {".h5": _h5_equal, ".gsd": _gsd_equal, ".npz": _npz_equal}[Path(name).suffix](a / name, b / name)
 
 
 def _run(args, cwd) -> subprocess.CompletedProcess:
@@ -201,6 +211,11 @@ def test_a_failed_replica_is_held_and_the_others_finish(tmp_path, monkeypatch, c
     with np.load(out / "checkpoint.npz") as ck:
         assert ck["frozen"].tolist() == [False, True, False]
         assert np.all(np.isfinite(ck["velocities"]))
+    with h5py.File(out / "observables.h5", "r") as f:
+        t, P, k = f["t"][()], f["P_abs"][()], f["n_clusters"][()]
+        late = t > 0.5 + 1e-9
+        assert np.all(np.isnan(P[late, 1])) and np.all(k[late, 1] == -1)
+        assert np.all(np.isfinite(P[~late, 1])) and np.all(np.isfinite(P[:, [0, 2]]))
     # the others are exactly what a batch without the failure computes
     monkeypatch.setattr(Simulation, "step", original)
     clean = ts.Simulation(ts.load_config(cfg))

@@ -66,8 +66,11 @@ def test_analysis_section_is_off_by_default_and_keeps_hashes():
     assert [w.name for w in default_writers(cfg, "x")] == ["observables", "trajectory"]
     on = ts.load_config(TINY)
     assert on.to_dict()["analysis"]["msd_every"] == 0.05
-    assert ts.load_config(on.to_dict()) == on and on.hash8() != ts.load_config(
-        {k: v for k, v in TINY.items() if k != "analysis"}).hash8()
+    # a measurement is a recording setting, not physics: same hash, but a run keeps it
+    off = ts.load_config({k: v for k, v in TINY.items() if k != "analysis"})
+    assert ts.load_config(on.to_dict()) == on and on.hash8() == off.hash8()
+    from taichi_school.config.identity import recording_changes
+    assert "analysis.msd_every = 0.05 (the run recorded \"(default)\")" in recording_changes(off, on)
     w = [w for w in default_writers(on, "x") if w.name == "analysis"][0]
     assert w.strides == {"msd": 10, "density": 20, "swirl": 20} and w.trigger.period == 10
 

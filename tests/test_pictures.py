@@ -7,8 +7,10 @@ suite's Taichi settings. The rasteriser itself is tested in test_render.py.
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import io
 import json
+import math
 import subprocess
 import sys
 
@@ -28,10 +30,11 @@ from taichi_school.render import presets  # noqa: E402
 from taichi_school.render.camera import Camera, SteadyCamera, parse_camera, parse_size  # noqa: E402
 from taichi_school.analysis import rundata  # noqa: E402
 from taichi_school.render.annotate import picture_label, replica_caption  # noqa: E402
+from taichi_school.render.figure import compose_snapshots, scale_bar_length  # noqa: E402
 from taichi_school.render.media import picture_names  # noqa: E402
 from conftest import sigterm_at_step, tiny_config  # noqa: E402
 
-SIZE = [160, 90]  # movie frames padded to 160x96
+SIZE = [160, 90]  # movie frames exactly 160x90
 
 def config(name, render=None, replicas=1, **extra):
     d = tiny_config(name, replicas=replicas, seed=7, output={"checkpoint_every": 1000})
@@ -88,7 +91,7 @@ def test_movie_latest_and_snapshots_of_a_run(runs):
     for r in (0, 1):
         frames = movie_frames(folder / f"movie-r{r:03d}.mp4")
         assert len(frames) == 11  # t = 0, 0.1, ..., 1
-        assert frames[0].shape == (96, 160, 3)  # 90 rows padded up to a multiple of 16
+        assert frames[0].shape == (90, 160, 3)  # exactly render.size, no padding to macro-blocks
         for name in (f"latest-r{r:03d}.png", f"snapshot-final-r{r:03d}.png", f"snapshot-t0.5-r{r:03d}.png"):
             img = imageio.imread(folder / name)
             assert img.shape[:2] == (90, 160), name
@@ -113,7 +116,7 @@ def test_interrupted_and_resumed_run_writes_a_second_part(runs):
     first, second = movie_frames(folder / "movie.mp4"), movie_frames(folder / "movie.part2.mp4")
     assert len(first) >= 1 and len(second) >= 1
     assert len(first) + len(second) == 11  # no frame lost or repeated
-    assert first[0].shape == second[0].shape == (96, 160, 3)
+    assert first[0].shape == second[0].shape == (90, 160, 3)
     assert "movie.part2.mp4" in runs["log"]  # the resumed run says where its movie goes
     meta = json.loads((folder / "run.json").read_text())
     parts = meta["movie"]["parts"]
@@ -153,7 +156,7 @@ def test_render_command_rerenders_movie_and_stills(runs, tmp_path, capsys):
                    "--every", "0.5", "--times", "0.25", "--out", str(out)])
     assert rc == 0, capsys.readouterr().err
     frames = movie_frames(out / "movie.mp4")
-    assert len(frames) == 3 and frames[0].shape == (80, 128, 3)  # t = 0, 0.5, 1 of frames every 0.25
+    assert len(frames) == 3 and frames[0].shape == (72, 128, 3)  # t = 0, 0.5, 1 of frames every 0.25
     for name in ("snapshot-final.png", "snapshot-t0.25.png"):
         assert imageio.imread(out / name).shape[:2] == (72, 128)
     assert not list(out.glob(".*"))  # no temporary files left
@@ -173,6 +176,7 @@ def test_render_command_mistakes(runs, tmp_path, capsys):
                         (["--camera", "tilt=3"], "unknown key 'tilt'"),
                         (["--camera", "fov=200"], "fov"),
                         (["--size", "12x9"], "--size '12x9'"),
+                        (["--size", "161x90"], "--size 161x90: a movie needs an even width and height"),
                         (["--replica", "5"], "--replica 5")):
         rc = cli.main(["render", str(runs["one"]), "--out", str(tmp_path), *args])
         err = capsys.readouterr().err
@@ -185,13 +189,80 @@ def test_figure_of_snapshots(runs, tmp_path, capsys):
     out = tmp_path / "fig1.png"
     rc = cli.main(["figure", "snapshots", str(runs["one"]), str(runs["both"]), "-o", str(out),
                    "--panel-size", "120x90", "--title", "test"])
-    assert rc == 0, capsys.readouterr().err
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert captured.out == "" and captured.err == f"taichi-school: wrote {out}\n"
     img = imageio.imread(out)
     # three panels (two runs and the legend) in one row, with captions and a title
     assert img.shape[1] == 3 * 120 + 4 * 6 and img.shape[0] > 90
     assert img.std() > 5
+    assert cli.main(["figure", "snapshots", str(runs["one"]), "-o", str(tmp_path / "p.png"),
+                     "--scale", "per-panel", "--panel-size", "64x48", "--no-legend"]) == 0
+    assert imageio.imread(tmp_path / "p.png").shape[1] == 64 + 2 * 6
     rc = cli.main(["figure", "snapshots", str(tmp_path / "nope"), "-o", str(tmp_path / "x.png")])
     assert rc == 2 and "no such run folder" in capsys.readouterr().err
+
+
+def bigger_school(source, folder, factor: float):
+    """A copy of run folder ``source`` (run.json and checkpoint.npz) whose school is
+    ``factor`` times as wide (positions scaled about their mean)."""
+    folder.mkdir()
+    (folder / "run.json").write_bytes((source / "run.json").read_bytes())
+    with np.load(source / "checkpoint.npz") as data:
+        arrays = {k: data[k] for k in data.files}
+    L = np.asarray(arrays["box"], dtype=np.float64)
+    whole = arrays["wrapped_positions"] + arrays["images"] * L
+    whole = whole.mean(axis=1, keepdims=True) + factor * (whole - whole.mean(axis=1, keepdims=True))
+    arrays["images"] = np.floor(whole / L).astype(arrays["images"].dtype)
+    arrays["wrapped_positions"] = (whole - arrays["images"] * L).astype(arrays["wrapped_positions"].dtype)
+    np.savez(folder / "checkpoint.npz", **arrays)
+    return folder
+
+
+def test_snapshot_panels_share_one_scale_with_a_scale_bar(runs, tmp_path):
+    """One zoom for all panels by default (each panel's pixels per r_e the same), each
+    fitted to its school with per-panel; a 1, 2 or 5 x 10^k r_e bar in every panel; Greek
+    letters in the captions where a font has them (matplotlib ships DejaVu Sans)."""
+    folders = [runs["plain"], bigger_school(runs["plain"], tmp_path / "big", 1.8)]
+    common, layout = compose_snapshots(folders, panel_size=(120, 90), replica=0)
+    scales = [p["px_per_re"] for p in layout["panels"]]
+    assert len(scales) == 2 and max(scales) == pytest.approx(min(scales))
+    own, per_panel = compose_snapshots(folders, panel_size=(120, 90), scale="per-panel", legend=False)
+    fitted = [p["px_per_re"] for p in per_panel["panels"]]
+    assert min(fitted) == pytest.approx(min(scales))  # the largest school sets the common zoom
+    assert fitted[0] > 1.3 * fitted[1]  # the small school drawn larger (arrow reach: not 1.8)
+    for p in layout["panels"] + per_panel["panels"]:
+        mantissa = p["bar_re"] / 10 ** math.floor(math.log10(p["bar_re"]))
+        assert round(mantissa, 9) in (1.0, 2.0, 5.0)
+        assert p["bar_px"] == pytest.approx(p["bar_re"] * p["px_per_re"]) and p["bar_px"] <= 0.25 * 120
+        assert p["bar_px"] > 0.1 * 120
+    assert common.shape == (layout["size"][1], layout["size"][0], 3)
+    assert own.shape[1] == 2 * 120 + 3 * 6  # no legend panel
+    if importlib.util.find_spec("matplotlib") is not None:
+        assert layout["greek"]
+        first = layout["panels"][0]["caption"][0]
+        assert "\u03bb = " in first and "\u03b6 = " in first and "lambda" not in first
+    assert scale_bar_length(10.0, 25.0) == 2.0 and scale_bar_length(10.0, 49.0) == 2.0
+    assert scale_bar_length(10.0, 50.0) == 5.0 and scale_bar_length(3.0, 1.0) == pytest.approx(0.2)
+    with pytest.raises(UsageError, match="--scale 'zoom'"):
+        compose_snapshots(folders, scale="zoom")
+
+
+def test_run_prints_nothing_on_stdout_and_movies_keep_their_size(tmp_path):
+    """``taichi-school run`` in a subprocess: stdout stays empty (no Taichi banner, no
+    ``[Taichi] Starting on arch=``), stderr holds only our lines; the movie is exactly
+    render.size."""
+    from conftest import command, subprocess_env
+    cfg = tiny_config("quiet", t_end=0.2, render={"every": 0.1, "size": [96, 54], "fps": 5})
+    path = tmp_path / "quiet.yaml"  # JSON is YAML
+    path.write_text(json.dumps(cfg))
+    done = subprocess.run(command("run", str(path), "--out", str(tmp_path / "run"), "--progress", "none"),
+                          capture_output=True, text=True, timeout=300, env=subprocess_env(), cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == ""
+    assert all(line.startswith(("taichi-school: ", "    ")) for line in done.stderr.splitlines()), done.stderr
+    frames = movie_frames(tmp_path / "run" / "movie.mp4")
+    assert len(frames) == 3 and frames[0].shape == (54, 96, 3)
 
 
 def test_run_info_and_final_state_of_a_run(runs, tmp_path):
@@ -233,7 +304,8 @@ def test_picture_label_and_caption():
     assert picture_label(params, 1, 2.5, 2) == {"t": 2.5, "N_u": 1, "lam": 9.0, "zeta": 0.1,
                                                 "extra": "replica 1"}
     assert picture_label({}, 0, 1, 1) == picture_label(None, 0, 1, 1) == {"t": 1.0}
-    assert replica_caption(params, 0) == "N_u = 3, lambda = 9, zeta = 0.5"
+    assert replica_caption(params, 0) == "N_u = 3, lambda = 9, zeta = 0.5"  # Pillow's default font
+    assert replica_caption(params, 1, greek=True) == "N\u1d64 = 1, \u03bb = 9, \u03b6 = 0.1"
     assert replica_caption({}, 0) == ""
 
 
@@ -380,16 +452,20 @@ def test_render_camera_values_and_hashes():
     assert "camera" not in plain.to_dict()["render"]
     assert config("x", {"camera": "default"}).hash8() == config("x", {"camera": {}}).hash8() == plain.hash8()
     top = config("x", {"camera": "top"})
-    assert top.to_dict()["render"]["camera"] == "top" and top.hash8() != plain.hash8()
+    # the camera is a recording setting, not physics: same hash, but a run cannot change it
+    assert top.to_dict()["render"]["camera"] == "top" and top.hash8() == plain.hash8()
+    from taichi_school.config.identity import recording_changes
+    assert recording_changes(plain, top) == ['render.camera = "top" (the run recorded "(default)")']
     mapped = config("x", {"camera": {"preset": "side", "distance": 30}})
     assert ts.load_config(mapped.to_dict()).hash8() == mapped.hash8()
     assert ts.load_config("quickstart", {"render.camera": "{preset: top, distance: 30}"}).render.camera == \
         {"preset": "top", "distance": 30.0}
-    shipped = {"quickstart": "ef02b8bc",
-               "paper/nu1_lambda9_zeta0.1": "d081c120", "paper/nu1_lambda9_zeta0.5": "9dd19098",
-               "paper/nu1_lambda9_zeta1.0": "9afc80e4", "paper/nu1_lambda9_zeta2.0": "53ffc733",
-               "paper/nu3_lambda9_zeta0.1": "0c2d34b9", "paper/nu3_lambda9_zeta0.5": "755e8564",
-               "paper/nu3_lambda9_zeta1.0": "e712b52f", "paper/nu3_lambda9_zeta2.0": "697c251a"}
+    # the hashes of the shipped configs (their identity: run format 2)
+    shipped = {"quickstart": "6b2a07c4",
+               "paper/nu1_lambda9_zeta0.1": "ab116f3f", "paper/nu1_lambda9_zeta0.5": "167d29c8",
+               "paper/nu1_lambda9_zeta1.0": "231a3d14", "paper/nu1_lambda9_zeta2.0": "5fd5f362",
+               "paper/nu3_lambda9_zeta0.1": "de02622f", "paper/nu3_lambda9_zeta0.5": "e4287883",
+               "paper/nu3_lambda9_zeta1.0": "3d830417", "paper/nu3_lambda9_zeta2.0": "1ab858e1"}
     assert {name: ts.load_config(name).hash8() for name in shipped} == shipped
 
 

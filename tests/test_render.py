@@ -353,8 +353,32 @@ def test_movie_reads_back(render, tmp_path):
     assert movie.frames == 7 and movie.written == 7
     back = imageio.mimread(path)
     assert len(back) == 7
-    assert back[0].shape == (64, 112, 3)  # padded up to multiples of 16
+    assert back[0].shape == (60, 100, 3)  # the frames' size, not padded to macro-blocks
     assert abs(int(back[3][30, 50].mean()) - 60) <= 6
+
+
+def test_movie_has_exactly_the_requested_size(render, tmp_path):
+    """640x360 stays 640x360 (it was 640x368: padded to multiples of 16); frames of odd size
+    without a requested size gain one edge row/column; an odd requested size is refused."""
+    import imageio.v3 as iio
+    path = tmp_path / "wide.mp4"
+    with render.MovieWriter(path, fps=10, size=(640, 360)) as movie:
+        for k in range(3):
+            movie.append(np.full((360, 640, 3), 40 * k, np.uint8))
+    assert iio.improps(path).shape[1:] == (360, 640, 3)
+    reader = imageio.get_reader(str(path))
+    try:
+        assert tuple(reader.get_meta_data()["size"]) == (640, 360)
+    finally:
+        reader.close()
+    odd = tmp_path / "odd.mp4"
+    with render.MovieWriter(odd, fps=10) as movie:
+        movie.append(np.zeros((45, 81, 3), np.uint8))
+    assert iio.improps(odd).shape[1:] == (46, 82, 3)
+    from taichi_school.errors import UsageError
+    with pytest.raises(UsageError, match="movie size 641x360: a movie needs an even width and height"):
+        render.MovieWriter(tmp_path / "never.mp4", size=(641, 360))
+    assert not (tmp_path / "never.mp4").exists()
 
 
 def test_movie_is_finalised_on_error_and_parts(render, tmp_path):

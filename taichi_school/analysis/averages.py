@@ -5,11 +5,22 @@ motion of fish" (EPL) and J. Phys. Soc. Jpn. 91, 064806 (2022)
 (arXiv:2106.05892): observables are averaged over the window t in
 [2500, 3000] (tau0 units); a run is a rotating cluster when
 mean(M) > mean(P) over that window; p_m is the fraction of rotating clusters
-among the samples that kept a single cluster until the end of the run.
+among the samples that kept a single cluster until the end of the run, with its
+Wilson score interval (:func:`wilson_interval`).
+
+Also the window rules of ``taichi-school analyze`` (:func:`resolve_window`: the fallback
+to the last sixth of a run shorter than the window) and the catalogue of the quantities it
+averages (:class:`Quantity`, :func:`quantities`: the window means of
+:data:`taichi_school.observables.OBSERVABLES`, the MSD fit, the swirl weight).
 """
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
+
+from ..errors import UsageError
 
 __all__ = [
     "DEFAULT_WINDOW",
@@ -20,6 +31,19 @@ __all__ = [
     "is_rotating",
     "kept_single_cluster",
     "rotating_fraction",
+    "wilson_interval",
+    "WILSON_Z",
+    "SHORT_WINDOW",
+    "resolve_window",
+    "used_window_exact",
+    "window_means",
+    "observable_window_means",
+    "Quantity",
+    "MSD_QUANTITIES",
+    "SWIRL_QUANTITIES",
+    "quantity_blocks",
+    "quantities",
+    "mean_columns",
 ]
 
 #: Averaging window [t_start, t_end] of the paper, in tau0.
@@ -27,6 +51,10 @@ DEFAULT_WINDOW = (2500.0, 3000.0)
 #: Relative tolerance ``analyze`` gives the window's ends (:func:`window_mask`'s ``rtol``):
 #: a record time t = t_0 + (step - step_0) dt carries rounding, an end should still count.
 WINDOW_RTOL = 1e-9
+#: The words in a note that says a run is shorter than the averaging window (its fallback).
+SHORT_WINDOW = "shorter than the window"
+#: z = Phi^-1(0.975) of the two-sided 95 % Wilson score interval of p_m.
+WILSON_Z = 1.959963984540054
 
 
 def window_mask(t, window=DEFAULT_WINDOW, rtol: float = 0.0) -> np.ndarray:
@@ -120,19 +148,44 @@ def kept_single_cluster(n_clusters, t=None, since: float | None = None, axis: in
     return np.all(n_clusters == 1, axis=axis)
 
 
+def wilson_interval(k, n, z: float = WILSON_Z) -> tuple[float, float]:
+    """Wilson score interval (low, high) of a proportion: k successes out of n trials.
+
+    With p = k/n: centre = (p + z^2/(2n)) / (1 + z^2/n), half width =
+    z / (1 + z^2/n) sqrt(p (1 - p)/n + z^2/(4 n^2)); (centre - half, centre + half),
+    inside [0, 1] and never of zero width (n = 1, k = 0 gives [0, 0.793]). z = 1.96 (the
+    default, :data:`WILSON_Z`) is the 95 % interval, the same as
+    ``scipy.stats.binomtest(k, n).proportion_ci(0.95, method="wilson")``. (NaN, NaN) for n = 0.
+    """
+    k, n = int(k), int(n)
+    if not 0 <= k <= n:
+        raise ValueError(f"need 0 <= k <= n, got k = {k}, n = {n}")
+    if n == 0:
+        return float("nan"), float("nan")
+    p, z2 = k / n, z * z
+    denom = 1.0 + z2 / n
+    centre = (p + z2 / (2 * n)) / denom
+    half = z / denom * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
+    # the ends are exactly 0 for k = 0 and 1 for k = n (centre = half there), not rounded
+    return (0.0 if k == 0 else centre - half), (1.0 if k == n else centre + half)
+
+
 def rotating_fraction(rotating, single_cluster) -> dict:
     """Fraction p_m of rotating clusters among the samples that kept a single cluster.
 
     p_m = #{s : rotating_s and single_s} / #{s : single_s} (Ito & Uchida),
-    with the binomial standard error sqrt(p_m (1 - p_m) / n_used).
+    with the binomial standard error sqrt(p_m (1 - p_m) / n_used) and the 95 % Wilson
+    score interval (:func:`wilson_interval` of n_rotating out of n_used). The standard
+    error is 0 for p_m = 0 or 1 whatever n_used; quote the interval.
 
     rotating, single_cluster: boolean arrays over samples (same shape), from
-    :func:`is_rotating` and :func:`kept_single_cluster`.
+    :func:`is_rotating` and :func:`kept_single_cluster` (a sample excluded for another
+    reason is passed with single_cluster False).
 
-    Returns a dict: "p_m" (NaN when no sample is usable), "p_m_err",
-    "n_rotating", "n_used", "n_excluded", "excluded" (flat indices of the
-    excluded samples) and "reasons" (reason -> count, only reasons that
-    occurred).
+    Returns a dict: "p_m" (NaN when no sample is usable), "p_m_err", "p_m_low" and
+    "p_m_high" (the interval; NaN when no sample is usable), "n_rotating", "n_used",
+    "n_excluded", "excluded" (flat indices of the excluded samples) and "reasons"
+    (reason -> count, only reasons that occurred).
     """
     rotating = np.asarray(rotating, dtype=bool).ravel()
     single = np.asarray(single_cluster, dtype=bool).ravel()
@@ -143,15 +196,158 @@ def rotating_fraction(rotating, single_cluster) -> dict:
     excluded = np.flatnonzero(~single)
     p_m = n_rotating / n_used if n_used else float("nan")
     p_m_err = float(np.sqrt(p_m * (1 - p_m) / n_used)) if n_used else float("nan")
+    low, high = wilson_interval(n_rotating, n_used)
     reasons = {}
     if excluded.size:
         reasons["did not keep a single cluster until the end of the run"] = int(excluded.size)
     return {
         "p_m": p_m,
         "p_m_err": p_m_err,
+        "p_m_low": low,
+        "p_m_high": high,
         "n_rotating": n_rotating,
         "n_used": n_used,
         "n_excluded": int(excluded.size),
         "excluded": excluded.tolist(),
         "reasons": reasons,
     }
+
+
+# --------------------------------------------------------------------------- the window of analyze
+
+def resolve_window(t, window=DEFAULT_WINDOW, strict: bool = False, label: str = "the run"):
+    """The averaging window for a run recorded at times ``t``: (window, note).
+
+    t: (T,) record times [tau0]; window: (start, end) [tau0]; label: the run's name in
+    messages. Returns ((start, end), note): ``window`` when the run reaches its end, note
+    None; otherwise (the run is shorter than the window) the last sixth of the recorded
+    run, [t_first + 5/6 (t_last - t_first), t_last], with a note saying so (docs/model.md
+    §6.9), or a :class:`~taichi_school.errors.UsageError` with ``strict``. Raises
+    UsageError when the window holds no record.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    a, b = (float(x) for x in window)
+    if not b > a:
+        raise UsageError(f"--window {a:g} {b:g}: the end must come after the start")
+    t_first, t_last = float(t[0]), float(t[-1])
+    tol = 1e-9 * max(1.0, abs(b))
+    note = None
+    if t_last + tol < b:
+        what = (f"{label} ends at t = {t_last:g}, before the end of the averaging window "
+                f"[{a:g}, {b:g}] (the run is {SHORT_WINDOW})")
+        if strict:
+            raise UsageError(what + "; give a --window inside the run or drop --strict-window")
+        a = t_first + 5.0 / 6.0 * (t_last - t_first)
+        b = t_last
+        note = what + f"; averaging over its last sixth [{a:.6g}, {b:.6g}] instead"
+    inside = (t >= a - tol) & (t <= b + tol)
+    if inside.sum() < 1 or (note is not None and inside.sum() < 2):
+        raise UsageError(f"{label}: no record in the averaging window [{a:g}, {b:g}] (records from "
+                         f"t = {t_first:g} to {t_last:g}); choose another --window")
+    return (a, b), note
+
+
+def used_window_exact(t, mask):
+    """A (start, end) window selecting exactly the records of ``mask`` (for window_mean).
+
+    t: (T,) [tau0]; mask: (T,) bool with at least one True. Returns (t of the first
+    selected record, t of the last)."""
+    sel = np.asarray(t, dtype=np.float64)[mask]
+    return (float(sel[0]), float(sel[-1]))
+
+
+def window_means(after_msd: bool | None = None) -> list:
+    """(observable, :class:`~taichi_school.observables.WindowMean`) pairs of
+    :data:`taichi_school.observables.OBSERVABLES`, in its order (all, or those with the given
+    ``after_msd``). Read from the table when called."""
+    from .. import observables
+    return [(o, m) for o in observables.OBSERVABLES for m in o.analyze
+            if after_msd is None or m.after_msd == after_msd]
+
+
+def observable_window_means(t, obs: dict, window, R: int) -> tuple[dict, list]:
+    """The window means of every :class:`~taichi_school.observables.WindowMean` of the table.
+
+    t: (T,) record times [tau0]; obs: observables.h5 series, name -> (T, R, ...); window:
+    (start, end) selecting the records averaged (see :func:`used_window_exact`); R: replicas.
+    Returns ({column: (R,) mean, and column + "_std": (R,) time standard deviation where the
+    WindowMean has ``std``}, [columns whose series obs lacks: NaN]). Each series is averaged
+    once (:func:`~taichi_school.analysis.window_mean` over the whole (T, R, ...) array) and
+    its component taken after.
+    """
+    out, missing, done = {}, [], {}
+    for o, m in window_means():
+        if o.name not in obs:
+            missing.append(m.column)
+            mean = std = np.full(R, np.nan)
+        else:
+            if (o.name, m.of) not in done:
+                series = np.asarray(obs[o.name], dtype=np.float64)
+                done[o.name, m.of] = window_mean(t, np.abs(series) if m.of == "abs" else series, window)
+            mean, std = done[o.name, m.of]
+            if m.component is not None:
+                mean, std = mean[..., m.component], std[..., m.component]
+        out[m.column] = mean
+        if m.std:
+            out[m.column + "_std"] = std
+    return out, missing
+
+
+# --------------------------------------------------------------------------- the quantities of analyze
+
+@dataclass(frozen=True)
+class Quantity:
+    """One averaged quantity of ``analyze``: a column of the rows and of the groups.
+
+    ``key``: the column; ``description`` and ``units``: the JSON's ``descriptions`` and
+    ``units`` entries; ``label``: header in the printed tables; ``in_group_table``: shown
+    in the printed group table; ``group_stats``: groups carry ``key``, ``key_std`` and
+    ``key_n`` (mean, standard deviation with ddof = 1 and count over the used samples;
+    False for ``M_cylinder``, which a group predicts from its own means).
+    """
+    key: str
+    description: str
+    units: str
+    label: str
+    in_group_table: bool = True
+    group_stats: bool = True
+
+
+#: Quantities of the MSD fit Delta_z = 2 D_z dt^gamma (docs/model.md §6.10).
+MSD_QUANTITIES = (
+    Quantity("D_z", "vertical diffusion coefficient D_z (Delta_z = 2 D_z dt^gamma)", "r_e^2/tau0^gamma", "D_z"),
+    Quantity("gamma", "MSD exponent gamma", "1", "gamma"),
+)
+#: The swirl weight and the rotating-cylinder prediction (docs/model.md §6.12).
+SWIRL_QUANTITIES = (
+    Quantity("w", "mean swirl weight w = |v_phi|/sqrt(v_r^2 + v_phi^2)", "1", "w", in_group_table=False),
+    Quantity("M_cylinder", "rotating-cylinder prediction w Psi(S_3/R_o)", "1", "M_cyl", group_stats=False),
+)
+
+
+def _mean_quantity(observable, mean) -> Quantity:
+    return Quantity(mean.column, mean.description, mean.units or observable.units, mean.label or mean.column,
+                    mean.in_group_table)
+
+
+def quantity_blocks() -> tuple[list[Quantity], list[Quantity], list[Quantity], list[Quantity]]:
+    """The averaged quantities in four blocks, in the order of every output: window means
+    before the MSD fit (P, M, R_o, S_1..S_3), the MSD fit (D_z, gamma), window means after
+    it (|Theta_z|), the swirl weight and cylinder prediction (w, M_cylinder)."""
+    return ([_mean_quantity(o, m) for o, m in window_means(after_msd=False)], list(MSD_QUANTITIES),
+            [_mean_quantity(o, m) for o, m in window_means(after_msd=True)], list(SWIRL_QUANTITIES))
+
+
+def quantities() -> list[Quantity]:
+    """Every averaged quantity, in column order (the JSON's ``units`` and ``descriptions``,
+    the group columns)."""
+    return [q for block in quantity_blocks() for q in block]
+
+
+def mean_columns(after_msd: bool) -> list[str]:
+    """The row columns of the window means before (False) or after (True) the MSD fit, each
+    followed by its ``_std`` where its WindowMean says so."""
+    cols = []
+    for _, m in window_means(after_msd):
+        cols += [m.column, m.column + "_std"] if m.std else [m.column]
+    return cols

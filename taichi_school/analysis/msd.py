@@ -22,7 +22,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["MultipleTauCorrelator", "direct_msd", "fit_power_law", "PowerLawFit"]
+__all__ = ["MultipleTauCorrelator", "direct_msd", "fit_power_law", "PowerLawFit", "MIN_FIT_POINTS"]
+
+#: The fewest MSD points :func:`fit_power_law` fits: two points always lie on a line (no
+#: residual, no error estimate), so a fit needs at least three.
+MIN_FIT_POINTS = 3
 
 
 class MultipleTauCorrelator:
@@ -264,7 +268,8 @@ def direct_msd(c_z_series, lags, origins=None) -> np.ndarray:
 
 
 class PowerLawFit(NamedTuple):
-    """Fit of Delta = 2 D dt^gamma: D (r_e^2/tau0^gamma), gamma, their standard errors, points used."""
+    """Fit of Delta = 2 D dt^gamma: D (r_e^2/tau0^gamma), gamma, their standard errors, points used
+    (``n_points``, int; the rest is NaN when it is below :data:`MIN_FIT_POINTS`)."""
 
     D: np.ndarray
     gamma: np.ndarray
@@ -283,8 +288,9 @@ def fit_power_law(lags, msd, fit_range=(5.0, 50.0)) -> PowerLawFit:
     s sqrt(1/n + xbar^2/Sxx), se(D) = D se(log 2D). They treat the MSD
     points as independent, which they are not (all share the same
     trajectories), so they understate the spread over runs; use the spread
-    of D and gamma over replicas for error bars. NaN where fewer than 3
-    points (errors) or 2 points (values) remain.
+    of D and gamma over replicas for error bars. The fit is refused (D, gamma and
+    their errors NaN) where fewer than :data:`MIN_FIT_POINTS` = 3 points remain;
+    ``n_points`` always says how many there were.
 
     lags: (n_lags,) in tau0; msd: (..., n_lags) in r_e^2. Returns a
     :class:`PowerLawFit` of arrays shaped like msd without its last axis.
@@ -310,13 +316,12 @@ def fit_power_law(lags, msd, fit_range=(5.0, 50.0)) -> PowerLawFit:
         s2 = (resid * resid).sum(axis=-1) / (n - 2)
         gamma_err = np.sqrt(s2 / sxx)
         intercept_err = np.sqrt(s2 * (1.0 / n + x_mean**2 / sxx))
-    ok = n >= 2
+    ok = n >= MIN_FIT_POINTS
     D = np.where(ok, np.exp(intercept) / 2.0, np.nan)
     gamma = np.where(ok, gamma, np.nan)
-    err_ok = n >= 3
     return PowerLawFit(
         D=D[()], gamma=gamma[()],
-        D_err=np.where(err_ok, D * intercept_err, np.nan)[()],
-        gamma_err=np.where(err_ok, gamma_err, np.nan)[()],
+        D_err=np.where(ok, D * intercept_err, np.nan)[()],
+        gamma_err=np.where(ok, gamma_err, np.nan)[()],
         n_points=n[()],
     )

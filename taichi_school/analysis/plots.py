@@ -2,25 +2,37 @@
 
     taichi-school plot RUN_DIR... --figure pm|order-size|density|msd|axis [-o OUT]
                        [--window A B] [--fit-range A B] [--msd-source ...] [--dpi N]
+                       [--title [TEXT]] [--density-range VMIN VMAX]
 
 The figures of S. Ito and N. Uchida, "Effect of gravitational field on
 collective motion of fish" (EPL) and J. Phys. Soc. Jpn. 91, 064806 (2022),
 arXiv:2106.05892, drawn from the measurements of
-:mod:`taichi_school.analysis.table` (same options, same window rules):
+:mod:`taichi_school.analysis.table` (same options, same window rules), as a
+journal takes them: no title unless asked for, symbols in mathtext ($\\zeta$,
+$\\lambda$, $N_u$, $\\Theta_z$ ...), units in brackets for dimensional axes only
+(lengths in r_e, times in tau0), and one curve (or panel) for every state point:
+samples are only pooled when every key of :func:`state_keys` (N_u, lambda, zeta,
+N, ...) agrees, and a legend names the keys that differ (``N = 100``, ``N = 300``).
 
 - ``pm``: p_m (rotating clusters among the single-cluster samples) against
-  zeta, one line per (N_u, lambda), binomial error bars;
+  zeta, one line per state point, error bars the 95 % Wilson score interval
+  (:func:`~taichi_school.analysis.averages.wilson_interval`) of n_rotating out of n_used;
 - ``order-size``: mean P and M against zeta (left) with the rotating-cylinder
   prediction M = w Psi(S_3/R_o) from the group means, and mean R_o, S_1, S_2,
-  S_3 (right); error bars are the standard deviation over the used samples;
-- ``density``: the cross-section density map f(x_P, z) of each (N_u, lambda,
-  zeta), summed over its samples (online map, or the trajectory's frames in
-  the window);
+  S_3 (right);
+- ``density``: the cross-section density map f(x_P, z) [r_e^-2] of each state
+  point, summed over its samples, all panels on one colour scale (0 to the
+  largest value, or ``density_range``) and the same axes, cut to the bins that
+  hold any agent;
 - ``msd``: Delta_z(dt) on log-log axes, the mean over each group's samples,
   with the fit 2 D_z dt^gamma over the fit range and dt^1, dt^2 guides;
 - ``axis``: Theta_z(t) of the replicas (left) and mean |Theta_z| against zeta
   (right) with Theta_0 = 1/2 - 1/pi (a randomly moving axis) and 1/2 (a
   vertical axis).
+
+Error bars of means are standard errors over the samples, s/sqrt(n) (s: the
+standard deviation with ddof = 1 over the n used samples; none for n < 2).
+Run folders in legends are relative to the runs' common parent.
 
 Written to ``OUT.png`` and ``OUT.pdf`` (default OUT: ``plot-<figure>`` in the
 current folder; a given .png/.pdf suffix is dropped). Needs matplotlib
@@ -29,6 +41,7 @@ current folder; a given .png/.pdf suffix is dropped). Needs matplotlib
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +49,12 @@ import numpy as np
 from ..errors import UsageError
 
 FIGURES = ("pm", "order-size", "density", "msd", "axis")
+#: mathtext symbols of the state-point keys (others are shown as they are).
+SYMBOLS = {"N": "$N$", "N_u": "$N_u$", "lambda": r"$\lambda$", "zeta": r"$\zeta$", "L": "$L$",
+           "dt": r"$\delta t$", "window_start": r"$t_\mathrm{start}$", "window_end": r"$t_\mathrm{end}$"}
+#: ``title`` of :func:`make_figure` that asks for the generated titles.
+AUTO_TITLE = "auto"
+_MARKERS = "os^vDP*X"
 
 
 def require_matplotlib():
@@ -50,146 +69,200 @@ def require_matplotlib():
     return Figure
 
 
-# --------------------------------------------------------------------------- helpers
+# --------------------------------------------------------------------------- state points
 
-def _unique(values):
-    out = []
-    for v in values:
-        if v is not None and not (isinstance(v, float) and math.isnan(v)) and v not in out:
-            out.append(v)
-    return out
+def _hashable(v):
+    return tuple(_hashable(x) for x in v) if isinstance(v, (list, tuple, np.ndarray)) else v
 
 
-def _fmt_values(values) -> str:
-    vals = _unique(values)
-    if not vals:
-        return "?"
-    return ", ".join(f"{v:g}" if isinstance(v, (int, float, np.number)) else str(v) for v in sorted(vals))
+def _fmt(v) -> str:
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return "×".join(_fmt(x) for x in v)
+    return f"{v:g}" if isinstance(v, (int, float, np.number)) else str(v)
 
 
-def _title(analysis, what: str) -> str:
-    rows = analysis.rows
-    N = _fmt_values([r["N"] for r in rows])
-    nu = _fmt_values([r["N_u"] for r in rows])
-    lam = _fmt_values([r["lambda"] for r in rows])
-    windows = _unique([(r["window_start"], r["window_end"]) for r in rows])
-    if len(windows) == 1:
-        win = f"t in [{windows[0][0]:.4g}, {windows[0][1]:.4g}]"
-    else:
-        win = f"windows {', '.join(f'[{a:.4g}, {b:.4g}]' for a, b in windows[:3])}" + (
-            " ..." if len(windows) > 3 else "")
-    return f"{what}\nN = {N}, N_u = {nu}, λ = {lam}; {win}"
+def _value(row, key):
+    """A row's (or group's) value of a state-point key: its own column, else its ``state`` entry."""
+    return _hashable(row[key] if key in row else row.get("state", {}).get(key))
 
 
-def _series(groups):
-    """Groups by (N_u, lambda) -> list of groups sorted by zeta."""
+def state_keys(rows) -> tuple[str, ...]:
+    """The keys of a state point in ``rows`` (:attr:`Analysis.rows`): those
+    :func:`~taichi_school.analysis.table.grouping_keys` forms groups of N_u, lambda, zeta by
+    (N, L, dt, the window and every other state-point key that differs). Samples are
+    averaged together only when all of them agree."""
+    from .table import GROUP_KEYS, grouping_keys
+    return tuple(grouping_keys(rows, GROUP_KEYS))
+
+
+def differing(items, keys) -> tuple[str, ...]:
+    """The ``keys`` whose values differ between ``items`` (rows or groups: dicts)."""
+    return tuple(k for k in keys if len({_value(it, k) for it in items}) > 1)
+
+
+def state_label(item, keys) -> str:
+    """``$N_u$ = 3, $\\lambda$ = 9`` for ``keys`` of ``item`` ("" without keys)."""
+    return ", ".join(f"{SYMBOLS.get(k, k)} = {_fmt(_value(item, k))}" for k in keys)
+
+
+def run_names(runs) -> dict:
+    """Run labels -> names relative to their common parent folder (one run: its folder name)."""
+    runs = list(dict.fromkeys(runs))
+    if len(runs) == 1:
+        return {runs[0]: Path(runs[0]).name or runs[0]}
+    try:
+        common = os.path.commonpath([os.path.abspath(r) for r in runs])
+    except ValueError:  # different drives
+        return {r: r for r in runs}
+    return {r: os.path.relpath(os.path.abspath(r), common) for r in runs}
+
+
+def _series(groups, keys, x="zeta"):
+    """Groups -> {legend label: groups sorted by ``x``}, one entry per value of the keys
+    (other than ``x``) that differ between the groups."""
+    split = [k for k in differing(groups, keys) if k != x]
     out: dict = {}
     for g in groups:
-        out.setdefault((g["N_u"], g["lambda"]), []).append(g)
-    return {k: sorted(v, key=lambda g: g["zeta"]) for k, v in sorted(out.items(),
-                                                                    key=lambda kv: tuple(map(str, kv[0])))}
+        out.setdefault(tuple(_value(g, k) for k in split), []).append(g)
+    return {state_label(v[0], split): sorted(v, key=lambda g: g[x])
+            for _, v in sorted(out.items(), key=lambda kv: tuple(map(str, kv[0])))}
 
 
-def _series_label(key) -> str:
-    nu, lam = key
-    return f"N_u = {nu}, λ = {lam:g}"
+# --------------------------------------------------------------------------- errors
+
+def pm_interval(group) -> tuple[float, float]:
+    """(low, high) of a group's p_m: its ``p_m_low``/``p_m_high`` columns when the table
+    gives them, else the 95 % :func:`~taichi_school.analysis.averages.wilson_interval` of
+    ``n_rotating`` out of ``n_used``."""
+    from .averages import wilson_interval
+    if "p_m_low" in group and "p_m_high" in group:
+        return float(group["p_m_low"]), float(group["p_m_high"])
+    return wilson_interval(group["n_rotating"], group["n_used"])
+
+
+def standard_error(groups, q) -> np.ndarray:
+    """s/sqrt(n) of quantity ``q`` per group (its ``q_std``, ``q_n`` columns); NaN for n < 2."""
+    std, n = _arr(groups, q + "_std"), _arr(groups, q + "_n")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n >= 2, std / np.sqrt(np.maximum(n, 1)), np.nan)
+
+
+# --------------------------------------------------------------------------- helpers
+
+def _arr(groups, key):
+    return np.array([g[key] for g in groups], dtype=np.float64)
 
 
 def _zeta_axis(ax, zetas) -> None:
     z = np.asarray([x for x in zetas if np.isfinite(x)], dtype=np.float64)
     if z.size and np.all(z > 0) and z.max() / z.min() > 50:
         ax.set_xscale("log")
-    ax.set_xlabel("ζ (gravity strength) [1]")
+    ax.set_xlabel(r"$\zeta$")
 
 
-def _arr(groups, key):
-    return np.array([g[key] for g in groups], dtype=np.float64)
+def _legend(ax, **kw) -> None:
+    if any(not h.startswith("_") for h in ax.get_legend_handles_labels()[1]):
+        ax.legend(**kw)
 
 
-def _need_groups(groups, figure):
-    if not groups:
-        raise UsageError(f"--figure {figure}: no sample to plot")
+def _title_text(analysis, keys, what: str) -> str:
+    rows = analysis.rows
+    const = [k for k in keys if k not in differing(rows, keys) and not k.startswith("window_")]
+    windows = list(dict.fromkeys((r["window_start"], r["window_end"]) for r in rows))
+    win = (f"$t$ in [{windows[0][0]:.4g}, {windows[0][1]:.4g}]" if len(windows) == 1
+           else f"{len(windows)} windows")
+    parts = ", ".join(p for p in (state_label(rows[0], const),) if p)
+    return f"{what}\n{parts}{'; ' if parts else ''}{win}"
 
 
-# --------------------------------------------------------------------------- figures
-
-def _figure_pm(Figure, analysis, groups):
-    fig = Figure(figsize=(6.4, 4.8), layout="constrained")
-    ax = fig.add_subplot()
-    zetas = []
-    for i, (key, gs) in enumerate(_series(groups).items()):
-        z, pm, err = _arr(gs, "zeta"), _arr(gs, "p_m"), _arr(gs, "p_m_err")
-        n = sum(g["n_used"] for g in gs)
-        zetas += list(z)
-        ax.errorbar(z, pm, yerr=err, marker="os^vD"[i % 5], capsize=3,
-                    label=f"{_series_label(key)} ({n} single-cluster samples)")
-    ax.set_ylim(-0.05, 1.05)
-    ax.set_ylabel("p_m (fraction of rotating clusters) [1]")
-    _zeta_axis(ax, zetas)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize="small")
-    excluded = sum(g["n_excluded"] for g in groups)
-    extra = f"; {excluded} sample{'s' if excluded != 1 else ''} excluded" if excluded else ""
-    ax.set_title(_title(analysis, "Rotating-cluster fraction p_m (mean M > mean P)" + extra), fontsize="medium")
-    return fig
+def _titles(fig, opts, analysis, keys, what, axes_titles=()) -> None:
+    """No title by default; ``opts["title"]`` AUTO_TITLE: the generated ones, other text: that."""
+    title = opts.get("title")
+    if not title:
+        return
+    if title == AUTO_TITLE:
+        for ax, text in axes_titles:
+            ax.set_title(text, fontsize="medium")
+        fig.suptitle(_title_text(analysis, keys, what), fontsize="medium")
+    else:
+        fig.suptitle(str(title), fontsize="medium")
 
 
-def _figure_order_size(Figure, analysis, groups):
-    fig = Figure(figsize=(11.5, 4.8), layout="constrained")
-    ax1, ax2 = fig.subplots(1, 2)
-    styles = ["-", "--", ":", "-."]
-    zetas = []
-    series = _series(groups)
-    for i, (key, gs) in enumerate(series.items()):
-        ls = styles[i % len(styles)]
-        suffix = f" ({_series_label(key)})" if len(series) > 1 else ""
-        z = _arr(gs, "zeta")
-        zetas += list(z)
-        ax1.errorbar(z, _arr(gs, "P"), yerr=_arr(gs, "P_std"), color="C0", ls=ls, marker="o", capsize=3,
-                     label="P (polar order)" + suffix)
-        ax1.errorbar(z, _arr(gs, "M"), yerr=_arr(gs, "M_std"), color="C3", ls=ls, marker="s", capsize=3,
-                     label="M (rotational order)" + suffix)
-        mc = _arr(gs, "M_cylinder")
-        if np.any(np.isfinite(mc)):
-            ax1.plot(z, mc, color="k", ls=ls, marker="x", lw=1.2,
-                     label="cylinder theory w Ψ(S_3/R_o)" + suffix)
-        for q, c, m in (("R_o", "C2", "D"), ("S_1", "C4", "^"), ("S_2", "C5", "v"), ("S_3", "C1", "o")):
-            ax2.errorbar(z, _arr(gs, q), yerr=_arr(gs, q + "_std"), color=c, ls=ls, marker=m, capsize=3,
-                         label=q + suffix)
-    if not any(np.any(np.isfinite(_arr(gs, "M_cylinder"))) for gs in series.values()):
-        ax1.text(0.02, 0.02, "no cylinder-theory curve: no swirl weight w recorded\n"
-                 "(set analysis.swirl_every or keep a trajectory)", transform=ax1.transAxes,
-                 fontsize="x-small", va="bottom")
-    ax1.set_ylim(-0.05, 1.05)
-    ax1.set_ylabel("order parameter [1]")
-    ax2.set_ylabel("size [r_e]")
-    for ax in (ax1, ax2):
-        _zeta_axis(ax, zetas)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize="x-small")
-    ax1.set_title("Order parameters", fontsize="medium")
-    ax2.set_title("Outer radius R_o and sizes S_a", fontsize="medium")
-    fig.suptitle(_title(analysis, "Order and size against ζ (mean ± s.d. over single-cluster samples)"),
-                 fontsize="medium")
-    return fig
-
-
-def _group_members(analysis, keys=("N_u", "lambda", "zeta")):
-    """(group key) -> indices of rows, used rows preferred (all rows when none is used)."""
+def _group_members(analysis, keys):
+    """{group key tuple: (first row, indices of rows)}: used rows preferred (all when none is)."""
     groups: dict = {}
     for i, row in enumerate(analysis.rows):
-        groups.setdefault(tuple(row[k] for k in keys), []).append(i)
+        groups.setdefault(tuple(_value(row, k) for k in keys), []).append(i)
     out = {}
     for key in sorted(groups, key=lambda k: tuple(map(str, k))):
         idx = groups[key]
         used = [i for i in idx if analysis.rows[i]["used"]]
-        out[key] = used or idx
+        out[key] = (analysis.rows[idx[0]], used or idx)
     return out
 
 
-def _figure_density(Figure, analysis, groups):
+# --------------------------------------------------------------------------- figures
+
+def _figure_pm(Figure, analysis, groups, keys, opts):
+    fig = Figure(figsize=(5.2, 3.9), layout="constrained")
+    ax = fig.add_subplot()
+    zetas = []
+    for i, (label, gs) in enumerate(_series(groups, keys).items()):
+        z, pm = _arr(gs, "zeta"), _arr(gs, "p_m")
+        lo, hi = np.array([pm_interval(g) for g in gs], dtype=np.float64).reshape(-1, 2).T
+        zetas += list(z)
+        yerr = np.clip(np.stack([pm - lo, hi - pm]), 0.0, None)
+        ax.errorbar(z, pm, yerr=yerr, marker=_MARKERS[i % len(_MARKERS)], capsize=3, label=label or None)
+    ax.set_ylim(-0.05, 1.05)
+    ax.set_ylabel("$p_m$")
+    _zeta_axis(ax, zetas)
+    _legend(ax, fontsize="small")
+    n = sum(g["n_used"] for g in groups)
+    _titles(fig, opts, analysis, keys, f"Rotating-cluster fraction $p_m$ ({n} single-cluster samples, "
+                                        "95 % Wilson intervals)")
+    return fig
+
+
+def _figure_order_size(Figure, analysis, groups, keys, opts):
+    fig = Figure(figsize=(10.0, 4.0), layout="constrained")
+    ax1, ax2 = fig.subplots(1, 2)
+    styles = ["-", "--", ":", "-."]
+    zetas = []
+    series = _series(groups, keys)
+    for i, (label, gs) in enumerate(series.items()):
+        ls = styles[i % len(styles)]
+        suffix = f" ({label})" if label else ""
+        z = _arr(gs, "zeta")
+        zetas += list(z)
+        ax1.errorbar(z, _arr(gs, "P"), yerr=standard_error(gs, "P"), color="C0", ls=ls, marker="o",
+                     capsize=3, label="$P$" + suffix)
+        ax1.errorbar(z, _arr(gs, "M"), yerr=standard_error(gs, "M"), color="C3", ls=ls, marker="s",
+                     capsize=3, label="$M$" + suffix)
+        mc = _arr(gs, "M_cylinder")
+        if np.any(np.isfinite(mc)):
+            ax1.plot(z, mc, color="k", ls=ls, marker="x", lw=1.2, label=r"$w\,\Psi(S_3/R_o)$" + suffix)
+        for q, sym, c, m in (("R_o", "$R_o$", "C2", "D"), ("S_1", "$S_1$", "C4", "^"),
+                             ("S_2", "$S_2$", "C5", "v"), ("S_3", "$S_3$", "C1", "o")):
+            ax2.errorbar(z, _arr(gs, q), yerr=standard_error(gs, q), color=c, ls=ls, marker=m, capsize=3,
+                         label=sym + suffix)
+    if not any(np.any(np.isfinite(_arr(gs, "M_cylinder"))) for gs in series.values()):
+        ax1.text(0.02, 0.02, "no cylinder-theory curve: no swirl weight $w$ recorded\n"
+                 "(set analysis.swirl_every or keep a trajectory)", transform=ax1.transAxes,
+                 fontsize="x-small", va="bottom")
+    ax1.set_ylim(-0.05, 1.05)
+    ax1.set_ylabel("$P$, $M$")
+    ax2.set_ylabel("$R_o$, $S_a$ [$r_e$]")
+    for ax in (ax1, ax2):
+        _zeta_axis(ax, zetas)
+        _legend(ax, fontsize="x-small")
+    _titles(fig, opts, analysis, keys, r"Order and size against $\zeta$ (mean $\pm$ s.e. over samples)",
+            ((ax1, "Order parameters"), (ax2, "Outer radius and sizes")))
+    return fig
+
+
+def _density_panels(analysis, keys):
     panels = []
-    for key, idx in _group_members(analysis).items():
+    for key, (row, idx) in _group_members(analysis, keys).items():
         maps = [analysis.curves[i]["density"] for i in idx if analysis.curves[i]["density"] is not None]
         if not maps:
             continue
@@ -197,66 +270,95 @@ def _figure_density(Figure, analysis, groups):
         same = [m for m in maps if m["counts"].shape == ref["counts"].shape
                 and np.allclose(m["x_edges"], ref["x_edges"]) and np.allclose(m["z_edges"], ref["z_edges"])]
         counts = np.sum([m["counts"] for m in same], axis=0).astype(np.float64)
-        dx = ref["x_edges"][1] - ref["x_edges"][0]
-        dz = ref["z_edges"][1] - ref["z_edges"][0]
+        dx, dz = ref["x_edges"][1] - ref["x_edges"][0], ref["z_edges"][1] - ref["z_edges"][0]
         total = counts.sum()
-        f = counts / (total * dx * dz) if total > 0 else counts
-        panels.append((key, f, ref, len(same)))
+        panels.append((row, counts / (total * dx * dz) if total > 0 else counts, ref, len(same)))
     if not panels:
         raise UsageError("--figure density: no density map in these runs; record one with "
                          "analysis.density_every (analysis.h5) or keep a trajectory (output.trajectory_every)")
+    return panels
+
+
+def _occupied(edges_list, occupied_list):
+    """[low, high] of the bins occupied in any panel (one bin to spare), or None."""
+    lo, hi = np.inf, -np.inf
+    for edges, occ in zip(edges_list, occupied_list):
+        k = np.flatnonzero(occ)
+        if k.size:
+            lo = min(lo, edges[max(k[0] - 1, 0)])
+            hi = max(hi, edges[min(k[-1] + 2, edges.size - 1)])
+    return (lo, hi) if hi > lo else None
+
+
+def _figure_density(Figure, analysis, groups, keys, opts):
+    panels = _density_panels(analysis, keys)
+    labels = differing([p[0] for p in panels], keys)
+    vmin, vmax = opts.get("density_range") or (0.0, max(float(np.max(p[1])) for p in panels) or 1.0)
     n = len(panels)
     ncols = min(4, n)
     nrows = int(math.ceil(n / ncols))
-    fig = Figure(figsize=(3.6 * ncols + 0.8, 3.4 * nrows + 0.9), layout="constrained")
-    axes = np.atleast_1d(fig.subplots(nrows, ncols, squeeze=False)).ravel()
-    for ax, (key, f, ref, count) in zip(axes, panels):
-        nu, lam, zeta = key
-        mesh = ax.pcolormesh(ref["x_edges"], ref["z_edges"], f.T, cmap="viridis", shading="flat")
+    fig = Figure(figsize=(3.0 * ncols + 1.0, 3.2 * nrows + 0.4), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(nrows, ncols, squeeze=False, sharex=True, sharey=True)).ravel()
+    mesh = None
+    for k, (ax, (row, f, ref, count)) in enumerate(zip(axes, panels)):
+        mesh = ax.pcolormesh(ref["x_edges"], ref["z_edges"], f.T, cmap="viridis", shading="flat",
+                             vmin=vmin, vmax=vmax)
         ax.set_aspect("equal")
-        ax.set_xlabel("x_P [r_e]")
-        ax.set_ylabel("z [r_e]")
-        ax.set_title(f"N_u = {nu}, λ = {lam:g}, ζ = {zeta:g}\n{count} sample{'s' if count != 1 else ''}, "
-                     f"{ref['source']}, t in [{ref['t_first']:.4g}, {ref['t_last']:.4g}]", fontsize="small")
-        cb = fig.colorbar(mesh, ax=ax, shrink=0.85)
-        cb.set_label("f(x_P, z) [r_e^-2]")
+        if k % ncols == 0:
+            ax.set_ylabel("$z$ [$r_e$]")
+        if k >= n - ncols:
+            ax.set_xlabel("$x_P$ [$r_e$]")
+        if labels:
+            ax.text(0.04, 0.96, state_label(row, labels), transform=ax.transAxes, va="top", ha="left",
+                    fontsize="small", bbox=dict(facecolor="white", alpha=0.8, lw=0, pad=2))
+    xlim = _occupied([p[2]["x_edges"] for p in panels], [p[1].sum(axis=1) > 0 for p in panels])
+    zlim = _occupied([p[2]["z_edges"] for p in panels], [p[1].sum(axis=0) > 0 for p in panels])
+    if xlim:
+        axes[0].set_xlim(*xlim)
+    if zlim:
+        axes[0].set_ylim(*zlim)
     for ax in axes[n:]:
         ax.set_visible(False)
-    fig.suptitle(_title(analysis, "Density f(x_P, z) on the vertical cross-section |y_P| < r_e/2 "
-                                "(x_P along the horizontal part of P, relative to r_G)"),
-                 fontsize="medium")
+    cb = fig.colorbar(mesh, ax=list(axes[:n]), shrink=0.85)
+    cb.set_label("$f(x_P, z)$ [$r_e^{-2}$]")
+    ref = panels[0][2]
+    _titles(fig, opts, analysis, keys, r"Density $f(x_P, z)$ on the cross-section $|y_P| < r_e/2$ "
+            f"({ref['source']}, $t$ in [{ref['t_first']:.4g}, {ref['t_last']:.4g}])")
     return fig
 
 
-def _figure_msd(Figure, analysis, groups):
+def _figure_msd(Figure, analysis, groups, keys, opts):
     from .msd import fit_power_law
     fit_range = analysis.settings["fit_range"]
-    fig = Figure(figsize=(6.8, 5.2), layout="constrained")
+    fig = Figure(figsize=(5.6, 4.4), layout="constrained")
     ax = fig.add_subplot()
-    drawn = 0
-    anchor = None
-    lag_span = [np.inf, 0.0]
-    for i, (key, idx) in enumerate(_group_members(analysis).items()):
+    members = _group_members(analysis, keys)
+    labels = differing([row for row, _ in members.values()], keys)
+    drawn, anchor, lag_span = 0, None, [np.inf, 0.0]
+    for i, (row, idx) in enumerate(members.values()):
         curves = [analysis.curves[j] for j in idx if analysis.curves[j]["msd"] is not None]
         if not curves:
             continue
         ref = curves[0]["msd_lags"]
-        same = [c["msd"] for c in curves if c["msd_lags"].shape == ref.shape and np.allclose(c["msd_lags"], ref)]
+        same = np.array([c["msd"] for c in curves if c["msd_lags"].shape == ref.shape
+                         and np.allclose(c["msd_lags"], ref)], dtype=np.float64)
         mean = np.mean(same, axis=0)
         ok = (ref > 0) & np.isfinite(mean) & (mean > 0)
         if not ok.any():
             continue
+        err = np.std(same, axis=0, ddof=1) / np.sqrt(len(same)) if len(same) > 1 else None
         color = f"C{i % 10}"
-        nu, lam, zeta = key
         fit = fit_power_law(ref, mean, fit_range)
-        label = f"N_u = {nu}, λ = {lam:g}, ζ = {zeta:g} ({len(same)} sample{'s' if len(same) != 1 else ''})"
+        label = state_label(row, labels)
         if np.isfinite(fit.gamma):
-            label += f": D_z = {float(fit.D):.3g}, γ = {float(fit.gamma):.3g}"
-        ax.loglog(ref[ok], mean[ok], marker="o", ms=3, color=color, lw=1, label=label)
+            label += (("; " if label else "")
+                      + rf"$D_z$ = {float(fit.D):.3g}, $\gamma$ = {float(fit.gamma):.3g}")
+        ax.errorbar(ref[ok], mean[ok], yerr=None if err is None else err[ok], marker="o", ms=3, color=color,
+                    lw=1, capsize=2, label=label or None)
         if np.isfinite(fit.gamma):
             xs = ref[ok & (ref >= fit_range[0]) & (ref <= fit_range[1])]
             xs = np.geomspace(xs.min(), xs.max(), 20) if xs.size else np.geomspace(*fit_range, 20)
-            ax.loglog(xs, 2 * float(fit.D) * xs ** float(fit.gamma), color=color, ls="--", lw=2, alpha=0.8)
+            ax.plot(xs, 2 * float(fit.D) * xs ** float(fit.gamma), color=color, ls="--", lw=2, alpha=0.8)
         lag_span = [min(lag_span[0], ref[ok].min()), max(lag_span[1], ref[ok].max())]
         if anchor is None:
             k = int(np.flatnonzero(ok)[len(np.flatnonzero(ok)) // 2])
@@ -265,58 +367,57 @@ def _figure_msd(Figure, analysis, groups):
     if not drawn:
         raise UsageError("--figure msd: no MSD in these runs; record it online with analysis.msd_every "
                          "(analysis.h5) or keep a trajectory (output.trajectory_every) with 3+ frames")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
     xs = np.geomspace(lag_span[0], lag_span[1], 30)
     x0, y0 = anchor
-    ax.loglog(xs, y0 * (xs / x0), color="0.5", ls=":", lw=1.2, label="∝ Δt (diffusive)")
-    ax.loglog(xs, y0 * (xs / x0) ** 2, color="0.5", ls="-.", lw=1.2, label="∝ Δt² (ballistic)")
-    ax.axvspan(fit_range[0], fit_range[1], color="0.9", zorder=0,
-               label=f"fit range [{fit_range[0]:g}, {fit_range[1]:g}], dashed: 2 D_z Δt^γ")
-    ax.set_xlabel("lag Δt [τ0]")
-    ax.set_ylabel("vertical MSD Δ_z [r_e²]")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize="x-small")
-    ax.set_title(_title(analysis, "Vertical mean-square displacement of c_z"), fontsize="medium")
+    ax.plot(xs, y0 * (xs / x0), color="0.5", ls=":", lw=1.2, label=r"$\propto \Delta t$")
+    ax.plot(xs, y0 * (xs / x0) ** 2, color="0.5", ls="-.", lw=1.2, label=r"$\propto \Delta t^2$")
+    ax.axvspan(fit_range[0], fit_range[1], color="0.92", zorder=0,
+               label=r"fit range, dashed: $2 D_z \Delta t^\gamma$")
+    ax.set_xlabel(r"$\Delta t$ [$\tau_0$]")
+    ax.set_ylabel(r"$\Delta_z$ [$r_e^2$]")
+    _legend(ax, fontsize="x-small")
+    _titles(fig, opts, analysis, keys, r"Vertical mean-square displacement of $c_z$ (mean $\pm$ s.e.)")
     return fig
 
 
-def _figure_axis(Figure, analysis, groups):
+def _figure_axis(Figure, analysis, groups, keys, opts):
     from .vortex import THETA_0
-    fig = Figure(figsize=(11.5, 4.8), layout="constrained")
+    fig = Figure(figsize=(10.0, 4.0), layout="constrained")
     ax1, ax2 = fig.subplots(1, 2)
-    shown = 0
     limit = 12
-    for row, curve in zip(analysis.rows, analysis.curves):
-        if shown >= limit:
-            break
+    names = run_names([r["run"] for r in analysis.rows])
+    labels = differing(analysis.rows, keys)
+    for row, curve in list(zip(analysis.rows, analysis.curves))[:limit]:
+        extra = state_label(row, labels)
         ax1.plot(curve["theta_t"], curve["theta"], lw=0.8,
-                 label=f"{row['run']} r{row['replica']} (ζ = {row['zeta']:g})")
-        shown += 1
-    windows = _unique([(r["window_start"], r["window_end"]) for r in analysis.rows])
+                 label=f"{names[row['run']]} r{row['replica']}" + (f" ({extra})" if extra else ""))
+    windows = list(dict.fromkeys((r["window_start"], r["window_end"]) for r in analysis.rows))
     if len(windows) == 1:
-        ax1.axvspan(*windows[0], color="0.9", zorder=0, label="averaging window")
+        ax1.axvspan(*windows[0], color="0.92", zorder=0, label="averaging window")
     ax1.set_ylim(-0.52, 0.52)
-    ax1.set_xlabel("t [τ0]")
-    ax1.set_ylabel("Θ_z = θ_z/π − 1/2 [1]")
-    more = len(analysis.rows) - shown
-    ax1.set_title("Vortex-axis angle" + (f" (first {shown} of {len(analysis.rows)} samples)" if more else ""),
-                  fontsize="medium")
-    ax1.grid(alpha=0.3)
+    ax1.set_xlabel(r"$t$ [$\tau_0$]")
+    ax1.set_ylabel(r"$\Theta_z$")
     ax1.legend(fontsize="xx-small", ncol=2)
     zetas = []
-    for i, (key, gs) in enumerate(_series(groups).items()):
+    for i, (label, gs) in enumerate(_series(groups, keys).items()):
         z = _arr(gs, "zeta")
         zetas += list(z)
-        ax2.errorbar(z, _arr(gs, "abs_Theta_z"), yerr=_arr(gs, "abs_Theta_z_std"), marker="os^vD"[i % 5],
-                     capsize=3, label=_series_label(key))
-    ax2.axhline(THETA_0, color="k", ls="--", lw=1, label=f"Θ_0 = 1/2 − 1/π ≈ {THETA_0:.3f} (random axis)")
+        ax2.errorbar(z, _arr(gs, "abs_Theta_z"), yerr=standard_error(gs, "abs_Theta_z"),
+                     marker=_MARKERS[i % len(_MARKERS)], capsize=3, label=label or None)
+    ax2.axhline(THETA_0, color="k", ls="--", lw=1,
+                label=rf"$\Theta_0 = 1/2 - 1/\pi \approx {THETA_0:.3f}$ (random axis)")
     ax2.axhline(0.5, color="0.5", ls=":", lw=1, label="1/2 (vertical axis)")
     ax2.set_ylim(-0.02, 0.55)
-    ax2.set_ylabel("mean |Θ_z| [1]")
+    ax2.set_ylabel(r"$\langle|\Theta_z|\rangle$")
     _zeta_axis(ax2, zetas)
-    ax2.grid(alpha=0.3)
     ax2.legend(fontsize="x-small")
-    ax2.set_title("Mean |Θ_z| over the window (± s.d. over samples)", fontsize="medium")
-    fig.suptitle(_title(analysis, "Vortex axis"), fontsize="medium")
+    shown = min(limit, len(analysis.rows))
+    _titles(fig, opts, analysis, keys, "Vortex axis",
+            ((ax1, r"$\Theta_z(t)$" + (f" (first {shown} of {len(analysis.rows)} samples)"
+                                       if shown < len(analysis.rows) else "")),
+             (ax2, r"Mean $|\Theta_z|$ over the window ($\pm$ s.e. over samples)")))
     return fig
 
 
@@ -324,24 +425,43 @@ _FIGURES = {"pm": _figure_pm, "order-size": _figure_order_size, "density": _figu
             "msd": _figure_msd, "axis": _figure_axis}
 
 
-def make_figure(figure: str, analysis, groups=None):
+def make_figure(figure: str, analysis, groups=None, *, title: str | None = None,
+                density_range: tuple[float, float] | None = None):
     """The matplotlib Figure of type ``figure`` for an :class:`~taichi_school.analysis.table.Analysis`.
 
-    groups: :func:`~taichi_school.analysis.table.group_rows` of its rows (default: by
-    N_u, lambda, zeta). Raises :class:`~taichi_school.errors.UsageError` when there is
-    nothing to draw."""
+    groups: :func:`~taichi_school.analysis.table.group_rows` of its rows (default: by N_u,
+    lambda, zeta, which group_rows splits by every other state-point key that differs);
+    curves are separated by every key of :func:`state_keys` that differs between the groups.
+    title: None (no title, the default), :data:`AUTO_TITLE` (generated titles naming the
+    figure, the state-point values all samples share and the window) or a title text.
+    density_range: (vmin, vmax) of the density colour scale [r_e^-2], default (0, largest
+    value of any panel). Raises :class:`~taichi_school.errors.UsageError` when there is
+    nothing to draw or the range is empty.
+    """
     from .table import GROUP_KEYS, group_rows
     if figure not in _FIGURES:
         raise ValueError(f"figure must be one of {', '.join(FIGURES)}, got {figure!r}")
+    if density_range is not None:
+        density_range = tuple(float(v) for v in density_range)
+        if not (len(density_range) == 2 and all(map(math.isfinite, density_range))
+                and density_range[1] > density_range[0]):
+            raise UsageError(f"--density-range {' '.join(f'{v:g}' for v in density_range)}: "
+                             "needs two numbers VMIN < VMAX")
     Figure = require_matplotlib()
+    keys = state_keys(analysis.rows)
     if groups is None:
         groups = group_rows(analysis.rows, GROUP_KEYS)
-    _need_groups(groups, figure)
-    return _FIGURES[figure](Figure, analysis, groups)
+    elif groups:  # the caller's groups: separated by the keys they carry
+        keys = tuple(k for k in keys if k in groups[0])
+    if not groups:
+        raise UsageError(f"--figure {figure}: no sample to plot")
+    opts = {"title": title, "density_range": density_range}
+    return _FIGURES[figure](Figure, analysis, groups, keys, opts)
 
 
 def save_figure(fig, out, dpi: int = 150) -> list[Path]:
-    """Save ``fig`` as OUT.png and OUT.pdf (a .png/.pdf suffix of ``out`` is dropped)."""
+    """Save ``fig`` as OUT.png (``dpi`` dots per inch) and OUT.pdf (a .png/.pdf suffix of
+    ``out`` is dropped). Returns the two paths."""
     out = Path(out)
     if out.suffix.lower() in (".png", ".pdf"):
         out = out.with_suffix("")

@@ -5,7 +5,7 @@ printed tables, :mod:`taichi_school.cli.analyze` parses the arguments and prints
 window means come from :data:`taichi_school.observables.OBSERVABLES` (each row's
 ``analyze``), the other columns from the MSD, the swirl weight and the clusters.
 
-    taichi-school analyze RUN_DIR... [--window A B] [--group-by N_u,lambda,zeta]
+    taichi-school analyze RUN_DIR... [--window A B] [--group-by KEY,KEY,...]
                           [--fit-range A B] [--msd-source auto|online|trajectory|none]
                           [--strict-window] [--out PREFIX]
 
@@ -15,27 +15,15 @@ N. Uchida, "Effect of gravitational field on collective motion of fish"
 (EPL) and J. Phys. Soc. Jpn. 91, 064806 (2022), arXiv:2106.05892 (docs/model.md §6,
 "Measurements"); lengths in r_e, times in tau0.
 
-One row per replica (``PREFIX.csv``): run folder, replica, N_u, lambda, zeta,
-seed, the run's status, the window used, the time averages over the window
-of P = |P|, M = |M|, R_o, S_1, S_2, S_3 (and their time standard
-deviations, ``*_std``), ``rotating`` (mean M > mean P), ``single_cluster``
-(n_clusters = 1 at every record of the run), ``used`` (counts for p_m) and
-``excluded`` (why not), D_z and gamma of the fit Delta_z = 2 D_z dt^gamma on
-``--fit-range`` (default [5, 50]) with their OLS errors and the MSD's source,
-the mean of |Theta_z| over the window, the mean swirl weight w over the
-window and the rotating-cylinder prediction ``M_cylinder`` = w Psi(S_3/R_o)
-(h = 2 mean S_3, a = mean R_o).
+The rows (one per replica), the groups and the files they are written to are described
+in :mod:`.report` (the formats of ``PREFIX.csv``, ``PREFIX-groups.csv``, ``PREFIX.json``
+and the printed tables).
 
-Groups (``PREFIX-groups.csv``; ``--group-by``, default ``N_u,lambda,zeta``,
-``none`` for no groups): per group the number of samples, used and excluded
-samples with the reasons, p_m (rotating among the used samples) with its
-binomial error, and the mean, standard deviation (ddof = 1) and count over
-the *used* samples of every quantity above (multi-cluster samples have no
-meaningful R_o or S_a); ``M_cylinder`` of a group is the prediction from the
-group means of w, S_3 and R_o.
-
-``PREFIX.json`` holds everything: settings, one entry per run folder (status,
-window, notes), the rows, the groups and every note and exclusion.
+Groups (:func:`group_rows`) never pool unlike runs: besides the ``--group-by`` keys (any
+state-point key, :func:`taichi_school.cli.analyze.group_key_names`) a group is always split by :data:`ALWAYS_GROUPED`
+(N, the box L, the time step dt, the window used) and by every other state-point key of
+:func:`state_point` (model.*, initial.*, precision) its rows differ in; each split the
+asked-for keys did not make is named in a note (:func:`grouping_keys`).
 
 Window (default [2500, 3000], the paper's): a run whose last record comes
 before the window's end is *shorter than the window*. Then the analysis
@@ -48,7 +36,9 @@ always an error: averages are never silently empty.
 Samples excluded from p_m (and from the group means): replicas that did not
 keep a single cluster until the end of the run, replicas of runs that did not
 complete (status other than ``completed``: the single-cluster condition
-cannot be judged), and replicas with non-finite observables in the window.
+cannot be judged), replicas that run.json marks as failed (``failed_replicas``:
+{"<replica index>": "<reason>"}; the reason is listed) and replicas with non-finite
+observables in the window.
 A folder without run.json is taken as complete, with a note. A folder that cannot be
 read is an error, or with ``skip_unreadable`` (``taichi-school analyze``) left out with a
 warning naming it and the reason (:data:`SKIPPED`), the others analysed all the same.
@@ -61,23 +51,40 @@ else NaN with a note.
 """
 from __future__ import annotations
 
+import json
 import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..config.ensemble import control_parameters
-from ..config.schema import ModelConfig
+from ..config.schema import InitialConfig, ModelConfig
 from ..errors import UsageError
 from ..files import display_path
-from .averages import DEFAULT_WINDOW, WINDOW_RTOL, window_mask
+from .averages import (
+    DEFAULT_WINDOW,
+    MSD_QUANTITIES,
+    SHORT_WINDOW,
+    SWIRL_QUANTITIES,
+    WINDOW_RTOL,
+    Quantity,
+    mean_columns,
+    observable_window_means,
+    quantities,
+    quantity_blocks,
+    resolve_window,
+    used_window_exact,
+    window_mask,
+    window_means,
+)
 from .rundata import load_run
 from .sources import RunSources, float_or_nan
 
 __all__ = [
     "ANALYZE_FORMAT", "DEFAULT_WINDOW", "DEFAULT_FIT_RANGE", "GROUP_KEYS", "SHORT_WINDOW", "SKIPPED",
-    "Quantity", "Analysis", "window_means", "quantity_blocks", "quantities", "row_columns",
-    "resolve_window", "observable_window_means", "analyze_runs", "group_rows",
+    "ALWAYS_GROUPED", "Quantity", "MSD_QUANTITIES", "SWIRL_QUANTITIES", "Analysis", "window_means", "quantity_blocks", "quantities",
+    "row_columns", "resolve_window", "observable_window_means", "analyze_runs", "group_rows",
+    "state_point", "grouping_keys", "group_value", "partition_rows", "hashable", "failed_replicas",
 ]
 
 ANALYZE_FORMAT = "taichi-school-analyze-1"
@@ -86,42 +93,15 @@ DEFAULT_FIT_RANGE = (5.0, 50.0)
 #: schema, so a new per-replica parameter becomes a row column and a group key by itself.
 CONTROL_PARAMETERS = control_parameters(ModelConfig)
 GROUP_KEYS = tuple(p.key for p in CONTROL_PARAMETERS)
-#: The words in a note that says a run is shorter than the averaging window (its fallback).
-SHORT_WINDOW = "shorter than the window"
+#: Row columns every group is split by, whatever ``--group-by`` says: runs of other sizes,
+#: boxes, time steps or averaging windows are never pooled.
+ALWAYS_GROUPED = ("N", "L", "dt", "window_start", "window_end")
 #: The words in a note (and warning) that says a run folder could not be read and was left out.
 SKIPPED = "skipped, unreadable"
 
 
-@dataclass(frozen=True)
-class Quantity:
-    """One averaged quantity of ``analyze``: a column of the rows and of the groups.
-
-    ``key``: the column; ``description`` and ``units``: the JSON's ``descriptions`` and
-    ``units`` entries; ``label``: header in the printed tables; ``in_group_table``: shown
-    in the printed group table; ``group_stats``: groups carry ``key``, ``key_std`` and
-    ``key_n`` (mean, standard deviation with ddof = 1 and count over the used samples;
-    False for ``M_cylinder``, which a group predicts from its own means).
-    """
-    key: str
-    description: str
-    units: str
-    label: str
-    in_group_table: bool = True
-    group_stats: bool = True
-
-
-#: Quantities of the MSD fit Delta_z = 2 D_z dt^gamma (docs/model.md §6.10).
-MSD_QUANTITIES = (
-    Quantity("D_z", "vertical diffusion coefficient D_z (Delta_z = 2 D_z dt^gamma)", "r_e^2/tau0^gamma", "D_z"),
-    Quantity("gamma", "MSD exponent gamma", "1", "gamma"),
-)
-#: The swirl weight and the rotating-cylinder prediction (docs/model.md §6.12).
-SWIRL_QUANTITIES = (
-    Quantity("w", "mean swirl weight w = |v_phi|/sqrt(v_r^2 + v_phi^2)", "1", "w", in_group_table=False),
-    Quantity("M_cylinder", "rotating-cylinder prediction w Psi(S_3/R_o)", "1", "M_cyl", group_stats=False),
-)
 #: Columns of a row before the window means: the run, the replica and the window used.
-ID_COLUMNS = ("run", "replica", *GROUP_KEYS, "seed", "N", "status", "t_last", "window_start",
+ID_COLUMNS = ("run", "replica", *GROUP_KEYS, "seed", "N", "L", "dt", "status", "t_last", "window_start",
               "window_end", "n_window", "window_note")
 #: The rotating and single-cluster criteria and whether the sample counts for p_m.
 CLUSTER_COLUMNS = ("rotating", "single_cluster", "max_n_clusters", "used", "excluded")
@@ -130,88 +110,106 @@ SWIRL_COLUMNS = ("w", "w_source", "M_cylinder")
 _REASON_SPLIT = "did not keep a single cluster until the end of the run"
 _REASON_INCOMPLETE = "the run did not complete"
 _REASON_NONFINITE = "non-finite observables in the window"
+_REASON_FAILED = "the replica failed"
 
 
 # --------------------------------------------------------------------------- the columns
-
-def window_means(after_msd: bool | None = None) -> list:
-    """(observable, :class:`~taichi_school.observables.WindowMean`) pairs of
-    :data:`taichi_school.observables.OBSERVABLES`, in its order (all, or those with the given
-    ``after_msd``). Read from the table when called."""
-    from .. import observables
-    return [(o, m) for o in observables.OBSERVABLES for m in o.analyze
-            if after_msd is None or m.after_msd == after_msd]
-
-
-def _mean_quantity(observable, mean) -> Quantity:
-    return Quantity(mean.column, mean.description, mean.units or observable.units, mean.label or mean.column,
-                    mean.in_group_table)
-
-
-def quantity_blocks() -> tuple[list[Quantity], list[Quantity], list[Quantity], list[Quantity]]:
-    """The averaged quantities in four blocks, in the order of every output: window means
-    before the MSD fit (P, M, R_o, S_1..S_3), the MSD fit (D_z, gamma), window means after
-    it (|Theta_z|), the swirl weight and cylinder prediction (w, M_cylinder)."""
-    return ([_mean_quantity(o, m) for o, m in window_means(after_msd=False)], list(MSD_QUANTITIES),
-            [_mean_quantity(o, m) for o, m in window_means(after_msd=True)], list(SWIRL_QUANTITIES))
-
-
-def quantities() -> list[Quantity]:
-    """Every averaged quantity, in column order (the JSON's ``units`` and ``descriptions``,
-    the group columns)."""
-    return [q for block in quantity_blocks() for q in block]
-
-
-def _mean_columns(after_msd: bool) -> list[str]:
-    cols = []
-    for _, m in window_means(after_msd):
-        cols += [m.column, m.column + "_std"] if m.std else [m.column]
-    return cols
-
 
 def row_columns() -> list[str]:
     """The columns of a row (``PREFIX.csv``), in order: :data:`ID_COLUMNS`, the window means
     before the MSD fit (each with ``_std`` where its WindowMean says so), :data:`CLUSTER_COLUMNS`,
     :data:`MSD_COLUMNS`, the window means after the MSD fit, :data:`SWIRL_COLUMNS`."""
-    return [*ID_COLUMNS, *_mean_columns(False), *CLUSTER_COLUMNS, *MSD_COLUMNS, *_mean_columns(True),
+    return [*ID_COLUMNS, *mean_columns(False), *CLUSTER_COLUMNS, *MSD_COLUMNS, *mean_columns(True),
             *SWIRL_COLUMNS]
 
 
-def resolve_window(t, window=DEFAULT_WINDOW, strict: bool = False, label: str = "the run"):
-    """The averaging window for a run recorded at times ``t``: (window, note).
+# --------------------------------------------------------------------------- state points
 
-    t: (T,) record times [tau0]; window: (start, end) [tau0]; label: the run's name in
-    messages. Returns ((start, end), note): ``window`` when the run reaches its end, note
-    None; otherwise (the run is shorter than the window) the last sixth of the recorded
-    run, [t_first + 5/6 (t_last - t_first), t_last], with a note saying so (docs/model.md
-    §6.9), or a :class:`~taichi_school.errors.UsageError` with ``strict``. Raises
-    UsageError when the window holds no record.
+def _plain(value):
+    """A config value as a row value: lists (JSON) stay lists of plain numbers/strings."""
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def hashable(value):
+    """A row value as a dict key: lists become tuples."""
+    return tuple(hashable(v) for v in value) if isinstance(value, (list, tuple)) else value
+
+
+def _sort_key(values) -> tuple:
+    """Groups in order: by each key's value, None last, values of unlike types by type name."""
+    return tuple((v is None, type(v).__name__ if not isinstance(v, (int, float)) else "", v)
+                 for v in values)
+
+
+def _run_config(run) -> dict:
+    """The run's resolved config: run.json's ``config``, else observables.h5's ``config``
+    attribute (JSON), else {}."""
+    cfg = (run.meta or {}).get("config")
+    if not isinstance(cfg, dict):
+        try:
+            cfg = json.loads(run.attrs.get("config", "{}"))
+        except (TypeError, ValueError):
+            cfg = {}
+    return cfg if isinstance(cfg, dict) else {}
+
+
+def state_point(run) -> dict:
+    """The state-point keys of a run read from its stored config, dotted key -> value.
+
+    ``model.<key>`` for every model key that is not a per-replica control parameter or N
+    (a key the config lacks has its schema default), ``initial.<key>`` (None where the
+    config has none: options of another ``initial.kind``), ``precision`` (``backend.precision``)
+    and ``ensemble.seed``; lists as lists. Also ``dt``: ``integrator.dt`` [tau0], else run.json's
+    ``dt``, else None.
     """
-    t = np.asarray(t, dtype=np.float64)
-    a, b = (float(x) for x in window)
-    if not b > a:
-        raise UsageError(f"--window {a:g} {b:g}: the end must come after the start")
-    t_first, t_last = float(t[0]), float(t[-1])
-    tol = 1e-9 * max(1.0, abs(b))
-    note = None
-    if t_last + tol < b:
-        what = (f"{label} ends at t = {t_last:g}, before the end of the averaging window "
-                f"[{a:g}, {b:g}] (the run is {SHORT_WINDOW})")
-        if strict:
-            raise UsageError(what + "; give a --window inside the run or drop --strict-window")
-        a = t_first + 5.0 / 6.0 * (t_last - t_first)
-        b = t_last
-        note = what + f"; averaging over its last sixth [{a:.6g}, {b:.6g}] instead"
-    inside = (t >= a - tol) & (t <= b + tol)
-    if inside.sum() < 1 or (note is not None and inside.sum() < 2):
-        raise UsageError(f"{label}: no record in the averaging window [{a:g}, {b:g}] (records from "
-                         f"t = {t_first:g} to {t_last:g}); choose another --window")
-    return (a, b), note
+    cfg = _run_config(run)
+    section = lambda name: cfg.get(name) if isinstance(cfg.get(name), dict) else {}  # noqa: E731
+    model, initial = section("model"), section("initial")
+    control = {p.key for p in CONTROL_PARAMETERS} | {"N"}
+    out = {}
+    for attr, f in ModelConfig.model_fields.items():
+        key = f.alias or attr
+        if key not in control:
+            default = f.get_default(call_default_factory=True)
+            out["model." + key] = _plain(model.get(key, None if default is None else default))
+    for attr, f in InitialConfig.model_fields.items():
+        out["initial." + (f.alias or attr)] = _plain(initial.get(f.alias or attr))
+    out["precision"] = section("backend").get("precision")
+    out["ensemble.seed"] = section("ensemble").get("seed")
+    dt = section("integrator").get("dt", (run.meta or {}).get("dt"))
+    out["dt"] = None if dt is None else float(dt)
+    return out
 
 
-def _window_mask(t, window) -> np.ndarray:
-    """Records of ``t`` in ``window``, ends included within :data:`WINDOW_RTOL`."""
-    return window_mask(t, window, rtol=WINDOW_RTOL)
+def group_value(row, key):
+    """A row's value of a group column: the row's own, else its ``state`` entry."""
+    return row[key] if key in row else row.get("state", {}).get(key)
+
+
+def partition_rows(rows, keys) -> dict:
+    """{tuple of the keys' (hashable) values: [row indices]}, in row order."""
+    groups: dict = {}
+    for i, row in enumerate(rows):
+        groups.setdefault(tuple(hashable(group_value(row, k)) for k in keys), []).append(i)
+    return groups
+
+
+def grouping_keys(rows, keys=GROUP_KEYS) -> tuple[str, ...]:
+    """The columns groups by ``keys`` are really formed by: () without keys, else ``keys``, then
+    :data:`ALWAYS_GROUPED`, then every other state-point key of the rows' ``state`` (seeds
+    excepted) whose values differ inside a group of those (in the order rows carry them).
+    :func:`.report.split_notes` names each split the asked-for keys did not make."""
+    if not keys:
+        return ()
+    state = dict.fromkeys(k for row in rows for k in row.get("state", {}) if k != "ensemble.seed")
+    effective = tuple(dict.fromkeys([*keys, *ALWAYS_GROUPED]))
+    groups = partition_rows(rows, effective).values()
+    return effective + tuple(k for k in state if k not in effective and any(
+        len({hashable(group_value(rows[i], k)) for i in members}) > 1 for members in groups))
 
 
 # --------------------------------------------------------------------------- analysis
@@ -237,35 +235,6 @@ class Analysis:
     skipped: list = field(default_factory=list)
 
 
-def observable_window_means(t, obs: dict, window, R: int) -> tuple[dict, list]:
-    """The window means of every :class:`~taichi_school.observables.WindowMean` of the table.
-
-    t: (T,) record times [tau0]; obs: observables.h5 series, name -> (T, R, ...); window:
-    (start, end) selecting the records averaged (see :func:`used_window_exact`); R: replicas.
-    Returns ({column: (R,) mean, and column + "_std": (R,) time standard deviation where the
-    WindowMean has ``std``}, [columns whose series obs lacks: NaN]). Each series is averaged
-    once (:func:`~taichi_school.analysis.window_mean` over the whole (T, R, ...) array) and
-    its component taken after.
-    """
-    from .averages import window_mean
-    out, missing, done = {}, [], {}
-    for o, m in window_means():
-        if o.name not in obs:
-            missing.append(m.column)
-            mean = std = np.full(R, np.nan)
-        else:
-            if (o.name, m.of) not in done:
-                series = np.asarray(obs[o.name], dtype=np.float64)
-                done[o.name, m.of] = window_mean(t, np.abs(series) if m.of == "abs" else series, window)
-            mean, std = done[o.name, m.of]
-            if m.component is not None:
-                mean, std = mean[..., m.component], std[..., m.component]
-        out[m.column] = mean
-        if m.std:
-            out[m.column + "_std"] = std
-    return out, missing
-
-
 def _warn(message: str) -> None:
     """The default ``warn`` of :func:`analyze_runs`: a :class:`UserWarning`."""
     warnings.warn(message, stacklevel=3)
@@ -280,8 +249,10 @@ def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, st
     window, fit_range in tau0; msd_source "auto", "online", "trajectory" or "none";
     want_density: also collect the density maps (for plots); single_since: the
     single-cluster condition is checked from this time on (None: every record).
-    ``warn(message)`` receives every note about a shortened window or MSD origins that
-    differ from the window's start (default: :func:`warnings.warn`); the CLI prints them.
+    ``warn(message)`` receives every note about a shortened window, an MSD fit refused for
+    fewer than 3 points or MSD origins that differ from the window's start (default:
+    :func:`warnings.warn`); the CLI prints them. Replicas in run.json's ``failed_replicas``
+    are excluded with their reason (:func:`failed_replicas`).
     Raises :class:`~taichi_school.errors.UsageError` for a window without records, and
     for a run folder that cannot be read, unless ``skip_unreadable``: then such a folder
     is left out with a warning naming it and the reason (also in ``notes`` and
@@ -289,13 +260,14 @@ def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, st
     """
     from .averages import is_rotating, kept_single_cluster
     from .cylinder import predicted_M
-    from .msd import fit_power_law
+    from .msd import MIN_FIT_POINTS, fit_power_law
     warn = _warn if warn is None else warn
     rows, runs, curves, notes, skipped = [], [], [], [], []
     folders = list(folders)
     for folder in folders:
         try:
             run = load_run(folder)
+            failed = failed_replicas(run)
         except UsageError as exc:
             if not skip_unreadable or len(folders) == 1:
                 raise
@@ -308,29 +280,39 @@ def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, st
         if wnote:
             warn(wnote)
             run.notes.append(wnote)
-        mask = _window_mask(run.t, used_window)
+        mask = window_mask(run.t, used_window, rtol=WINDOW_RTOL)
         sources = RunSources(run, used_window)
         msd = sources.msd(msd_source) if msd_source != "none" else None
         w, w_source = (sources.swirl(msd_source) if msd_source != "none"
                        else (np.full(run.R, np.nan), "none"))
         dens = sources.density(msd_source) if want_density else None
-        msd_note = None
+        msd_note, fit_notes = None, [None] * run.R
         if msd is None:
             msd_note = "no MSD: neither analysis.h5 (analysis.msd_every) nor a trajectory with 3+ frames"
         else:
             fit = fit_power_law(msd["lags"], msd["msd"], fit_range)
-            if np.all(np.asarray(fit.n_points) < 2):
-                msd_note = (f"fewer than 2 MSD lags in the fit range [{fit_range[0]:g}, {fit_range[1]:g}] "
-                            + (f"(lags {msd['lags'].min():.3g} .. {msd['lags'].max():.3g})"
-                               if msd["lags"].size else "(no lag recorded)"))
+            points = np.broadcast_to(np.asarray(fit.n_points), (run.R,))
+            short = np.flatnonzero(points < MIN_FIT_POINTS)
+            lags = (f"lags {msd['lags'].min():.3g} .. {msd['lags'].max():.3g}" if msd["lags"].size
+                    else "no lag recorded")
+            for r in short:
+                fit_notes[r] = (f"fit refused: {int(points[r])} MSD point{'s' if points[r] != 1 else ''} in "
+                                f"the fit range [{fit_range[0]:g}, {fit_range[1]:g}] ({lags}), at least "
+                                f"{MIN_FIT_POINTS} needed")
+            if short.size:
+                which = "every replica" if short.size == run.R else "replica " + ", ".join(map(str, short))
+                warn(f"{run.label}: D_z and gamma are NaN for {which}: {fit_notes[short[0]]}; widen "
+                     "--fit-range or record the MSD at more lags")
         if msd_note and msd_source != "none":
             run.notes.append(f"D_z and gamma are NaN: {msd_note}")
+        for r, reason in failed.items():
+            run.notes.append(f"replica {r} failed ({reason}): excluded from p_m and the group means")
         obs = run.obs
         t = run.t
         means, missing = observable_window_means(t, obs, used_window_exact(t, mask), run.R)
         for column in missing:
             run.notes.append(f"{column} is NaN: observables.h5 has no series for it")
-        early, late = _mean_columns(False), _mean_columns(True)
+        early, late = mean_columns(False), mean_columns(True)
         finite_columns = [m.column for _, m in window_means() if m.column not in missing]
         rotating = is_rotating(means["M"], means["P"])
         n_cl = np.asarray(obs["n_clusters"])
@@ -348,15 +330,19 @@ def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, st
                      "t_end": float_or_nan((run.meta or {}).get("t_end")), "n_records": int(t.size),
                      "replicas": run.R, "N": run.N, "window": list(used_window),
                      "window_requested": [float(x) for x in window], "window_note": wnote,
+                     "failed_replicas": {str(r): v for r, v in failed.items()},
                      "msd_source": None if msd is None else msd["source"],
                      "msd_origins_from": None if msd is None else msd["origins_from"],
                      "w_source": w_source, "notes": run.notes}
         runs.append(run_entry)
+        state = state_point(run)
+        L = [float(x) for x in run.L] if np.all(np.isfinite(run.L)) else None
         for r in range(run.R):
             row = {"run": run.label, "replica": r}
             row.update({p.key: control_value(p, run.params[p.key][r]) for p in CONTROL_PARAMETERS})
             row.update({
-                "seed": int(run.params["seed"][r]), "N": run.N, "status": run.status, "t_last": t_last,
+                "seed": int(run.params["seed"][r]), "N": run.N, "L": L, "dt": state["dt"],
+                "status": run.status, "t_last": t_last,
                 "window_start": used_window[0], "window_end": used_window[1], "n_window": int(mask.sum()),
                 "window_note": wnote,
             })
@@ -371,7 +357,7 @@ def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, st
                 fr = fit_power_law(msd["lags"], msd["msd"][r], fit_range)
                 row.update(D_z=float(fr.D), D_z_err=float(fr.D_err), gamma=float(fr.gamma),
                            gamma_err=float(fr.gamma_err), msd_points=int(fr.n_points),
-                           msd_source=msd["source"], msd_note=msd_note)
+                           msd_source=msd["source"], msd_note=fit_notes[r])
                 curve["msd_lags"], curve["msd"] = msd["lags"], msd["msd"][r]
             else:
                 row.update(D_z=float("nan"), D_z_err=float("nan"), gamma=float("nan"),
@@ -382,7 +368,7 @@ def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, st
                                     "t_first": dens["t_first"], "t_last": dens["t_last"]}
             row["M_cylinder"] = (float(predicted_M(row["w"], row["S_3"], row["R_o"]))
                                  if np.isfinite(row["w"]) and row["R_o"] > 0 else float("nan"))
-            reasons = []
+            reasons = [f"{_REASON_FAILED}: {failed[r]}"] if r in failed else []
             if not run.completed:
                 reasons.append(f"{_REASON_INCOMPLETE} (status {run.status}, last record t = {t_last:g})")
             if not row["single_cluster"]:
@@ -393,6 +379,7 @@ def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, st
                 reasons.append(_REASON_NONFINITE)
             row["used"] = not reasons
             row["excluded"] = "; ".join(reasons) if reasons else None
+            row["state"] = state
             rows.append(row)
             curves.append(curve)
         for note in run.notes:
@@ -406,17 +393,31 @@ def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, st
                     skipped=skipped)
 
 
-def used_window_exact(t, mask):
-    """A (start, end) window selecting exactly the records of ``mask`` (for window_mean).
+def failed_replicas(run) -> dict:
+    """The replicas run.json marks as failed: {replica index (int): reason (str)}.
 
-    t: (T,) [tau0]; mask: (T,) bool with at least one True. Returns (t of the first
-    selected record, t of the last)."""
-    sel = np.asarray(t, dtype=np.float64)[mask]
-    return (float(sel[0]), float(sel[-1]))
+    run.json's ``failed_replicas`` is {"<replica index>": "<reason>"} ({} without it).
+    Raises :class:`~taichi_school.errors.UsageError` when it is not such a mapping or names
+    a replica the run does not have.
+    """
+    raw = (run.meta or {}).get("failed_replicas") or {}
+    bad = f"{run.label}/run.json: failed_replicas must map replica indices 0 .. {run.R - 1} to reasons"
+    if not isinstance(raw, dict):
+        raise UsageError(f"{bad}, got {raw!r}")
+    out = {}
+    for key, reason in raw.items():
+        try:
+            r = int(key)
+        except (TypeError, ValueError):
+            raise UsageError(f"{bad}, got the key {key!r}") from None
+        if not 0 <= r < run.R or str(r) != str(key).strip():
+            raise UsageError(f"{bad}, got the key {key!r}")
+        out[r] = " ".join(str(reason or "no reason given").replace(";", ",").split())
+    return dict(sorted(out.items()))
 
 
 def _reason_kind(text: str) -> str:
-    for kind in (_REASON_INCOMPLETE, _REASON_SPLIT, _REASON_NONFINITE):
+    for kind in (_REASON_FAILED, _REASON_INCOMPLETE, _REASON_SPLIT, _REASON_NONFINITE):
         if text.startswith(kind):
             return kind
     return text
@@ -433,10 +434,14 @@ def control_value(parameter, value):
 def group_rows(rows, keys=GROUP_KEYS) -> list[dict]:
     """Per group of equal ``keys``: counts, exclusions, p_m and mean/std over used samples.
 
-    rows: :attr:`Analysis.rows`; keys: control parameters from :data:`GROUP_KEYS` (empty: no
-    groups). Returns one dict per group, sorted by its keys: the keys, ``n_samples``,
-    ``n_used``, ``n_excluded``, ``n_rotating``, ``p_m`` = n_rotating/n_used and ``p_m_err`` =
-    sqrt(p_m (1 - p_m)/n_used) (docs/model.md §6.9), ``excluded_reasons`` (reason -> count),
+    rows: :attr:`Analysis.rows`; keys: group columns (row columns or ``state`` keys, e.g.
+    :data:`GROUP_KEYS`; empty: no groups). Groups are formed by :func:`grouping_keys`: the keys,
+    :data:`ALWAYS_GROUPED` and every other state-point key the rows differ in, so unlike runs are
+    never pooled. Returns one dict per group, sorted by those keys: their values, ``n_samples``,
+    ``n_used``, ``n_excluded``, ``n_rotating``, ``p_m`` = n_rotating/n_used, ``p_m_err`` =
+    sqrt(p_m (1 - p_m)/n_used) (docs/model.md §6.9), ``p_m_low`` and ``p_m_high`` (the 95 %
+    Wilson score interval, :func:`~taichi_school.analysis.averages.wilson_interval`; NaN
+    without used samples), ``excluded_reasons`` (reason -> count),
     ``excluded``, ``runs``, then for every :func:`quantities` entry with ``group_stats`` its
     mean, ``_std`` (ddof = 1) and ``_n`` over the used samples, and ``M_cylinder`` =
     w Psi(S_3/R_o) from the group means.
@@ -445,12 +450,11 @@ def group_rows(rows, keys=GROUP_KEYS) -> list[dict]:
     from .cylinder import predicted_M
     if not keys:
         return []
+    keys = grouping_keys(rows, keys)
     stats = [q.key for q in quantities() if q.group_stats]
-    groups: dict = {}
-    for i, row in enumerate(rows):
-        groups.setdefault(tuple(row[k] for k in keys), []).append(i)
+    groups = partition_rows(rows, keys)
     out = []
-    for key in sorted(groups, key=lambda k: tuple((v is None, v) for v in k)):
+    for key in sorted(groups, key=_sort_key):
         members = [rows[i] for i in groups[key]]
         used = np.array([m["used"] for m in members])
         rotating = np.array([m["rotating"] for m in members])
@@ -463,9 +467,10 @@ def group_rows(rows, keys=GROUP_KEYS) -> list[dict]:
                     kind = _reason_kind(part)
                     reasons[kind] = reasons.get(kind, 0) + 1
                 excluded.append({"run": m["run"], "replica": m["replica"], "reason": m["excluded"]})
-        g = {k: v for k, v in zip(keys, key)}
+        g = {k: group_value(members[0], k) for k in keys}
         g.update(n_samples=len(members), n_used=int(used.sum()), n_excluded=int((~used).sum()),
                  n_rotating=pm["n_rotating"], p_m=pm["p_m"], p_m_err=pm["p_m_err"],
+                 p_m_low=pm["p_m_low"], p_m_high=pm["p_m_high"],
                  excluded_reasons=reasons, excluded=excluded,
                  runs=sorted({m["run"] for m in members}))
         for q in stats:

@@ -5,23 +5,29 @@ The handler parses, calls :mod:`taichi_school.analysis.table` (rows and groups) 
 warnings, exclusions, notes and the files written on stderr, each line ``taichi-school: ...``.
 A run folder that cannot be read is skipped with a warning naming it and the reason; the
 others are still tabulated and written, and the exit code is then 1 (:data:`EXIT_SKIPPED`).
+Groups are never pooled across unlike runs (:func:`taichi_school.analysis.table.group_rows`);
+each split the ``--group-by`` keys did not ask for is a warning naming the key, its values
+and the runs. The formats of the tables and files: :mod:`taichi_school.analysis.report`.
 """
 from __future__ import annotations
 
 import sys
 
-from ..analysis.report import format_groups, format_rows, write_outputs
+from ..analysis.report import format_groups, format_rows, split_notes, write_outputs
 from ..analysis.rundata import find_run_folders
 from ..analysis.table import (
     DEFAULT_FIT_RANGE,
     DEFAULT_WINDOW,
+    CONTROL_PARAMETERS,
     GROUP_KEYS,
     SHORT_WINDOW,
     SKIPPED,
     Analysis,
     analyze_runs,
     group_rows,
+    grouping_keys,
 )
+from ..config.schema import InitialConfig, ModelConfig
 from ..errors import UsageError
 from ..files import display_path
 from .common import PROG
@@ -60,22 +66,58 @@ def add_analyze_arguments(p) -> None:
     """Arguments of ``taichi-school analyze``."""
     add_common_arguments(p)
     p.add_argument("--group-by", default=",".join(GROUP_KEYS), metavar="KEYS",
-                   help="comma-separated control parameters to group replicas by, from N_u, lambda, "
-                        "zeta (default: N_u,lambda,zeta); 'none' for no groups")
+                   help="comma-separated state-point keys to group replicas by: N_u, lambda, zeta, N, "
+                        "any model.* key (short or dotted: zeta, model.zeta, r_a), box.L, "
+                        "integrator.dt, initial.* keys, ensemble.seed, seed, precision (default: "
+                        "N_u,lambda,zeta); 'none' for no groups. Groups are always split by N, box, "
+                        "dt and window too, and by any other state-point key the runs differ in")
     p.add_argument("--out", default="analysis", metavar="PREFIX",
                    help="write PREFIX.csv (rows), PREFIX-groups.csv and PREFIX.json (default: analysis)")
     p.add_argument("--quiet", action="store_true", help="do not print the tables")
 
 
+def group_key_names() -> dict:
+    """Every name ``--group-by`` accepts -> the group column it stands for.
+
+    The control parameters (``N_u``, ``lambda``, ``zeta``, also ``model.zeta`` ...), ``N`` /
+    ``model.N``, ``L`` / ``box.L`` (the box), ``dt`` / ``integrator.dt`` and ``seed`` (the
+    replica's seed) are row columns; every other ``model.*`` key (also by its short name,
+    ``r_a``), the ``initial.*`` keys, ``ensemble.seed`` (the run's base seed) and ``precision`` /
+    ``backend.precision`` are keys of a row's ``state``
+    (:func:`taichi_school.analysis.table.state_point`), named by their dotted key.
+    """
+    names = {"N": "N", "model.N": "N", "L": "L", "box.L": "L", "dt": "dt", "integrator.dt": "dt",
+             "seed": "seed", "ensemble.seed": "ensemble.seed", "precision": "precision",
+             "backend.precision": "precision"}
+    for p in CONTROL_PARAMETERS:
+        names[p.key] = names["model." + p.key] = p.key
+    for attr, f in ModelConfig.model_fields.items():
+        key = f.alias or attr
+        names.setdefault(key, "model." + key)
+        names.setdefault("model." + key, "model." + key)
+    for attr, f in InitialConfig.model_fields.items():
+        names["initial." + (f.alias or attr)] = "initial." + (f.alias or attr)
+    return names
+
+
 def parse_group_by(text: str | None) -> tuple[str, ...]:
+    """The group columns of a ``--group-by`` text: comma-separated names of
+    :func:`group_key_names` (``none`` or empty: no groups). Raises
+    :class:`~taichi_school.errors.UsageError` naming an unknown or repeated key and listing the
+    allowed ones."""
     if text is None or text.strip().lower() in ("", "none"):
         return ()
-    keys = tuple(k.strip() for k in text.split(",") if k.strip())
-    bad = [k for k in keys if k not in GROUP_KEYS]
-    if bad or len(set(keys)) != len(keys):
-        raise UsageError(f"--group-by {text!r}: give distinct keys from {', '.join(GROUP_KEYS)} "
-                         "separated by commas, or 'none'")
-    return keys
+    names = group_key_names()
+    given = [k.strip() for k in text.split(",") if k.strip()]
+    unknown = [k for k in given if k not in names]
+    if unknown:
+        raise UsageError(f"--group-by: unknown key{'s' if len(unknown) > 1 else ''} "
+                         f"{', '.join(repr(k) for k in unknown)}; allowed: {', '.join(names)} "
+                         "(separated by commas), or 'none'")
+    keys = [names[k] for k in given]
+    if len(set(keys)) != len(keys):
+        raise UsageError(f"--group-by {text!r}: a key is given twice (also under another name)")
+    return tuple(keys)
 
 
 def print_warning(message: str) -> None:
@@ -87,7 +129,7 @@ def print_notes(analysis: Analysis) -> None:
     """The analysis's notes on stderr, except those already printed as warnings (a run
     shorter than the window, a run skipped as unreadable)."""
     for note in analysis.notes:
-        if SHORT_WINDOW not in note and SKIPPED not in note:
+        if SHORT_WINDOW not in note and SKIPPED not in note and "not pooled, grouped by" not in note:
             print(f"{PROG}: note: {note}", file=sys.stderr)
 
 
@@ -112,10 +154,14 @@ def collect(args, want_density: bool = False, skip_unreadable: bool = False) -> 
 def cmd_analyze(args) -> int:
     """``taichi-school analyze``: print the tables, write CSV and JSON. Returns 0, or
     :data:`EXIT_SKIPPED` when some run folders could not be read (the others are written)."""
-    keys = parse_group_by(args.group_by)
+    requested = parse_group_by(args.group_by)
     analysis = collect(args, skip_unreadable=True)
-    groups = group_rows(analysis.rows, keys)
-    paths = write_outputs(analysis, groups, keys, args.out)
+    keys = grouping_keys(analysis.rows, requested)
+    for note in split_notes(analysis.rows, requested, keys):
+        print_warning(note)
+        analysis.notes.append(note)
+    groups = group_rows(analysis.rows, requested)
+    paths = write_outputs(analysis, groups, keys, args.out, requested=requested)
     if not args.quiet:
         print(format_rows(analysis.rows))
         if keys:

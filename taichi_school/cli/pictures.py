@@ -9,7 +9,9 @@ from pathlib import Path
 from ..errors import UsageError
 from ..render.camera import parse_camera, parse_size
 from ..render.presets import DEFAULT_CAMERA, preset_names
-from ..render.figure import snapshot_figure
+from ..files import display_path
+from ..render.figure import SCALES, snapshot_figure
+from ..render.media import check_movie_size
 from ..render.rerender import render_run
 from ..render.renderer import SUPERSAMPLE
 from .common import PROG
@@ -103,6 +105,8 @@ def cmd_render(args) -> int:
     """``taichi-school render``: re-render a run's movie and stills with another camera."""
     camera = parse_camera(args.camera) if args.camera else None  # None: the run's render.camera
     size = parse_size(args.size)
+    if size is not None and args.movie:
+        check_movie_size(size, "--size")
     if args.quality is not None and not 1 <= args.quality <= 10:
         raise UsageError(f"--quality {args.quality:g}: must be in 1..10")
     folder = Path(args.run_dir)
@@ -132,7 +136,11 @@ def add_figure_arguments(p) -> None:
                    help="size of each panel in pixels (default 480x360)")
     p.add_argument("--columns", type=int, metavar="C", help="panels per row (default: up to 4)")
     _camera_argument(p, DEFAULT_CAMERA)
-    p.add_argument("--title", help="a title line above the panels")
+    p.add_argument("--title", help="a title line above the panels (default: none)")
+    p.add_argument("--scale", choices=SCALES, default=SCALES[0],
+                   help="common: every panel at the zoom that fits the largest school, so sizes "
+                        "compare (default); per-panel: each panel fitted to its school. Each panel "
+                        "has a scale bar in r_e")
     p.add_argument("--no-legend", dest="legend", action="store_false",
                    help="leave out the colour-sphere panel")
     p.add_argument("--supersample", type=int, default=SUPERSAMPLE, choices=(1, 2, 3, 4),
@@ -141,7 +149,8 @@ def add_figure_arguments(p) -> None:
 
 
 def cmd_figure(args) -> int:
-    """``taichi-school figure snapshots RUN_DIR... -o fig.png``."""
+    """``taichi-school figure snapshots RUN_DIR... -o fig.png``: the PNG, and its path on
+    stderr (``taichi-school: wrote fig.png``)."""
     if args.columns is not None and args.columns < 1:
         raise UsageError("--columns must be >= 1")
     if args.replica < 0:
@@ -150,6 +159,6 @@ def cmd_figure(args) -> int:
                           panel_size=parse_size(args.panel_size, "--panel-size"),
                           columns=args.columns, camera=parse_camera(args.camera) if args.camera else None,
                           supersample=args.supersample, title=args.title, legend=args.legend,
-                          warn=print_warning, threads=args.threads)
-    print(out)
+                          scale=args.scale, warn=print_warning, threads=args.threads)
+    print_message(f"wrote {display_path(out)}")
     return 0

@@ -1,7 +1,7 @@
 """``taichi-school plot``: arguments and handler."""
 from __future__ import annotations
 
-from ..analysis.plots import FIGURES, make_figure, require_matplotlib, save_figure
+from ..analysis.plots import AUTO_TITLE, FIGURES, make_figure, require_matplotlib, save_figure
 
 
 def add_plot_arguments(p) -> None:
@@ -15,6 +15,12 @@ def add_plot_arguments(p) -> None:
     p.add_argument("-o", "--out", default=None, metavar="OUT",
                    help="write OUT.png and OUT.pdf (default: plot-<figure>)")
     p.add_argument("--dpi", type=int, default=150, help="PNG resolution (default: 150)")
+    p.add_argument("--title", nargs="?", const=AUTO_TITLE, default=None, metavar="TEXT",
+                   help="add a title: TEXT, or without TEXT one naming the figure, the state point "
+                        "and the window (default: no title, as journals want)")
+    p.add_argument("--density-range", nargs=2, type=float, default=None, metavar=("VMIN", "VMAX"),
+                   help="colour range of --figure density in r_e^-2, shared by all panels "
+                        "(default: 0 to the largest value of any panel)")
 
 
 def cmd_plot(args) -> int:
@@ -22,7 +28,7 @@ def cmd_plot(args) -> int:
     from .analyze import collect, print_notes, print_written
     require_matplotlib()  # fail early, before reading the runs
     analysis = collect(args, want_density=args.figure == "density")
-    fig = make_figure(args.figure, analysis)
+    fig = make_figure(args.figure, analysis, title=args.title, density_range=args.density_range)
     paths = save_figure(fig, args.out or f"plot-{args.figure}", dpi=args.dpi)
     print_notes(analysis)
     print_written(paths)

@@ -46,7 +46,7 @@ MESSAGES: dict[str, str] = {
         "string_type", "string_too_short", "literal_error",
         "model_type", "model_attributes_type", "dict_type",
         # rules that only a validator of :mod:`.schema` can check, stated in the field's description
-        "all_zero", "not_increasing", "run_name",
+        "all_zero", "not_increasing", "run_name", "odd_size",
     ), _MUST_BE),
     "extra_forbidden": "{key}: unknown key{allowed}",
     "missing": "{key}: is required",

@@ -251,7 +251,10 @@ class RenderConfig(_Section):
     distance: 30}`` (:mod:`taichi_school.render.presets`)."""
 
     every: Optional[PosFloat] = None
-    size: list_of(integer(gt=0), min_length=2, max_length=2) = Field(default_factory=lambda: [1280, 720])
+    size: Annotated[list_of(integer(gt=0), min_length=2, max_length=2),
+                    rule("odd_size", lambda v: v[0] % 2 == 0 and v[1] % 2 == 0),
+                    note(", both even (an H.264 movie in yuv420p cannot have an odd side), e.g. [640, 360]")
+                    ] = Field(default_factory=lambda: [1280, 720])
     fps: PosInt = 30
     quality: integer(ge=1, le=10) = 7
     snapshot_times: list_of(NonNegFloat) = Field(default_factory=list)
@@ -476,9 +479,7 @@ class RunConfig(_Section):
         return run_identity.identity(self)
 
     def hash8(self) -> str:
-        """The run's hash: 8 hex digits of the SHA-256 of its identity (the keys that
-        change the physics, :mod:`.identity`; not the name, threads, arch, output
-        cadence, checkpoint interval or t_end)."""
+        """8 hex digits of the SHA-256 of :meth:`identity` (not name, threads, arch, t_end ...)."""
         return run_identity.identity_hash(self)
 
     def to_yaml(self) -> str:

@@ -6,11 +6,26 @@ package calls ``ti.init`` at import time. Calling it again with the same
 settings is free; calling it with different settings re-initialises Taichi,
 which invalidates every field created before (Taichi allows one runtime per
 process).
+
+Taichi's own lines stay off stdout, which holds only the package's output: the
+version banner that ``import taichi`` prints is switched off with Taichi's
+``ENABLE_TAICHI_HEADER_PRINT=0`` (set here and in ``taichi_school/__init__.py``
+unless the user set it), and the ``[Taichi] Starting on arch=...`` line that
+``ti.init`` prints is dropped (anything else ``ti.init`` prints goes to stderr).
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import os
+import sys
 from dataclasses import dataclass
+
+#: Taichi's switch for the banner ``[Taichi] version 1.7.4, llvm ...`` at import
+#: (read by ``taichi/_lib/utils.py``); "0" turns it off.
+HEADER_VARIABLE = "ENABLE_TAICHI_HEADER_PRINT"
+#: The start of the line ``ti.init`` prints on stdout (``[Taichi] Starting on arch=x64``).
+STARTING_LINE = "[Taichi] Starting on arch="
 
 ARCHES = ("cpu", "cuda", "vulkan", "metal")
 PRECISIONS = ("f64", "f32")
@@ -27,6 +42,27 @@ class BackendSettings:
 _current: BackendSettings | None = None
 
 
+def import_taichi():
+    """The ``taichi`` module, imported without its version banner on stdout (the first
+    import prints it unless :data:`HEADER_VARIABLE` is "0"; a value the user set is kept)."""
+    os.environ.setdefault(HEADER_VARIABLE, "0")
+    import taichi
+    return taichi
+
+
+def _quiet_init(ti, **kwargs) -> None:
+    """``ti.init(**kwargs)`` with its stdout captured: the :data:`STARTING_LINE` line is
+    dropped, any other line is passed on to stderr."""
+    captured = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(captured):
+            ti.init(**kwargs)
+    finally:
+        rest = [line for line in captured.getvalue().splitlines() if not line.startswith(STARTING_LINE)]
+        if rest:
+            print("\n".join(rest), file=sys.stderr, flush=True)
+
+
 def init_taichi(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
                 debug: bool = False) -> BackendSettings:
     """Initialise Taichi once for ``arch`` ("cpu", "cuda", "vulkan", "metal").
@@ -36,7 +72,7 @@ def init_taichi(arch: str = "cpu", precision: str = "f64", threads: int | None =
     thread pool (ignored on GPUs). Returns the active settings.
     """
     global _current
-    import taichi as ti
+    ti = import_taichi()
 
     if arch not in ARCHES:
         raise ValueError(f"backend.arch = {arch!r} is not one of {', '.join(ARCHES)}")
@@ -59,7 +95,7 @@ def init_taichi(arch: str = "cpu", precision: str = "f64", threads: int | None =
         # Vulkan/Metal devices usually lack f64; fail here with a clear message
         # rather than deep inside a kernel compile.
         raise ValueError(f"backend.precision = 'f64' is not supported on arch {arch!r}; use 'f32'")
-    ti.init(**kwargs)
+    _quiet_init(ti, **kwargs)
     actual = ti.lang.impl.current_cfg().arch
     if arch != "cpu" and actual == ti.cpu:
         # Taichi silently falls back to the CPU when the device is missing;
@@ -77,7 +113,8 @@ def current() -> BackendSettings | None:
 
 
 def real_dtype(precision: str):
-    import taichi as ti
+    """Taichi's f64 or f32 for ``precision`` ("f64" or "f32")."""
+    ti = import_taichi()
     return ti.f64 if precision == "f64" else ti.f32
 
 
@@ -91,9 +128,9 @@ def versions() -> dict:
     import platform
 
     import numpy as np
-    import taichi as ti
 
     from ..version import __version__
+    ti = import_taichi()
     return {
         "taichi_school": __version__,
         "taichi": ".".join(map(str, ti.__version__)),

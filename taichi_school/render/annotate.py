@@ -7,7 +7,9 @@ sphere's outline is drawn, not at import time.
 """
 from __future__ import annotations
 
+import functools
 import math
+import os
 
 import numpy as np
 
@@ -15,6 +17,13 @@ from .camera import Camera
 
 #: Default chroma of the colour sphere at the equator (1 = full HSL saturation).
 DEFAULT_SATURATION = 0.9
+#: Fonts tried for text with Greek letters and subscripts (figure captions), in order: a
+#: file name is looked up in matplotlib's fonts (found without importing matplotlib), a
+#: path is used as it is. Pillow's default font (movie labels) has neither: it draws boxes.
+UNICODE_FONT_FILES = ("DejaVuSans.ttf", "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+                      "/usr/share/fonts/TTF/DejaVuSans.ttf", "/Library/Fonts/Arial Unicode.ttf")
+#: The characters a font must draw to be used for captions (λ, ζ, subscripts u and e).
+UNICODE_SAMPLE = "\u03bb\u03b6\u1d64\u2091"
 
 
 # --------------------------------------------------------------------------- colours
@@ -86,13 +95,54 @@ def picture_label(params: dict | None, r: int, t: float, n_replicas: int) -> dic
     return label
 
 
-def replica_caption(params: dict | None, r: int) -> str:
+def replica_caption(params: dict | None, r: int, greek: bool = False) -> str:
     """``N_u = 3, lambda = 9, zeta = 0.5`` of replica ``r`` (params: name -> (R,) array),
-    or "" without params."""
+    or "" without params; ``greek``: ``N\u1d64 = 3, \u03bb = 9, \u03b6 = 0.5`` (for a font of
+    :func:`unicode_font`)."""
     if not params:
         return ""
-    return (f"N_u = {int(params['N_u'][r])}, lambda = {float(params['lambda'][r]):g}, "
-            f"zeta = {float(params['zeta'][r]):g}")
+    names = ("N\u1d64", "\u03bb", "\u03b6") if greek else ("N_u", "lambda", "zeta")
+    return (f"{names[0]} = {int(params['N_u'][r])}, {names[1]} = {float(params['lambda'][r]):g}, "
+            f"{names[2]} = {float(params['zeta'][r]):g}")
+
+
+def _font_files():
+    import importlib.util
+    spec = importlib.util.find_spec("matplotlib")
+    base = (os.path.join(list(spec.submodule_search_locations)[0], "mpl-data", "fonts", "ttf")
+            if spec is not None and spec.submodule_search_locations else None)
+    for name in UNICODE_FONT_FILES:
+        path = name if os.path.isabs(name) else (os.path.join(base, name) if base else None)
+        if path and os.path.isfile(path):
+            yield path
+
+
+def draws_glyphs(font, text: str) -> bool:
+    """Whether ``font`` (Pillow) draws every character of ``text`` as its own glyph, not as
+    the missing-glyph box (compared with a private-use character, which no font has)."""
+    missing = font.getmask("\ue000")
+    box = (missing.size, bytes(missing))
+    return all((m.size, bytes(m)) != box for m in (font.getmask(ch) for ch in text if not ch.isspace()))
+
+
+@functools.lru_cache(maxsize=None)
+def _unicode_font_file() -> str | None:
+    from PIL import ImageFont
+    for path in _font_files():
+        try:
+            if draws_glyphs(ImageFont.truetype(path, 24), UNICODE_SAMPLE):
+                return path
+        except OSError:
+            continue
+    return None
+
+
+def unicode_font(size: int):
+    """A TrueType font at ``size`` pixels that draws Greek letters and the subscripts of
+    :data:`UNICODE_SAMPLE` (from :data:`UNICODE_FONT_FILES`), or None when none is found."""
+    from PIL import ImageFont
+    path = _unicode_font_file()
+    return ImageFont.truetype(path, size) if path else None
 
 
 def load_font(size: int):

@@ -47,8 +47,20 @@ def next_movie_path(path) -> Path:
         k += 1
 
 
-def _round16(n: int) -> int:
-    return max(16, (int(n) + 15) // 16 * 16)
+def _round_even(n: int) -> int:
+    """``n`` rounded up to an even number of pixels (at least 2)."""
+    return max(2, (int(n) + 1) // 2 * 2)
+
+
+def check_movie_size(size, what: str = "movie size") -> tuple[int, int]:
+    """(width, height) of a movie, both even: H.264 in yuv420p stores colour at half
+    resolution, so it cannot encode an odd width or height. Raises
+    :class:`~taichi_school.errors.UsageError` naming ``what`` for an odd one."""
+    w, h = (int(x) for x in size)
+    if w % 2 or h % 2:
+        raise UsageError(f"{what} {w}x{h}: a movie needs an even width and height (H.264, yuv420p); "
+                         f"give e.g. {w - w % 2}x{h - h % 2}")
+    return w, h
 
 
 class MovieWriter:
@@ -57,13 +69,17 @@ class MovieWriter:
     ``append(frame)`` copies the frame into the queue and returns at once
     unless ``queue_size`` frames are already waiting (then it blocks, so
     memory stays bounded); a writer thread hands the frames to imageio's
-    ffmpeg plugin. Frame dimensions are padded (edge pixels repeated) up to
-    multiples of 16; ``size`` = (width, height) fixes them, else the first
-    frame does. ``quality`` is imageio's 1..10 (10 best). ``close()``
-    always finalises the file (also on errors, at exit, and when used as a
-    context manager); an error of the writer thread is raised from the next
-    ``append``/``close``. Any path works, e.g. ``movie.part2.mp4`` for the
-    second part of a resumed run (see :func:`next_movie_path`).
+    ffmpeg plugin. The movie is exactly ``size`` = (width, height) pixels, both
+    even (an odd one raises :class:`~taichi_school.errors.UsageError`, see
+    :func:`check_movie_size`); frames of another size are cropped or padded
+    (edge pixels repeated) to it. Without ``size`` the first frame fixes it,
+    padded by one edge row or column where it is odd (no padding to
+    macro-blocks: ffmpeg is told ``macro_block_size`` 2). ``quality`` is
+    imageio's 1..10 (10 best). ``close()`` always finalises the file (also on
+    errors, at exit, and when used as a context manager); an error of the
+    writer thread is raised from the next ``append``/``close``. Any path
+    works, e.g. ``movie.part2.mp4`` for the second part of a resumed run (see
+    :func:`next_movie_path`).
 
     Sharing the CPU with a simulation: ffmpeg runs with ``threads`` encoder
     threads (default 1) and x264 ``preset`` (default "veryfast": a third of
@@ -88,7 +104,7 @@ class MovieWriter:
         self.preset = preset
         self.threads = threads
         self.nice = nice
-        self.size = None if size is None else (_round16(size[0]), _round16(size[1]))
+        self.size = None if size is None else check_movie_size(size)
         self.frames = 0  # frames accepted
         self.written = 0  # frames handed to ffmpeg
         self._queue: queue.Queue = queue.Queue(maxsize=max(1, int(queue_size)))
@@ -104,7 +120,7 @@ class MovieWriter:
     def _open(self):
         import imageio.v2 as imageio
         kwargs = dict(format="FFMPEG", mode="I", fps=self.fps, codec=self.codec,
-                      pixelformat="yuv420p", macro_block_size=16, ffmpeg_log_level="error")
+                      pixelformat="yuv420p", macro_block_size=2, ffmpeg_log_level="error")
         if self.quality is not None:
             kwargs["quality"] = self.quality
         params = []
@@ -151,7 +167,7 @@ class MovieWriter:
             frame = np.repeat(frame[..., None], 3, axis=2)
         frame = frame[..., :3]
         if self.size is None:
-            self.size = (_round16(frame.shape[1]), _round16(frame.shape[0]))
+            self.size = (_round_even(frame.shape[1]), _round_even(frame.shape[0]))
         w, h = self.size
         frame = frame[:h, :w]
         ph, pw = h - frame.shape[0], w - frame.shape[1]

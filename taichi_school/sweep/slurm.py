@@ -5,12 +5,14 @@ Each array task runs :class:`SweepTask`, which starts the job's worker
 and waits for it. Jobs are checkpointable:
 
 - at the time-limit warning (submitit asks SLURM for SIGUSR2 ``signal_delay_s`` before
-  the limit) submitit calls :meth:`SweepTask.checkpoint`, which sends the worker SIGTERM
-  (it writes its checkpoint and exits 143) and hands submitit the same task again;
-  submitit requeues the job, and the requeued task resumes the run from its checkpoint,
-  bit for bit;
-- on preemption or ``scontrol requeue`` SLURM sends SIGTERM to the job's processes: the
-  worker checkpoints and exits; SLURM starts the job again later and it resumes.
+  the limit; SLURM sends it up to 30 s early, so keep ``time_min * 60 - signal_delay_s``
+  at 40 s or more) submitit calls :meth:`SweepTask.checkpoint`, which sends the worker
+  SIGTERM (it writes its checkpoint and exits 143; it ignores the SIGUSR2 itself) and
+  hands submitit the same task again; submitit requeues the job, and the requeued task
+  resumes the run from its checkpoint, bit for bit;
+- on preemption or ``scontrol requeue`` SLURM sends SIGTERM to the job's processes
+  (submitit's own process ignores it): the worker checkpoints and exits 143, the task
+  exits without a result, and SLURM starts the job again; it resumes.
 
 A job that dies without a result (killed, node failure, out of memory ...) is found by
 ``taichi-school status`` through ``sacct`` (:func:`slurm_job_states`) and reported
@@ -49,6 +51,22 @@ def _submitit():
     return submitit
 
 
+def _ignore_usr2() -> None:
+    # SLURM's --signal reaches every process of the step: the worker ignores SIGUSR2 (an
+    # ignored signal stays ignored across exec) and stops on the SIGTERM of checkpoint().
+    signal.signal(signal.SIGUSR2, signal.SIG_IGN)
+
+
+def _exited(pid: int) -> bool:
+    """Whether process ``pid`` has exited (a zombie or gone), without reaping it: the
+    signal handler must not wait() while ``__call__`` may hold Popen's lock."""
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii") as handle:
+            return handle.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+    except (OSError, IndexError):
+        return True
+
+
 class SweepTask:
     """The callable of one SLURM array task: run one job's worker (see the module)."""
 
@@ -56,6 +74,7 @@ class SweepTask:
         self.folder = str(folder)
         self.threads = int(threads)
         self._proc = None
+        self._checkpointing = False
 
     def __getstate__(self):
         return {"folder": self.folder, "threads": self.threads}
@@ -64,23 +83,35 @@ class SweepTask:
         self.__init__(state["folder"], state["threads"])
 
     def __call__(self) -> int:
+        import os
+
         from .worker import worker_command
-        self._proc = subprocess.Popen(worker_command(self.folder, self.threads))
-        rc = self._proc.wait()
-        if rc not in (0, 130, 143):
+        self._proc = subprocess.Popen(worker_command(self.folder, self.threads), preexec_fn=_ignore_usr2)
+        while (rc := self._proc.poll()) is None:
+            time.sleep(0.5)
+        if rc in (130, 143):
+            # Stopped by a signal with its checkpoint written: SLURM requeues the job (time
+            # limit via checkpoint(), preemption, scontrol requeue). Returning would make
+            # submitit record a result and the job look finished.
+            while self._checkpointing:
+                time.sleep(1.0)  # submitit's handler requeues and exits this process
+            os._exit(rc)
+        if rc != 0:
             raise RuntimeError(f"the run in {self.folder} ended with exit code {rc}; see its run.json")
         return rc
 
     def checkpoint(self, *args, **kwargs):
-        """submitit's hook at the time-limit warning: stop the worker cleanly (it writes its
-        checkpoint) and give submitit this task to requeue."""
+        """submitit's hook at the time-limit warning (SIGUSR2): stop the worker cleanly
+        (it writes its checkpoint) and give submitit this task to requeue."""
         submitit = _submitit()
+        self._checkpointing = True
         proc = self._proc
-        if proc is not None and proc.poll() is None:
+        if proc is not None and not _exited(proc.pid):
             proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=STOP_WAIT_S)
-            except subprocess.TimeoutExpired:
+            deadline = time.monotonic() + STOP_WAIT_S
+            while not _exited(proc.pid) and time.monotonic() < deadline:
+                time.sleep(0.2)
+            if not _exited(proc.pid):
                 proc.kill()  # its last checkpoint is kept
         return submitit.helpers.DelayedSubmission(SweepTask(self.folder, self.threads))
 

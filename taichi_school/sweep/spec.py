@@ -38,7 +38,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Optional, Union
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ..config.fields import NonNegInt, PosFloat, PosInt, list_of
 from ..config.identity import is_identity_key
@@ -73,6 +73,15 @@ class SlurmOptions(_Strict):
     array_parallelism: PosInt = 256
     signal_delay_s: PosInt = 120
     sbatch: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _signal_in_time(self):
+        # slurmctld looks at signal times every 30 s: the warning may come 30 s early
+        if self.time_min * 60 - self.signal_delay_s < 40:
+            raise ValueError(f"slurm.signal_delay_s = {self.signal_delay_s}: must leave at least 40 s "
+                             f"of slurm.time_min = {self.time_min} min (time_min * 60 - "
+                             "signal_delay_s >= 40; SLURM sends the warning up to 30 s early)")
+        return self
 
 
 class LocalOptions(_Strict):

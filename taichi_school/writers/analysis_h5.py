@@ -75,7 +75,15 @@ from ..engine.geometry import relative_positions
 from ..errors import RunError
 from ..observables import polar_order, rotational_order
 from .base import Periodic, Writer
-from .h5 import RecordFile, reopen_h5_for_resume, write_replica_table
+from .h5 import (
+    RecordFile,
+    attach_dims,
+    coordinate,
+    describe,
+    refresh_session_attrs,
+    reopen_h5_for_resume,
+    write_replica_table,
+)
 
 ANALYSIS_FORMAT = "taichi-school-analysis-1"
 ANALYSIS_FILE = "analysis.h5"
@@ -83,21 +91,37 @@ ANALYSIS_FILE = "analysis.h5"
 MEASUREMENTS = ("msd", "density", "swirl")
 
 
-def _put(group, name: str, value) -> None:
+def _put(group, name: str, value, dims=None, units: str | None = None,
+         description: str | None = None):
     """Write ``value`` into dataset ``name`` of ``group``, in place when it exists
-    (resizable datasets, so the file does not grow with every refresh)."""
+    (resizable datasets, so the file does not grow with every refresh); returns it.
+
+    ``dims`` (names, one per axis) labels its axes with dimension scales (see
+    :func:`~taichi_school.writers.h5.attach_dims`); a dataset whose name is one of them
+    is made that dimension's scale (a coordinate). ``units`` and ``description`` become
+    its attributes."""
     value = np.asarray(value)
+    ds = None
     if name in group:
         ds = group[name]
         if ds.dtype == value.dtype and ds.ndim == value.ndim and ds.ndim > 0:
             ds.resize(value.shape)
             ds[...] = value
-            return
-        del group[name]
-    if value.ndim == 0:
-        group.create_dataset(name, data=value)
-    else:
-        group.create_dataset(name, data=value, maxshape=(None,) * value.ndim, chunks=True)
+        else:
+            del group[name]
+            ds = None
+    if ds is None:
+        if value.ndim == 0:
+            ds = group.create_dataset(name, data=value)
+        else:
+            ds = group.create_dataset(name, data=value, maxshape=(None,) * value.ndim, chunks=True)
+    if dims is not None:
+        if name in dims and not ds.is_scale:
+            ds.make_scale(name)
+        attach_dims(ds, dims)
+    if units is not None:
+        describe(ds, units, description or "")
+    return ds
 
 
 class OnlineAnalysisWriter(Writer):
@@ -132,8 +156,17 @@ class OnlineAnalysisWriter(Writer):
     ``swirl/t``                     (T,)           float64  tau0
     ``swirl/step``                  (T,)           int64    RK4 steps of dt
     ``swirl/w``                     (T, R)         float64  1
+    ``density/x_P``, ``density/z``  (n_x,), (n_z,) float64  r_e (bin centres)
+    ``replica``, ``N_u``, ...       (R,)           -        as in observables.h5
     ``replicas/N_u``, ...           (R,)           -        as in observables.h5
     ==============================  =============  =======  =================
+
+    Every dataset carries ``units`` and ``description``, and its axes are labelled by
+    HDF5 dimension scales: ``replica`` (the root's, with the control parameters as
+    coordinates, as in observables.h5), ``msd/lags``, ``density/x_P``, ``density/z``,
+    ``density/x_edges``, ``density/z_edges`` and ``swirl/t`` (with ``swirl/step`` a
+    coordinate along it), so ``xarray.open_dataset(path, engine="h5netcdf",
+    group="msd")`` (or ``"density"``, ``"swirl"``) gives named dimensions and coordinates.
 
     A group is there only when its measurement is on (``msd``, ``density``: from its
     first sample). Attributes: ``msd`` ``dt_sample``, ``start``, ``n_per_level``,
@@ -230,6 +263,7 @@ class OnlineAnalysisWriter(Writer):
             out = reopen_h5_for_resume(self.path, resume_count, clock="swirl/t" if swirl else None,
                                        keep=self.swirl_count, what="swirl records")
             self._out, self._file = out, out.h5
+            refresh_session_attrs(out.h5, self.cfg, ctx.meta)
             if swirl:
                 # the three series grow together, so swirl/t's length vouches for all of them
                 for key in ("t", "step", "w"):
@@ -254,11 +288,19 @@ class OnlineAnalysisWriter(Writer):
             g.attrs["every"] = float(self.a.swirl_every)
             g.attrs["formula"] = ("w = (1/N) sum_i |v_phi,i| / sqrt(v_r,i^2 + v_phi,i^2), radial and "
                                   "tangential velocities about the axis M/|M| through r_G")
-            for key, shape, dtype, units in (("t", (), np.float64, "tau0"), ("step", (), np.int64, "1"),
-                                             ("w", (self.R,), np.float64, "1")):
-                ds = g.create_dataset(key, shape=(0,) + shape, maxshape=(None,) + shape,
-                                      chunks=(256,) + shape, dtype=dtype)
-                ds.attrs["units"] = units
+            g.attrs["coordinates"] = "step"
+            for key, shape, dtype, units, description in (
+                    ("t", (), np.float64, "tau0", "time of the swirl record"),
+                    ("step", (), np.int64, "1", "RK4 step of the swirl record"),
+                    ("w", (self.R,), np.float64, "1", "mean swirl weight w of each replica")):
+                layout = dict(shape=(0,) + shape, maxshape=(None,) + shape, chunks=(256,) + shape,
+                              dtype=dtype)
+                if key == "t":
+                    ds = coordinate(g, "t", units=units, description=description, **layout)
+                else:
+                    ds = g.create_dataset(key, **layout)
+                    describe(ds, units, description)
+                attach_dims(ds, ("t", "replica")[:ds.ndim])
         self._commit_or_close()
 
     def _kept(self) -> str:
@@ -288,12 +330,16 @@ class OnlineAnalysisWriter(Writer):
         f = self._file
         if self.msd is not None and self.msd.n_samples > 0:
             g = f.require_group("msd")
-            _put(g, "lags", self.msd.lags())
+            lag = ("lags",)
+            _put(g, "lags", self.msd.lags(), lag, "tau0", "lag dt of the MSD")
             msd = self.msd.msd()
-            _put(g, "msd", msd.reshape(self.R, -1))
-            _put(g, "counts", self.msd.counts())
-            _put(g, "block_widths", self.msd.block_widths())
-            _put(g, "relative_bias", self.msd.diffusive_relative_bias())
+            _put(g, "msd", msd.reshape(self.R, -1), ("replica", "lags"), "r_e^2",
+                 "vertical mean squared displacement Delta_z(dt) of each replica")
+            _put(g, "counts", self.msd.counts(), lag, "1", "(origin, lag) pairs averaged at each lag")
+            _put(g, "block_widths", self.msd.block_widths(), lag, "1",
+                 "samples averaged into one block of the correlator at each lag")
+            _put(g, "relative_bias", self.msd.diffusive_relative_bias(), lag, "1",
+                 "relative bias of the blocked MSD for a diffusive motion at each lag")
             g.attrs["dt_sample"] = float(self.a.msd_every)
             g.attrs["start"] = self.start
             g.attrs["n_per_level"] = int(self.a.msd_per_level)
@@ -306,14 +352,21 @@ class OnlineAnalysisWriter(Writer):
         if self.density is not None and self.density.counts is not None:
             g = f.require_group("density")
             d = self.density
-            _put(g, "counts", d.counts)
-            _put(g, "f", d.result("probability"))
-            _put(g, "number_density", d.result("number_density"))
-            _put(g, "x_edges", d.x_edges)
-            _put(g, "z_edges", d.z_edges)
-            _put(g, "n_snapshots", d.n_snapshots)
-            _put(g, "n_skipped", d.n_skipped)
-            _put(g, "n_selected", d.n_selected)
+            _put(g, "x_edges", d.x_edges, ("x_edges",), "r_e", "edges of the x_P bins")
+            _put(g, "z_edges", d.z_edges, ("z_edges",), "r_e", "edges of the z bins")
+            _put(g, "x_P", 0.5 * (d.x_edges[1:] + d.x_edges[:-1]), ("x_P",), "r_e",
+                 "centres of the x_P bins (x_P = e_x^(P) . c_i, e_x^(P) the horizontal direction of P)")
+            _put(g, "z", 0.5 * (d.z_edges[1:] + d.z_edges[:-1]), ("z",), "r_e", "centres of the z bins")
+            maps = ("replica", "x_P", "z")
+            _put(g, "counts", d.counts, maps, "1", "agent-snapshots in each (x_P, z) bin of the slab")
+            _put(g, "f", d.result("probability"), maps, "r_e^-2",
+                 "probability density f(x_P, z) of the slab's agents, sum f dx_P dz = 1")
+            _put(g, "number_density", d.result("number_density"), maps, "r_e^-3",
+                 "mean number density of agents in each bin of the slab")
+            per = ("replica",)
+            _put(g, "n_snapshots", d.n_snapshots, per, "1", "snapshots added to the map")
+            _put(g, "n_skipped", d.n_skipped, per, "1", "snapshots skipped (P without a horizontal part)")
+            _put(g, "n_selected", d.n_selected, per, "1", "agent-snapshots inside the slab")
             g.attrs["every"] = float(self.a.density_every)
             g.attrs["start"] = self.start
             g.attrs["slab"] = f"|e_y^(P) . c_i| < r_e/2, r_e = {d.r_e:g}"

@@ -17,6 +17,7 @@ nothing to it any more, and its close releases HDF5 (into memory) and then the f
 """
 from __future__ import annotations
 
+import json
 import os
 import signal
 import threading
@@ -314,14 +315,128 @@ def chunk_rows(row_bytes: int) -> int:
     return int(min(4096, max(16, 16384 // max(1, row_bytes))))
 
 
+# --------------------------------------------------------------------------- labelled datasets
+#
+# Every dataset of observables.h5 and analysis.h5 carries ``units`` and ``description``
+# and has its axes labelled by HDF5 dimension scales (``ds.dims[k]``), the netCDF-4 way,
+# so that ``xarray.open_dataset(path, engine="h5netcdf")`` (``group=`` for a group) gives
+# named dimensions and coordinates. A dimension's scale lives in the group of the datasets
+# it labels or in a group above it (where netCDF looks for it).
+
+#: The NAME of a dimension scale that labels a dimension without coordinate values
+#: (netCDF-4's own marker, followed by the size in 10 characters).
+NOT_A_VARIABLE = b"This is a netCDF dimension but not a netCDF variable."
+
+#: Control parameters without a description of their own in :data:`PARAMETER_DESCRIPTIONS`
+#: are described as "control parameter <key> (model.<key>)".
+PARAMETER_DESCRIPTIONS = {
+    "N_u": "number of nearest neighbours an agent is attracted to (model.N_u)",
+    "lambda": "strength lambda of the attraction (model.lambda)",
+    "zeta": "strength zeta of the alignment (model.zeta)",
+    "seed": "32-bit seed of the replica's random numbers (its initial state)",
+}
+
+
+def describe(ds, units: str, description: str, **attrs) -> None:
+    """Give ``ds`` (a dataset) its ``units`` and ``description`` attributes and ``attrs``."""
+    ds.attrs["units"] = units
+    ds.attrs["description"] = description
+    for key, value in attrs.items():
+        ds.attrs[key] = value
+
+
+def coordinate(group, name: str, data=None, units: str = "1", description: str = "", **create):
+    """A dataset ``name`` of ``group`` that is the dimension scale (and coordinate) of the
+    dimension ``name``: ``data``, or created with ``create`` (h5py's ``create_dataset``
+    keywords, e.g. an empty resizable time axis)."""
+    ds = (group.create_dataset(name, data=np.asarray(data)) if data is not None
+          else group.create_dataset(name, **create))
+    ds.make_scale(name)
+    describe(ds, units, description, dims=name)
+    return ds
+
+
+def dimension(group, name: str, size: int, description: str = ""):
+    """A dimension ``name`` of ``size`` in ``group`` without coordinate values: a dimension
+    scale named netCDF-4's way (:data:`NOT_A_VARIABLE`), which xarray shows as a dimension
+    only (its ``units`` "1" and ``description`` are for h5py's readers)."""
+    ds = group.create_dataset(name, shape=(int(size),), dtype=np.float32)
+    ds.make_scale(NOT_A_VARIABLE + b"%10d" % int(size))
+    describe(ds, "1", description or f"the dimension {name}", dims=name)
+    return ds
+
+
+def find_scale(group, name: str):
+    """The dimension scale ``name`` of ``group`` or of the nearest group above it."""
+    import h5py
+    g = group
+    while True:
+        if name in g and isinstance(g[name], h5py.Dataset) and g[name].is_scale:
+            return g[name]
+        if g.name == "/":
+            raise KeyError(f"no dimension scale {name!r} in {group.name} or above it")
+        g = g.parent
+
+
+def attach_dims(ds, dims) -> None:
+    """Label axis k of ``ds`` with the dimension scale ``dims[k]`` (see :func:`find_scale`;
+    a sequence of names, or one string ``"t, replica, component"``); an axis that has
+    its scale already is left as it is. Also sets the ``dims`` attribute (the names
+    joined by ", ")."""
+    names = [d.strip() for d in dims.split(",")] if isinstance(dims, str) else list(dims)
+    if len(names) != ds.ndim:
+        raise ValueError(f"{ds.name}: {ds.ndim} axes, dims {names}")
+    for k, name in enumerate(names):
+        if ds.name.rsplit("/", 1)[-1] == name and ds.is_scale:
+            continue  # a coordinate labels its own axis
+        if len(ds.dims[k]) == 0:
+            ds.dims[k].attach_scale(find_scale(ds.parent, name))
+    ds.attrs["dims"] = ", ".join(names)
+
+
+def is_record_series(ds) -> bool:
+    """Whether the dataset ``ds`` of observables.h5 (or of a group's time series) is a
+    time series, its first axis the records ``t``, rather than a coordinate or dimension
+    (``replica``, ``N_u``, ``component`` ...): by its ``dims`` attribute, which every
+    dataset the writers make carries ("t, replica, ..." for a series). A dataset without
+    one counts as a series when it has an axis (files made by other tools)."""
+    if ds.ndim == 0:
+        return False
+    dims = ds.attrs.get("dims", None)
+    if dims is None:
+        return True
+    dims = dims.decode() if isinstance(dims, bytes) else str(dims)
+    return dims.split(",")[0].strip() == "t"
+
+
 def write_replica_table(h5, cfg):
-    """The ``replicas`` group of an HDF5 file: every per-replica control parameter of
-    ``cfg.replica_parameters()`` (N_u, lambda, zeta, in the config's table order) and the
-    seed, each (R,)."""
+    """The replica axis of an HDF5 file: the coordinate ``replica`` (R,) = 0 .. R-1 in the
+    root, every per-replica control parameter of ``cfg.replica_parameters()`` (N_u, lambda,
+    zeta, in the config's table order) and the seed, each (R,) along it, both in the root
+    (coordinates of the root's datasets, named by the root attribute ``coordinates``) and in
+    the ``replicas`` group (its attribute ``coordinates`` names them too). Returns the group."""
+    coordinate(h5, "replica", np.arange(cfg.n_replicas, dtype=np.int64), "1",
+                     "replica index r (the R axis of every time series)")
+    table = dict(cfg.replica_parameters())
+    table["seed"] = np.asarray(cfg.replica_seeds(), dtype=np.uint32)
     g = h5.create_group("replicas")
-    for key, values in cfg.replica_parameters().items():
-        g.create_dataset(key, data=np.asarray(values))
-    g.create_dataset("seed", data=np.asarray(cfg.replica_seeds(), dtype=np.uint32))
+    for where in (h5, g):
+        for key, values in table.items():
+            ds = where.create_dataset(key, data=np.asarray(values))
+            describe(ds, "1", PARAMETER_DESCRIPTIONS.get(key, f"control parameter {key} (model.{key})"))
+            attach_dims(ds, ("replica",))
+        where.attrs["coordinates"] = " ".join(table)
     g.attrs["description"] = ("control parameters and seed of every replica r (the R axis of "
                               "every time series)")
     return g
+
+
+def refresh_session_attrs(f, cfg, meta) -> None:
+    """On a resume or an extension: the root attributes that name the config (``name``,
+    ``hash``, ``config``) and the run (``run``) become this session's, so an extended
+    file equals one made in one go."""
+    f.attrs["name"] = cfg.name or ""
+    f.attrs["hash"] = cfg.hash8()
+    f.attrs["config"] = cfg.canonical_json()
+    if "run" in f.attrs:
+        f.attrs["run"] = json.dumps(meta)

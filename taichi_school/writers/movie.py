@@ -82,8 +82,14 @@ import numpy as np
 from ..errors import RunError
 from ..render.annotate import picture_label
 from ..render.camera import SteadyCamera, parse_camera
-from ..render.media import (SNAPSHOT_COMPRESS_LEVEL, MovieWriter, next_movie_path, picture_names,
-                            time_text, write_png_atomic)
+from ..render.media import (
+    SNAPSHOT_COMPRESS_LEVEL,
+    MovieWriter,
+    next_movie_path,
+    picture_names,
+    time_text,
+    write_png_atomic,
+)
 from ..render.renderer import SUPERSAMPLE
 from .base import AtSteps, Or, Periodic, Writer
 

@@ -9,9 +9,70 @@ import numpy as np
 
 from ..errors import RunError
 from .base import Periodic, Writer
-from .h5 import RecordFile, chunk_rows, open_h5, reopen_h5_for_resume, write_replica_table
+from .h5 import (
+    RecordFile,
+    attach_dims,
+    chunk_rows,
+    coordinate,
+    describe,
+    dimension,
+    is_record_series,
+    open_h5,
+    refresh_session_attrs,
+    reopen_h5_for_resume,
+    write_replica_table,
+)
 
 OBSERVABLES_FORMAT = "taichi-school-observables-1"
+
+#: The frame of ``centre_of_mass`` (its ``frame`` attribute).
+COM_FRAME = ("taichi-school's: the box [0, L) plus whole images, continuous in time (the "
+             "positions the run integrates); the GSD trajectory's positions are shifted by -L/2 "
+             "(box [-L/2, L/2)), so r_G in the GSD frame (position + image * L) is "
+             "centre_of_mass - L/2")
+
+#: The ``description`` attribute of each dataset (an observable without one here is
+#: described by its formula).
+DESCRIPTIONS = {
+    "t": "time of the record",
+    "step": "RK4 step of the record (t = t_0 + (step - step_0) dt)",
+    "P": "polar order vector P of each replica (x, y, z components)",
+    "P_abs": "polar order parameter |P|",
+    "M": "rotational order vector M of each replica (x, y, z components)",
+    "M_abs": "rotational order parameter |M|",
+    "R_o": "outer radius R_o of the school about its vortex axis",
+    "S": "sizes S_1, S_2, S_3 along the principal axes u_1, u_2, u_3 of the inertia tensor "
+         "(entry a of the component axis is S_(a+1), not an x, y, z component)",
+    "axes": "principal axes of the inertia tensor: axes[t, r, a] = u_(a+1), x, y, z components",
+    "Theta_z": "vortex-axis angle Theta_z = theta_z/pi - 1/2",
+    "centre_of_mass": "periodic centre of mass r_G (x, y, z) in taichi-school's frame [0, L), "
+                      "continuous; in the GSD frame it is centre_of_mass - L/2",
+    "n_clusters": "number of clusters (link distance: the root attribute cluster_link_distance)",
+    "largest_cluster_fraction": "fraction of the agents in the largest cluster",
+    "attraction_on_fraction": "fraction of the agents whose attraction is on (Lambda_i > 0)",
+    "mean_neighbour_count": "mean number |L_i| of interacting neighbours of an agent (docs/model.md §1.7)",
+}
+
+#: The ``description`` of each dimension without coordinate values.
+DIMENSIONS = {
+    "component": "x, y, z components of a vector (for S: the principal axis a, S_(a+1))",
+    "axis": "principal axis a of the inertia tensor (u_1, u_2, u_3 for a = 0, 1, 2)",
+}
+
+
+def blank_held_replicas(values: dict, held) -> dict:
+    """``values`` (name -> (R, ...) arrays) with the entries of the replicas ``held``
+    ((R,) bool: failed and held where they were, see ``Simulation.freeze_replicas``)
+    blanked: NaN for a float observable, -1 for an integer one (``n_clusters``)."""
+    if held is None or not np.any(held):
+        return values
+    held = np.asarray(held, dtype=bool)
+    out = {}
+    for name, value in values.items():
+        v = np.array(value, copy=True)
+        v[held] = np.nan if v.dtype.kind == "f" else -1
+        out[name] = v
+    return out
 
 
 class ObservablesWriter(Writer):
@@ -21,7 +82,9 @@ class ObservablesWriter(Writer):
     / dt`` steps from the run's start (records at t = 0, observe_every, 2 observe_every, ...).
 
     Datasets, T records of R replicas, resizable and chunked along T; each carries its
-    ``units``, ``formula`` and ``dims`` as attributes:
+    ``units``, ``description``, ``formula`` and ``dims`` as attributes, and its axes are
+    labelled by HDF5 dimension scales (``t``, ``replica``, ``component``, ``axis``), so
+    that ``xarray.open_dataset(path, engine="h5netcdf")`` gives them by name:
 
     ============================  ============  =======  ===============================
     dataset                       shape         dtype    units
@@ -34,13 +97,26 @@ class ObservablesWriter(Writer):
     ``S``                         (T, R, 3)     float64  r_e (S_1, S_2, S_3)
     ``axes``                      (T, R, 3, 3)  float64  1 (``axes[t, r, a]`` = u_a)
     ``Theta_z``                   (T, R)        float64  1
-    ``centre_of_mass``            (T, R, 3)     float64  r_e (continuous, unwrapped)
+    ``centre_of_mass``            (T, R, 3)     float64  r_e (continuous, frame [0, L))
     ``n_clusters``                (T, R)        int64    1
     ``largest_cluster_fraction``  (T, R)        float64  1
     ``attraction_on_fraction``    (T, R)        float64  1
     ``mean_neighbour_count``      (T, R)        float64  1
-    ``replicas/N_u``, ...         (R,)          -        N_u, lambda, zeta, seed of each r
+    ``replica``                   (R,)          int64    0 .. R-1 (coordinate)
+    ``N_u``, ``lambda``, ...      (R,)          -        N_u, lambda, zeta, seed of each r
+    ``replicas/N_u``, ...         (R,)          -        the same, in the group
     ============================  ============  =======  ===============================
+
+    Coordinates: ``t`` (the records' dimension scale), ``step`` along ``t``, ``replica``
+    and the control parameters and seed along ``replica`` (the root attribute
+    ``coordinates`` names the non-dimension ones); ``component`` and ``axis`` (3) are
+    dimensions without coordinate values. Only the datasets whose ``dims`` start with
+    ``t`` are time series (:func:`~taichi_school.writers.h5.is_record_series`).
+
+    ``centre_of_mass`` is in taichi-school's frame (attribute ``frame``,
+    :data:`COM_FRAME`): the box [0, L) plus whole images, continuous in time. The GSD
+    trajectory's positions are shifted by -L/2, so the centre of mass of a trajectory
+    frame's ``position + image * L`` is ``centre_of_mass - L/2`` of the same step.
 
     After ``t`` and ``step`` come the rows of :data:`taichi_school.observables.OBSERVABLES`,
     in its order (the table above is today's list). Root attributes: ``format``,
@@ -84,7 +160,7 @@ class ObservablesWriter(Writer):
         if resume_count:
             out = reopen_h5_for_resume(self.path, resume_count)
             f = out.h5
-            for name in self._series(f):
+            for name in self._series(f):  # the time series only, not the coordinates
                 ds = f[name]
                 # resize would pad a short dataset with zeros, records that never were
                 if ds.shape[0] < resume_count:
@@ -95,6 +171,7 @@ class ObservablesWriter(Writer):
                 ds.resize(resume_count, axis=0)
             self._out, self._file = out, f
             self.count = resume_count
+            refresh_session_attrs(f, self.cfg, ctx.meta)
             self._commit_or_close()
         else:
             self._out = out = RecordFile(self.path, "w")
@@ -114,7 +191,7 @@ class ObservablesWriter(Writer):
     @staticmethod
     def _series(f):
         import h5py
-        return [k for k, v in f.items() if isinstance(v, h5py.Dataset)]
+        return [k for k, v in f.items() if isinstance(v, h5py.Dataset) and is_record_series(v)]
 
     def _write_root(self, f, ctx):
         cfg = self.cfg
@@ -134,8 +211,10 @@ class ObservablesWriter(Writer):
                        ("step", "1", "RK4 steps of dt", "t"))
 
     def _create(self, values: dict):
-        """Create the datasets of the first record: ``t``, ``step``, then one per entry of
-        ``values`` (:func:`observe`'s result, rows of OBSERVABLES), with its attributes."""
+        """Create the datasets of the first record: ``t`` (the records' dimension scale),
+        ``step``, then one per entry of ``values`` (:func:`observe`'s result, rows of
+        OBSERVABLES), with their attributes, each axis labelled by its dimension scale
+        (a dimension an observable names for the first time is created, of its size)."""
         from ..observables import OBSERVABLES
         table = {o.name: o for o in OBSERVABLES}
         first = {"t": np.float64(0), "step": np.int64(0)}
@@ -147,12 +226,23 @@ class ObservablesWriter(Writer):
         for name, value, units, formula, dims in specs:
             value = np.asarray(value)
             shape = value.shape
-            rows = chunk_rows(value.nbytes)
-            ds = f.create_dataset(name, shape=(0,) + shape, maxshape=(None,) + shape,
-                                  chunks=(rows,) + shape, dtype=value.dtype)
-            ds.attrs["units"] = units
+            layout = dict(shape=(0,) + shape, maxshape=(None,) + shape,
+                          chunks=(chunk_rows(value.nbytes),) + shape, dtype=value.dtype)
+            description = DESCRIPTIONS.get(name, formula)
+            if name == "t":
+                ds = coordinate(f, "t", units=units, description=description, **layout)
+            else:
+                ds = f.create_dataset(name, **layout)
+                describe(ds, units, description)
             ds.attrs["formula"] = formula
-            ds.attrs["dims"] = dims
+            names = [d.strip() for d in dims.split(",")]
+            for axis, dim in enumerate(names[1:], start=1):
+                if dim not in f:
+                    dimension(f, dim, ds.shape[axis], DIMENSIONS.get(dim, ""))
+            attach_dims(ds, names)
+            if name == "centre_of_mass":
+                ds.attrs["frame"] = COM_FRAME
+        f.attrs["coordinates"] = " ".join(["step"] + str(f.attrs["coordinates"]).split())
 
     def write(self, snap):
         from ..observables import observe
@@ -160,6 +250,7 @@ class ObservablesWriter(Writer):
         st = snap.state
         values = observe(st["positions"], st["velocities"], self.L, self.link,
                          attraction=st["attraction"], neighbour_counts=st["neighbour_count"])
+        values = blank_held_replicas(values, st.get("frozen"))
         snap.cache["observables"] = values
         t1 = time.perf_counter()
         f = self._file

@@ -16,10 +16,42 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..engine.geometry import relative_positions
 from ..errors import OutputError, RunError, UsageError
 from ..files import give_usual_mode
+from ..observables import polar_order, rotational_order
 from .base import Periodic, Writer
 from .h5 import ignore_sigxfsz
+
+#: One body length in r_e (docs/model.md §3.1: 1 r_e = 1.5 body lengths): the agents'
+#: ``particles/diameter``, times ``model.r_e``.
+BODY_LENGTH = 2.0 / 3.0
+
+
+def heading_quaternions(velocities) -> np.ndarray:
+    """Unit quaternions q = (w, x, y, z) that rotate e_x onto each heading h = v/|v|.
+
+    velocities: (N, 3) [r_e/tau0]. Returns (N, 4) float64: the rotation by the angle
+    between e_x and h about e_x x h, q = (1 + h_x, 0, -h_z, h_y) / sqrt(2 (1 + h_x)),
+    with 1 + h_x computed as (h_y^2 + h_z^2)/(1 - h_x) where h_x < 0 (no cancellation
+    near -e_x). A heading exactly along -e_x gives (0, 0, 0, 1) (a half turn about
+    e_z); an agent with v = 0 (no heading) the identity (1, 0, 0, 0). The rotated axis
+    is R(q) e_x = (1 - 2 (y^2 + z^2), 2 (x y + w z), 2 (x z - w y)) = h.
+    """
+    v = np.asarray(velocities, dtype=np.float64).reshape(-1, 3)
+    speed = np.linalg.norm(v, axis=1)
+    moving = speed > 0
+    h = np.divide(v, speed[:, None], out=np.zeros_like(v), where=moving[:, None])
+    hx, hy, hz = h[:, 0], h[:, 1], h[:, 2]
+    side = hy * hy + hz * hz
+    back = np.where(hx < 0, 1.0 - hx, 1.0)
+    one_plus = np.where(hx < 0, side / back, 1.0 + hx)
+    q = np.stack([one_plus, np.zeros_like(hx), -hz, hy], axis=1)
+    norm = np.sqrt(np.einsum("ni,ni->n", q, q))
+    q = np.divide(q, norm[:, None], out=np.zeros_like(q), where=norm[:, None] > 0)
+    q[moving & (norm == 0)] = (0.0, 0.0, 0.0, 1.0)  # exactly -e_x: a half turn about e_z
+    q[~moving] = (1.0, 0.0, 0.0, 0.0)
+    return q
 
 
 def trajectory_paths(folder, n_replicas: int) -> list[Path]:
@@ -150,10 +182,20 @@ class TrajectoryWriter(Writer):
     ``particles/position``              (N, 3)   float32  r_e, wrapped into [-L/2, L/2)
     ``particles/velocity``              (N, 3)   float32  r_e/tau0
     ``particles/image``                 (N, 3)   int32    boxes
+    ``particles/orientation``           (N, 4)   float32  1: (w, x, y, z), e_x -> v/|v|
+    ``particles/diameter``              (N,)     float32  r_e: one body length, 2/3 r_e
     ``log/particles/attraction``        (N,)     float32  1: Lambda_i (0 or lambda)
     ``log/particles/neighbour_count``   (N,)     int32    agents: |L_i|
     ``log/taichi_school/time``          (1,)     float64  tau0: t
+    ``log/taichi_school/P``, ``M``      (3,)     float64  1: polar, rotational order vector
+    ``log/taichi_school/P_abs``, ...    (1,)     float64  1: |P|, |M| (``M_abs``)
     ==================================  =======  =======  =============================
+
+    ``orientation`` is the unit quaternion that rotates the x axis onto the agent's
+    heading (:func:`heading_quaternions`), so OVITO and freud draw and read headings;
+    ``diameter`` is :data:`BODY_LENGTH` times ``model.r_e``. P and M are those of
+    ``observables.h5`` (:func:`taichi_school.observables.polar_order`,
+    :func:`~taichi_school.observables.rotational_order`) at the frame's step.
 
     Positions follow HOOMD's box [-L/2, L/2) (taichi-school's [0, L) minus L/2), and
     ``position + image * L`` is the continuous position minus L/2. The files open in
@@ -177,6 +219,7 @@ class TrajectoryWriter(Writer):
         self.cfg = cfg
         self.paths = trajectory_paths(folder, cfg.n_replicas)
         self.L = np.asarray(cfg.box.L, dtype=np.float64)
+        self.diameter = np.float32(BODY_LENGTH * float(cfg.model.r_e))
         self._files = []
         self._fds = []  # read-only, to look at each file's size and index
         self.error: OutputError | None = None
@@ -208,9 +251,27 @@ class TrajectoryWriter(Writer):
             self.count = 0
         self._fds = [os.open(p, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0)) for p in self.paths]
 
-    def frame(self, snap, r: int):
-        """The gsd.hoomd.Frame of replica ``r`` of ``snap``."""
+    ORDER = ("P", "M", "P_abs", "M_abs")
+
+    def order(self, snap) -> dict[str, np.ndarray]:
+        """P (R, 3), M (R, 3), P_abs (R,), M_abs (R,) of ``snap``: the observables
+        writer's, when it recorded this snapshot, else computed as it does (from the same
+        positions and velocities)."""
+        cached = snap.cache.get("observables") if isinstance(snap.cache, dict) else None
+        if cached is not None and all(k in cached for k in self.ORDER):
+            return {k: np.asarray(cached[k], dtype=np.float64) for k in self.ORDER}
+        st = snap.state
+        v = np.asarray(st["velocities"], dtype=np.float64)
+        c = relative_positions(np.asarray(st["positions"], dtype=np.float64), self.L)
+        P, M = polar_order(v), rotational_order(c, v)
+        return {"P": P, "M": M, "P_abs": np.linalg.norm(P, axis=-1),
+                "M_abs": np.linalg.norm(M, axis=-1)}
+
+    def frame(self, snap, r: int, order=None):
+        """The gsd.hoomd.Frame of replica ``r`` of ``snap``; ``order`` is :meth:`order`'s
+        result (computed when None)."""
         import gsd.hoomd
+        order = self.order(snap) if order is None else order
         st = snap.state
         L32 = self.L.astype(np.float32)
         half = L32 / np.float32(2)
@@ -231,18 +292,24 @@ class TrajectoryWriter(Writer):
         frame.particles.position = np.ascontiguousarray(pos, dtype=np.float32)
         frame.particles.velocity = np.ascontiguousarray(st["velocities"][r], dtype=np.float32)
         frame.particles.image = np.ascontiguousarray(img, dtype=np.int32)
+        frame.particles.orientation = heading_quaternions(st["velocities"][r]).astype(np.float32)
+        frame.particles.diameter = np.full(pos.shape[0], self.diameter, dtype=np.float32)
         frame.log["particles/attraction"] = np.ascontiguousarray(st["attraction"][r], dtype=np.float32)
         frame.log["particles/neighbour_count"] = np.ascontiguousarray(st["neighbour_count"][r],
                                                                       dtype=np.int32)
         frame.log["taichi_school/time"] = np.array([snap.time], dtype=np.float64)
+        for key in self.ORDER:  # (3,) vectors, (1,) magnitudes
+            value = np.asarray(order[key], dtype=np.float64)
+            frame.log[f"taichi_school/{key}"] = np.ascontiguousarray(value.reshape(value.shape[0], -1)[r])
         return frame
 
     def write(self, snap):
         t0 = time.perf_counter()
         if self.error is not None:  # a write failed: nothing more goes to the files
             raise self.error
+        order = self.order(snap)
         for r, traj in enumerate(self._files):
-            frame = self.frame(snap, r)
+            frame = self.frame(snap, r, order)
             short = no_room_for(self._fds[r], _frame_bytes(frame))
             if short is not None:
                 self._fail(self.paths[r], short)
