@@ -24,8 +24,10 @@ TINY = {
     "integrator": {"dt": 0.01, "t_end": 1.0},
     "initial": {"kind": "sphere", "radius": 2.5},
     "output": {"observe_every": 0.1, "trajectory_every": 0.25},
-    "backend": {"threads": 2},
 }
+#: In this process Taichi keeps the test session's settings (a Simulation with other threads
+#: would re-initialise it and invalidate the session's cached fields): threads are set only
+#: in child processes.
 
 
 def _write(path: Path, cfg: dict) -> Path:
@@ -130,14 +132,15 @@ def _run(args, cwd) -> subprocess.CompletedProcess:
 def test_extension_equals_one_run_and_resume_takes_other_threads(tmp_path):
     """run to t = 1 (2 threads), extend to 2 (1 thread) == one run to 2: bit for bit."""
     _write(tmp_path / "tiny.yaml", TINY)
-    p = _run(["run", "tiny.yaml", "--out", "ext", "--progress", "none"], tmp_path)
+    p = _run(["run", "tiny.yaml", "--out", "ext", "--set", "backend.threads=2", "--progress", "none"],
+             tmp_path)
     assert p.returncode == 0, p.stderr
     p = _run(["run", "ext", "--set", "integrator.t_end=2", "--set", "backend.threads=1",
               "--progress", "none"], tmp_path)
     assert p.returncode == 0, p.stderr
     assert "extending ident" in p.stderr and "t = 1 -> 2" in p.stderr
     p = _run(["run", "tiny.yaml", "--out", "one", "--set", "integrator.t_end=2",
-              "--progress", "none"], tmp_path)
+              "--set", "backend.threads=2", "--progress", "none"], tmp_path)
     assert p.returncode == 0, p.stderr
     _files_equal(tmp_path / "ext", tmp_path / "one")
     meta = json.loads((tmp_path / "ext" / "run.json").read_text())
@@ -163,7 +166,7 @@ def test_resume_with_other_threads_is_bit_for_bit(tmp_path, monkeypatch, capsys)
     path = _write(tmp_path / "tiny.yaml", cfg)
     p = _run(["run", "tiny.yaml", "--out", "whole", "--progress", "none"], tmp_path)
     assert p.returncode == 0, p.stderr
-    folder = tmp_path / "cut"
+    folder = tmp_path / "cut"  # cut in this process (the session's threads), resumed on 1 thread
     original = sigterm_at_step(monkeypatch, 120)
     assert cli.main(["run", str(path), "--out", str(folder), "--progress", "none"]) == 143
     monkeypatch.setattr(Simulation, "step", original)
@@ -213,7 +216,7 @@ def test_a_failed_replica_is_held_and_the_others_finish(tmp_path, monkeypatch, c
         assert np.all(np.isfinite(ck["velocities"]))
     with h5py.File(out / "observables.h5", "r") as f:
         t, P, k = f["t"][()], f["P_abs"][()], f["n_clusters"][()]
-        late = t > 0.5 + 1e-9
+        late = t > 0.5 - 1e-9  # the state at t = 0.5 is the bad one
         assert np.all(np.isnan(P[late, 1])) and np.all(k[late, 1] == -1)
         assert np.all(np.isfinite(P[~late, 1])) and np.all(np.isfinite(P[:, [0, 2]]))
     # the others are exactly what a batch without the failure computes
@@ -245,7 +248,7 @@ def test_all_replicas_failing_fails_the_run(tmp_path, monkeypatch, capsys):
 
 
 def test_freeze_replicas_keeps_the_others_bit_for_bit():
-    cfg = ts.load_config({**TINY, "ensemble": {"replicas": 2}, "backend": {"threads": 1}})
+    cfg = ts.load_config({**TINY, "ensemble": {"replicas": 2}})
     a, b = ts.Simulation(cfg), ts.Simulation(cfg)
     a.freeze_replicas([0])
     held = a.state()

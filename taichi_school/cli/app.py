@@ -104,6 +104,12 @@ register("status", "show a sweep's progress: samples per state point by state",
          description="One row per state point: samples completed, running, interrupted, failed and "
                      "pending, the time reached and the agent-steps per second; exit code 0 only "
                      "when every sample is completed.")
+register("reproduce", "reproduce a figure of the paper: sweep, analysis, figure, table and report",
+         "taichi_school.cli.sweep:add_reproduce_arguments", "taichi_school.cli.sweep:cmd_reproduce",
+         description="Run the sweep of one of the paper's figures (configs/sweeps/paper/FIG.yaml) at a "
+                     "scale (smoke, laptop, paper), analyse it and draw the figure into "
+                     "renders/reproduce/<fig>-<scale>/: FIG.png, FIG.pdf, table.csv, report.md. "
+                     "Resumable: run it again after an interrupt.")
 register("sweep-job", argparse.SUPPRESS, "taichi_school.cli.sweep:add_job_arguments",
          "taichi_school.cli.sweep:cmd_job",
          description="One job of a sweep in its job folder (started by the sweep's executors).")

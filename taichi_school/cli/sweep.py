@@ -81,3 +81,31 @@ def cmd_job(args: argparse.Namespace) -> int:
     from ..run.signals import take_early
     from ..sweep.worker import run_job
     return run_job(args.folder, args.threads, args.progress, signals=take_early())
+
+
+def add_reproduce_arguments(p: argparse.ArgumentParser) -> None:
+    from ..reproduce import FIGURES, SCALES
+    p.add_argument("figure", metavar="FIG", help=f"{', '.join(FIGURES)} or all")
+    p.add_argument("--scale", choices=SCALES, default="smoke",
+                   help="smoke (minutes, proves the pipeline; default), laptop (N = 3000, hours on 2 "
+                        "cores) or paper (the paper's sweep)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: renders/reproduce/<fig>-<scale>)")
+    p.add_argument("--executor", choices=("local", "slurm"), default="local")
+    p.add_argument("--jobs", type=int, metavar="K", help="local: jobs run at once")
+    p.add_argument("--wait", action="store_true", help="slurm: wait for the jobs, then draw")
+    p.add_argument("--dry-run", action="store_true", help="print the jobs, agent-steps and time estimate")
+    p.add_argument("--progress", choices=("auto", "bar", "log", "none"), default="auto")
+    g = p.add_argument_group("slurm options (override the sweep file's slurm: section)")
+    g.add_argument("--partition")
+    g.add_argument("--time-min", type=int, dest="time_min", metavar="MIN")
+    g.add_argument("--cpus-per-task", type=int, dest="cpus_per_task", metavar="N")
+    g.add_argument("--mem-gb", type=float, dest="mem_gb", metavar="GB")
+    g.add_argument("--account")
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from ..reproduce import reproduce
+    options = {k: getattr(args, k) for k in ("partition", "time_min", "cpus_per_task", "mem_gb",
+                                             "account")}
+    return reproduce(args.figure, args.scale, out=args.out, executor=args.executor, jobs=args.jobs,
+                     wait=args.wait, dry_run=args.dry_run, progress=args.progress, slurm_options=options)

@@ -16,6 +16,7 @@ line naming the key)::
     replicas_per_job: 2            # samples one job batches in the same kernel launches
     seed: 0                        # base seed (each point gets its own, each sample its own)
     max_agents_per_job: 2000000    # refuse a job of more agents (memory)
+    measure: {window: [2500, 3000], fit_range: [5, 50]}   # how reproduce measures it
     local: {jobs: 2}               # the local executor's worker processes (default: 1)
     slurm:                         # the SLURM executor (submitit job arrays)
       partition: debug
@@ -40,12 +41,12 @@ from typing import Any, Optional, Union
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from ..config.fields import NonNegInt, PosFloat, PosInt, list_of
+from ..config.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, Range, list_of
 from ..config.identity import is_identity_key
 from ..config.load import SWEEPS_FOLDER, configs_root, read_yaml_file
 from ..errors import ConfigError
 
-__all__ = ["SweepSpec", "SlurmOptions", "LocalOptions", "load_sweep_spec", "grid_key",
+__all__ = ["SweepSpec", "SlurmOptions", "LocalOptions", "MeasureOptions", "load_sweep_spec", "grid_key",
            "list_shipped_sweeps", "shipped_sweep_path",
            "DEFAULT_REPLICAS_PER_JOB", "DEFAULT_MAX_AGENTS_PER_JOB"]
 
@@ -84,6 +85,17 @@ class SlurmOptions(_Strict):
         return self
 
 
+class MeasureOptions(_Strict):
+    """How ``taichi-school reproduce`` measures the sweep: the averaging ``window`` [t_a, t_b]
+    (None: the analysis default, the paper's [2500, 3000]), the MSD ``fit_range`` (None:
+    [5, 50]) and ``single_since``, the time from which the single-cluster condition of p_m
+    is checked (None: every record)."""
+
+    window: Optional[Range] = None
+    fit_range: Optional[Range] = None
+    single_since: Optional[NonNegFloat] = None
+
+
 class LocalOptions(_Strict):
     """Options of ``--executor local``: ``jobs`` worker processes."""
 
@@ -106,6 +118,7 @@ class SweepSpec(_Strict):
     replicas_per_job: PosInt = DEFAULT_REPLICAS_PER_JOB
     seed: NonNegInt = 0
     max_agents_per_job: PosInt = DEFAULT_MAX_AGENTS_PER_JOB
+    measure: MeasureOptions = Field(default_factory=MeasureOptions)
     local: LocalOptions = Field(default_factory=LocalOptions)
     slurm: SlurmOptions = Field(default_factory=SlurmOptions)
     scales: dict[str, dict[str, Any]] = Field(default_factory=dict)

@@ -1,0 +1,29 @@
+# Fig. 3: P, M, R_o, S_1, S_2, S_3 vs zeta, (a) N_u = 1, (b) N_u = 3; lambda = 9;
+# 100 samples, window means over [2500, 3000], mean and standard deviation over samples;
+# in (a) also the cylinder predictions M = Psi(S_3/R_o) and M = w Psi(S_3/R_o).
+name: fig3
+base: ../../paper/nu1_lambda9_zeta0.1.yaml   # analysis.swirl_every = 1 from the base (w)
+set:
+  output.trajectory_every: null
+  analysis.msd_every: null
+  analysis.density_every: null
+grid:
+  N_u: [1, 3]
+  zeta: [0.0, 0.02, 0.05, 0.1, 0.15, 0.2, 0.5, 1.0, 1.5, 2.0]
+samples: 100
+replicas_per_job: 8
+measure: {window: [2500, 3000]}
+scales:
+  smoke:
+    set: {model.N: 60, box.L: [10, 10, 12], initial.radius: 2.5, integrator.t_end: 6,
+          output.observe_every: 0.1, analysis.start: 0, analysis.swirl_every: 0.5}
+    grid: {zeta: [0.1, 2.0]}
+    samples: 2
+    replicas_per_job: 2
+    measure: {window: [3, 6]}
+  laptop:
+    set: {integrator.t_end: 500, analysis.start: 400}
+    grid: {zeta: [0.0, 0.1, 0.5, 2.0]}
+    samples: 4
+    replicas_per_job: 4
+    measure: {window: [400, 500]}

@@ -1,0 +1,289 @@
+"""``taichi-school reproduce FIG``: one command per figure of Ito & Uchida (gravity).
+
+For figure FIG (``fig1`` ... ``fig6``, or ``all``) at scale S (``smoke``, ``laptop`` or
+``paper``, the sweep file itself) it
+
+1. creates or updates the sweep ``configs/sweeps/paper/FIG.yaml`` (its scale S) in the data
+   space ``renders/reproduce/FIG-S/sweep/`` and runs what is missing (resumable: a second
+   call after an interrupt continues; ``--executor slurm`` submits and, without
+   ``--wait``, returns before the figure);
+2. measures it (:func:`taichi_school.analysis.table.analyze_runs` with the sweep's
+   ``measure`` window and fit range; groups never pool unlike runs);
+3. writes into ``renders/reproduce/FIG-S/``: ``FIG.png`` and ``FIG.pdf`` (the paper's
+   panels: :mod:`taichi_school.analysis.plots`, or for Fig. 1 the snapshot panels of
+   :mod:`taichi_school.render.figure`), ``table.csv`` (every plotted value with its error
+   and sample count) and ``report.md`` (what was run: scale, samples, times, window, wall
+   time, agent-steps per second, versions; the figure; the notes of the analysis).
+
+The scales: ``paper`` is the paper's (N = 3000, its times and sample counts); ``laptop``
+keeps N = 3000 and the box with fewer samples, fewer points and shorter runs, its window
+moved to the end of the shorter run (said on the figure and in the report); ``smoke``
+proves the pipeline in a minute or two (small N, short t), not the physics.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import UsageError
+
+__all__ = ["FIGURES", "SCALES", "FigureSpec", "reproduce", "reproduction_folder"]
+
+SCALES = ("smoke", "laptop", "paper")
+
+
+@dataclass(frozen=True)
+class FigureSpec:
+    """One figure: its ``sweep`` (shipped sweep name), the plot ``kind``
+    (:data:`taichi_school.analysis.plots.FIGURES`, or "snapshots"), ``what`` it shows and
+    the group ``columns`` of its table.csv."""
+    name: str
+    what: str
+    kind: str
+    columns: tuple
+
+
+_KEYS = ("N_u", "lambda", "zeta", "N", "window_start", "window_end")
+FIGURES = {
+    "fig1": FigureSpec("fig1", "snapshots at the end of the run, N_u = 1 and 3", "snapshots",
+                       ("P", "M", "R_o")),
+    "fig2": FigureSpec("fig2", "p_m, the fraction of rotating clusters, vs zeta", "pm",
+                       ("n_samples", "n_used", "n_rotating", "p_m", "p_m_low", "p_m_high")),
+    "fig3": FigureSpec("fig3", "P, M, R_o, S_1, S_2, S_3 vs zeta and the cylinder prediction",
+                       "order-size", ("P", "M", "R_o", "S_1", "S_2", "S_3", "w", "M_cylinder")),
+    "fig4": FigureSpec("fig4", "the density f(x_P, z) on the vertical cross-section", "density",
+                       ("n_used",)),
+    "fig5": FigureSpec("fig5", "the vertical MSD; gamma and D_z vs zeta", "msd", ("D_z", "gamma")),
+    "fig6": FigureSpec("fig6", "the vortex-axis angle: mean |Theta_z| vs zeta", "axis",
+                       ("abs_Theta_z",)),
+}
+
+
+def reproduction_folder(fig: str, scale: str) -> Path:
+    """``renders/reproduce/<fig>-<scale>`` relative to the current directory."""
+    return Path("renders") / "reproduce" / f"{fig}-{scale}"
+
+
+def _check(fig: str, scale: str) -> list[str]:
+    if scale not in SCALES:
+        raise UsageError(f"--scale {scale!r}: choose one of {', '.join(SCALES)}")
+    if fig == "all":
+        return list(FIGURES)
+    if fig not in FIGURES:
+        raise UsageError(f"{fig!r}: no such figure; choose one of {', '.join(FIGURES)} or all")
+    return [fig]
+
+
+def reproduce(fig: str, scale: str = "smoke", *, out=None, executor: str = "local",
+              jobs: int | None = None, wait: bool = False, dry_run: bool = False,
+              progress: str = "auto", slurm_options: dict | None = None, log=None) -> int:
+    """Reproduce ``fig`` (or "all") at ``scale`` (see the module); returns the exit code:
+    0 when every figure was drawn, 1 when some sample did not complete (the figure is then
+    drawn from those that did, and the report says so), 130/143 after a signal."""
+    log = log or (lambda m: print(f"taichi-school: {m}", file=sys.stderr, flush=True))
+    code = 0
+    for name in _check(fig, scale):
+        folder = Path(out) / f"{name}-{scale}" if out is not None and fig == "all" else \
+            Path(out) if out is not None else reproduction_folder(name, scale)
+        code = max(code, _one(FIGURES[name], scale, folder, executor=executor, jobs=jobs, wait=wait,
+                              dry_run=dry_run, progress=progress, slurm_options=slurm_options, log=log))
+        if code >= 128:
+            break
+    return code
+
+
+def _one(spec: FigureSpec, scale: str, folder: Path, *, executor, jobs, wait, dry_run, progress,
+         slurm_options, log) -> int:
+    import time
+
+    from .sweep.run import run_sweep
+    sweep_name = f"paper/{spec.name}"
+    t0 = time.monotonic()
+    result = run_sweep(sweep_name, folder / "sweep", executor=executor, jobs=jobs, wait=wait,
+                       dry_run=dry_run, scale=None if scale == "paper" else scale, progress=progress,
+                       slurm_options=slurm_options)
+    if dry_run:
+        print(f"{spec.name} ({scale}): {spec.what}")
+        print(result.text)
+        return 0
+    if result.exit_code >= 128:
+        return result.exit_code
+    if executor == "slurm" and not wait:
+        log(f"{spec.name}: jobs submitted; run the same command with --wait (or again once "
+            "they have ended) to draw the figure")
+        return 0
+    wall = time.monotonic() - t0
+    return _draw(spec, scale, folder, result.plan, wall, log)
+
+
+def _draw(spec: FigureSpec, scale: str, folder: Path, plan, wall: float, log) -> int:
+    from .analysis.rundata import find_run_folders
+    from .analysis.table import DEFAULT_FIT_RANGE, DEFAULT_WINDOW, GROUP_KEYS, analyze_runs, group_rows
+    from .sweep.status import sweep_status
+    m = plan.spec.measure
+    window = tuple(m.window) if m.window else DEFAULT_WINDOW
+    fit_range = tuple(m.fit_range) if m.fit_range else DEFAULT_FIT_RANGE
+    notes: list[str] = []
+    runs = find_run_folders([folder / "sweep"])
+    analysis = analyze_runs(runs, window=window, fit_range=fit_range, single_since=m.single_since,
+                            want_density=spec.kind == "density", warn=notes.append,
+                            skip_unreadable=True)
+    groups = group_rows(analysis.rows, GROUP_KEYS)
+    found = {Path(r).resolve() for r in runs}
+    ordered = [j.path for j in plan.jobs if j.path.resolve() in found]  # the grid's order: the paper's
+    paths = _figure(spec, scale, folder, analysis, groups, ordered, window)
+    if spec.kind == "density":
+        table = _write_density_table(folder / "table.csv", analysis)
+    else:
+        table = _write_table(spec, folder / "table.csv", groups)
+    rows = sweep_status(folder / "sweep")
+    complete = all(r.counts["completed"] == r.samples for r in rows)
+    report = _write_report(spec, scale, folder, plan, analysis, groups, rows, window, fit_range, wall,
+                           notes, paths)
+    log(f"{spec.name} ({scale}): wrote " + ", ".join(str(p) for p in [*paths, table, report]))
+    if not complete:
+        log(f"{spec.name}: not every sample completed; the figure shows those that did (see "
+            f"{report}); run the command again to go on")
+    return 0 if complete else 1
+
+
+def _window_note(plan, window) -> str:
+    t_end = max(j.config.integrator.duration for j in plan.jobs)
+    return f"t in [{window[0]:g}, {window[1]:g}] of runs to t = {t_end:g}"
+
+
+def _figure(spec, scale, folder, analysis, groups, runs, window) -> list[Path]:
+    if spec.kind == "snapshots":
+        from .render.figure import snapshot_figure
+        png = snapshot_figure(runs, folder / f"{spec.name}.png",
+                              title=f"{spec.name} ({scale} scale)")
+        import imageio.v3 as iio
+        pdf = folder / f"{spec.name}.pdf"
+        _png_to_pdf(iio.imread(png), pdf)
+        return [png, pdf]
+    from .analysis.plots import make_figure, save_figure
+    title = None if scale == "paper" else \
+        f"{spec.name}, {scale} scale: window t in [{window[0]:g}, {window[1]:g}]"
+    fig = make_figure(spec.kind, analysis, groups, title=title)
+    return save_figure(fig, folder / spec.name)
+
+
+def _png_to_pdf(image, path: Path) -> None:
+    from .analysis.plots import require_matplotlib
+    Figure = require_matplotlib()
+    h, w = image.shape[:2]
+    fig = Figure(figsize=(w / 150, h / 150))
+    ax = fig.add_axes((0, 0, 1, 1))
+    ax.imshow(image)
+    ax.set_axis_off()
+    fig.savefig(path)
+
+
+def _number(x):
+    if isinstance(x, float) and not math.isfinite(x):
+        return ""
+    return x
+
+
+def _write_table(spec: FigureSpec, path: Path, groups) -> Path:
+    """One row per group: the state point, then per value its mean, ``_err`` (standard
+    error over samples, or the fit/interval columns) and ``_n`` (samples)."""
+    from .files import atomic_write
+    header = list(_KEYS)
+    for c in spec.columns:
+        if c in ("n_samples", "n_used", "n_rotating", "p_m", "p_m_low", "p_m_high", "M_cylinder"):
+            header.append(c)
+        else:
+            header += [c, f"{c}_err", f"{c}_n"]
+    records = []
+    for g in groups:
+        rec = {k: g.get(k) for k in _KEYS}
+        if isinstance(rec["N"], float):
+            rec["N"] = int(rec["N"])
+        for c in spec.columns:
+            if c in header and f"{c}_n" not in header:
+                rec[c] = g.get(c)
+            else:
+                n = g.get(f"{c}_n") or 0
+                std = g.get(f"{c}_std")
+                rec[c] = g.get(c)
+                rec[f"{c}_err"] = std / math.sqrt(n) if std is not None and n > 1 else float("nan")
+                rec[f"{c}_n"] = n
+        records.append(rec)
+    with atomic_write(path, "w", encoding="utf-8") as handle:
+        w = csv.DictWriter(handle, fieldnames=header)
+        w.writeheader()
+        for rec in records:
+            w.writerow({k: _number(rec.get(k)) for k in header})
+    return path
+
+
+def _jobs_wall(jobs) -> float:
+    """Seconds of every session of every job (their run.json ``wall_time_s``)."""
+    total = 0.0
+    for j in jobs:
+        try:
+            total += float(json.loads((j.path / "run.json").read_text())["wall_time_s"] or 0.0)
+        except (OSError, ValueError, KeyError, TypeError):
+            pass
+    return total
+
+
+def _write_density_table(path: Path, analysis) -> Path:
+    """Fig. 4's plotted values: per panel (state point) and bin, the bin centre (x_P, z)
+    [r_e], the density f [r_e^-2] (the map normalised to 1) and the samples (n)."""
+    from .analysis.plots import _density_panels, state_keys
+    from .files import atomic_write
+    keys = state_keys(analysis.rows)
+    header = [k for k in _KEYS if k not in ("window_start", "window_end")] + ["x_P", "z", "f", "n"]
+    with atomic_write(path, "w", encoding="utf-8") as handle:
+        w = csv.writer(handle)
+        w.writerow(header)
+        for row, f, ref, n in _density_panels(analysis, keys):
+            xc = 0.5 * (ref["x_edges"][1:] + ref["x_edges"][:-1])
+            zc = 0.5 * (ref["z_edges"][1:] + ref["z_edges"][:-1])
+            for i, x in enumerate(xc):
+                for k, z in enumerate(zc):
+                    w.writerow([row.get(c) for c in header[:4]] + [f"{x:.6g}", f"{z:.6g}", f"{f[i, k]:.6g}", n])
+    return path
+
+
+def _write_report(spec, scale, folder, plan, analysis, groups, rows, window, fit_range, wall, notes,
+                  paths) -> Path:
+    from .engine.backend import versions
+    from .files import atomic_write
+    from .sweep.status import format_status
+    rates = [r for row in rows for r in row.rates]
+    steps = plan.agent_steps
+    jobs = plan.jobs
+    t_end = max(j.config.integrator.duration for j in jobs)
+    n = jobs[0].config.model.N
+    lines = [f"# {spec.name}: {spec.what} ({scale} scale)", "",
+             f"![{spec.name}]({paths[0].name})", "",
+             "## What was run", "",
+             f"- sweep `configs/sweeps/paper/{spec.name}.yaml`, scale `{scale}`: "
+             f"{len(jobs)} job(s), {sum(j.count for j in jobs)} sample(s), N = {n}, runs to t = {t_end:g} "
+             f"(dt = {jobs[0].config.integrator.dt:g}); {steps:.3g} agent-steps in all",
+             f"- averaging window: {_window_note(plan, window)}; MSD fit range [{fit_range[0]:g}, "
+             f"{fit_range[1]:g}]" + ("" if scale == "paper" else
+                                     " (the paper: [2500, 3000] of runs to 3000, or its long runs; "
+                                     "this scale moves the window to the end of its shorter runs)"),
+             f"- wall time: {_jobs_wall(jobs) / 3600:.2f} h of job runs in all (this command: {wall:.0f} s); "
+             "agent-steps/s of the jobs: "
+             + (f"{min(rates):.3g} - {max(rates):.3g}" if rates else "n/a"),
+             "- versions: " + ", ".join(f"{k} {v}" for k, v in versions().items()), "",
+             "## Samples", "", "```", format_status(rows), "```", "",
+             "## Table", "", f"[table.csv](table.csv): {len(groups)} row(s), one per state point.", ""]
+    if scale == "smoke":
+        lines += ["The smoke scale proves the pipeline (sweep, analysis, figure), not the physics: "
+                  "its schools are small and its runs short.", ""]
+    if notes:
+        lines += ["## Notes of the analysis", ""] + [f"- {n}" for n in notes] + [""]
+    path = folder / "report.md"
+    with atomic_write(path, "w", encoding="utf-8") as handle:
+        handle.write("\n".join(lines))
+    return path
