@@ -11,10 +11,21 @@ minimum of the packed keys ``(quantised depth << id_bits) | primitive id`` of
 its fragments, in an integer field. The minimum of a set does not depend on
 the order of the updates, so the key buffer, and the colours resolved from it
 in a second pass, are the same bytes for any thread count or device
-schedule; equal depths are broken by the lower primitive id. On GPUs each
-thread draws its primitives with ``atomic_min``; on CPUs the primitives are
-binned by bands of ``BAND`` rows and one thread draws each band with plain
-compare-and-store (no atomics, cache-local), which gives the same minimum.
+schedule; equal depths are broken by the lower primitive id. Three
+strategies give the same minimum (``strategy``, a compile-time switch):
+
+* ``ATOMIC`` (CUDA): each thread draws its primitives with ``atomic_min``;
+* ``BANDS`` (CPUs): the primitives are binned by bands of ``BAND`` rows and
+  one thread draws each band with plain compare-and-store (no atomics,
+  cache-local);
+* ``SCAN`` (Vulkan, Metal, OpenGL): one thread per ``SCAN_BAND`` rows scans
+  every primitive and draws the rows of it that it owns, with plain
+  compare-and-store: no atomics at all. Mesa's software Vulkan device
+  (lavapipe, Mesa 22.3) miscompiles an atomic executed inside a loop while
+  only some of the SIMD lanes are active (divergent loops, a partly used
+  workgroup): the loop ends after about two iterations and the loops after it
+  in that invocation do not run, so the ``ATOMIC`` strategy drew no arrows
+  there.
 Primitives ``0 .. n-1`` are agents (coloured by heading), ``n .. n+nseg-1``
 are line segments (box outline).
 
@@ -132,8 +143,12 @@ def _keep_min(key: ti.template(), cur: ti.i32, x: ti.i32, y: ti.i32, k, atomic: 
             key[cur, y, x] = k
 
 
+#: Rasterisation strategies (the ``strategy`` switch of :func:`render_frame`).
+ATOMIC, BANDS, SCAN = 0, 1, 2
 #: Rows (of subpixels) per band in the banded CPU rasteriser.
 BAND = 32
+#: Rows (of subpixels) each thread owns in the atomic-free ``SCAN`` strategy.
+SCAN_BAND = 4
 #: Iterations a parallel CPU loop should have: Taichi 1.7's CPU range-for
 #: runs loops of fewer than ~1000 iterations on one thread.
 CPU_ITERATIONS = 4096
@@ -341,7 +356,7 @@ def render_frame(prims: ti.types.ndarray(dtype=f32, ndim=2), n: ti.i32, nseg: ti
                  min_half_px: f32, near: f32, d0: f32, qscale: f32, qmax: ti.i32,
                  id_bits: ti.i32, saturation: f32, shade: f32, outline: f32,
                  outline_px: ti.i32, seg_r: f32, seg_g: f32, seg_b: f32, bg_packed: ti.i32,
-                 ss: ti.template(), wide: ti.template(), banded: ti.template()):
+                 ss: ti.template(), wide: ti.template(), strategy: ti.template()):
     """Draw ``n`` arrows and ``nseg`` segments into key half ``cur``, resolve into ``out``.
 
     ``prims``: (n + nseg, 6) float32 rows: an agent's position (camera-frame
@@ -358,15 +373,18 @@ def render_frame(prims: ti.types.ndarray(dtype=f32, ndim=2), n: ti.i32, nseg: ti
     ``clamp((d - d0) * qscale, 0, qmax)``.
 
     Compile-time switches: ``ss`` the supersampling factor; ``wide`` 64-bit
-    keys; ``banded`` (CPUs): bin the primitives by bands of ``BAND`` rows
-    (``band_count`` (nbands,), ``band_list`` (nbands, >= n + nseg) and
-    ``geo`` (>= n + nseg, 9) scratch) and let one thread draw each band with
-    plain stores, cache-local and without atomics, and resolve row by row;
-    else (GPUs) each thread draws its primitives with ``atomic_min`` and
-    resolves 4 pixels.
+    keys; ``strategy``: ``BANDS`` (CPUs): bin the primitives by bands of
+    ``BAND`` rows (``band_count`` (nbands,), ``band_list`` (nbands, >= n +
+    nseg) and ``geo`` (>= n + nseg, 9) scratch) and let one thread draw each
+    band with plain stores, cache-local and without atomics, and resolve row
+    by row; ``SCAN``: keep every primitive's geometry in ``geo`` and its rows
+    [y0, y1) in ``band_list`` (2, >= n + nseg), then one thread per
+    ``SCAN_BAND`` rows draws every primitive's part of them with plain stores
+    (no atomics anywhere) and resolves 4 pixels; ``ATOMIC`` (CUDA): each
+    thread draws its primitives with ``atomic_min`` and resolves 4 pixels.
     """
     H = key.shape[1]
-    if ti.static(banded):
+    if ti.static(strategy == BANDS):
         for b in range(band_count.shape[0]):
             band_count[b] = 0
     # --- per primitive: geometry, colours; draw it (GPU) or bin it by row band (CPU)
@@ -410,8 +428,11 @@ def render_frame(prims: ti.types.ndarray(dtype=f32, ndim=2), n: ti.i32, nseg: ti
             edge = inner
         pcol[i, 0] = inner
         pcol[i, 1] = edge
+        if ti.static(strategy == SCAN):  # no rows: not drawn
+            band_list[0, i] = 0
+            band_list[1, i] = 0
         if a[2] > near and c[2] > near:
-            if ti.static(banded):
+            if ti.static(strategy != ATOMIC):
                 for t in ti.static(range(3)):
                     geo[i, t] = a[t]
                     geo[i, 3 + t] = c[t]
@@ -419,10 +440,14 @@ def render_frame(prims: ti.types.ndarray(dtype=f32, ndim=2), n: ti.i32, nseg: ti
                 geo[i, 7] = hwh
                 geo[i, 8] = hlen
                 y0, y1 = _row_range(a, c, ti.max(hws, hwh) + f32(1.0), H)
-                if y1 > y0:
-                    for b in range(y0 // BAND, (y1 - 1) // BAND + 1):
-                        slot = ti.atomic_add(band_count[b], 1)
-                        band_list[b, slot] = i
+                if ti.static(strategy == SCAN):
+                    band_list[0, i] = y0
+                    band_list[1, i] = y1
+                else:
+                    if y1 > y0:
+                        for b in range(y0 // BAND, (y1 - 1) // BAND + 1):
+                            slot = ti.atomic_add(band_count[b], 1)
+                            band_list[b, slot] = i
             else:
                 if i < n:
                     _draw_arrow(key, cur, a, c, hws, hwh, head_frac, hlen, i, d0, qscale, qmax,
@@ -430,7 +455,23 @@ def render_frame(prims: ti.types.ndarray(dtype=f32, ndim=2), n: ti.i32, nseg: ti
                 else:
                     _draw_arrow(key, cur, a, c, hws, f32(0.0), f32(0.0), f32(0.0), i, d0, qscale,
                                 qmax, id_bits, 0, H, wide, False, True)
-    if ti.static(banded):
+    if ti.static(strategy == SCAN):
+        # --- one thread per SCAN_BAND rows: it owns them, so plain stores
+        # suffice; it scans every primitive for those that reach its rows
+        for b in range((H + SCAN_BAND - 1) // SCAN_BAND):
+            ylo = b * SCAN_BAND
+            yhi = ti.min(ylo + SCAN_BAND, H)
+            for i in range(n + nseg):
+                if band_list[0, i] < yhi and band_list[1, i] > ylo:
+                    a = ti.Vector([geo[i, 0], geo[i, 1], geo[i, 2], f32(0.0)])
+                    c = ti.Vector([geo[i, 3], geo[i, 4], geo[i, 5], f32(0.0)])
+                    if i < n:
+                        _draw_arrow(key, cur, a, c, geo[i, 6], geo[i, 7], head_frac, geo[i, 8], i,
+                                    d0, qscale, qmax, id_bits, ylo, yhi, wide, True, False)
+                    else:
+                        _draw_arrow(key, cur, a, c, geo[i, 6], f32(0.0), f32(0.0), f32(0.0), i,
+                                    d0, qscale, qmax, id_bits, ylo, yhi, wide, False, False)
+    if ti.static(strategy == BANDS):
         # --- one thread per row band: it owns those rows, so plain stores suffice
         # Taichi's CPU range-for hands out blocks of many consecutive
         # iterations, so the few bands are spread over CPU_ITERATIONS
@@ -457,7 +498,7 @@ def render_frame(prims: ti.types.ndarray(dtype=f32, ndim=2), n: ti.i32, nseg: ti
     mask = (1 << id_bits) - 1
     nxt = 1 - cur
     groups = (width + 3) // 4
-    if ti.static(banded):
+    if ti.static(strategy == BANDS):
         # CPU: rows cut into `parts` runs, serial along each (no index
         # division per pixel), enough runs for every thread to get a share
         rows = key.shape[1] // ss

@@ -71,17 +71,24 @@ class Renderer:
     ``supersample`` k renders at k x size and box-filters down;
     ``legend``: colour-sphere inset (bottom right, ``legend_size`` pixels);
     ``box``: outline of the periodic cell around the cluster, in
-    ``box_colour``; ``axes``: x, y, z axes on the legend; ``background``
-    and ``box_colour``: RGB in [0, 1]; ``depth_shading``: how much darker the
+    ``box_colour``; ``axes``: x, y, z axes on the legend (nothing is drawn
+    there without ``legend``); ``background`` and ``box_colour``: RGB in
+    [0, 1]; ``depth_shading``: how much darker the
     farthest arrow is than the nearest; ``outline``: darkening of arrow
     silhouettes (0 = none); ``saturation``: the colour sphere's chroma;
     ``font_size``: label pixels (default height / 40); ``camera``: the
     default camera (its ``None`` target/distance are auto-fitted to every
     frame).
 
-    ``key_bits`` (64 on CPU/CUDA, 32 elsewhere) and ``banded`` (True on
-    CPU) choose the depth-key width and the rasterisation strategy; the
-    defaults suit each device, other values are for tests.
+    ``key_bits`` (64 on CPU/CUDA, 32 elsewhere) and ``strategy`` choose the
+    depth-key width and the rasterisation strategy: ``"bands"`` (the CPU
+    default: primitives binned by row bands, plain stores), ``"atomic"`` (the
+    CUDA default: ``atomic_min`` per fragment) or ``"scan"`` (the default
+    elsewhere, e.g. Vulkan: a thread per few rows scans every primitive, no
+    atomics; lavapipe miscompiles atomics in divergent loops). ``banded``
+    True/False is short for ``"bands"``/``"atomic"``. All give the same
+    picture (32-bit keys but for rare depth ties); the defaults suit each
+    device, other values are for tests.
 
     Taichi must already be initialised (``backend.init_taichi``). Each
     Renderer compiles its kernel once (Taichi specialises on the fields), so
@@ -96,7 +103,8 @@ class Renderer:
                  depth_shading: float = 0.25, outline: float = 0.5, box_colour=(0.4, 0.4, 0.45),
                  saturation: float = DEFAULT_SATURATION, min_width_px: float = 1.2,
                  font_size: int | None = None, camera: Camera | None = None,
-                 key_bits: int | None = None, banded: bool | None = None):
+                 key_bits: int | None = None, banded: bool | None = None,
+                 strategy: str | None = None):
         import taichi as ti
 
         from ..engine import backend
@@ -146,13 +154,26 @@ class Renderer:
             raise UsageError(f"key_bits = {key_bits} must be 32 or 64")
         self.wide = key_bits == 64
         self.key_dtype = ti.i64 if self.wide else ti.i32
+        # CPUs: bin by row bands, plain stores; CUDA: atomic_min per fragment;
+        # elsewhere (Vulkan, Metal, OpenGL) no atomics: threads own rows and scan
+        if banded is not None:
+            implied = "bands" if banded else "atomic"
+            if strategy is not None and strategy != implied:
+                raise UsageError(f"banded = {banded} contradicts strategy = {strategy!r}")
+            strategy = implied
+        if strategy is None:
+            strategy = "bands" if arch == ti.cpu else "atomic" if arch == ti.cuda else "scan"
+        strategies = {"atomic": raster.ATOMIC, "bands": raster.BANDS, "scan": raster.SCAN}
+        if strategy not in strategies:
+            raise UsageError(f"strategy = {strategy!r} must be one of {', '.join(strategies)}")
+        self.strategy = strategy
+        self._strategy_code = strategies[strategy]
+        self.banded = strategy == "bands"
 
         sub_height, sub_width = height * supersample, width * supersample
         builder = ti.FieldsBuilder()
         self.key = ti.field(self.key_dtype)  # two halves, used by alternate frames
         builder.dense(ti.ijk, (2, sub_height, sub_width)).place(self.key)
-        # CPUs: bin by row bands, plain stores; GPUs: atomic_min per fragment
-        self.banded = (arch == ti.cpu) if banded is None else bool(banded)
         self.n_bands = (sub_height + raster.BAND - 1) // raster.BAND
         self.band_count = ti.field(ti.i32)
         builder.dense(ti.i, self.n_bands).place(self.band_count)
@@ -180,7 +201,9 @@ class Renderer:
         self.band_list = ti.field(ti.i32)
         builder.dense(ti.ij, (capacity, 2)).place(self.packed_colours)
         builder.dense(ti.ij, (capacity, 9)).place(self.geometry)
-        builder.dense(ti.ij, (self.n_bands if self.banded else 1, capacity)).place(self.band_list)
+        # bands: the primitives of each band; scan: each primitive's rows [y0, y1)
+        band_rows = self.n_bands if self.banded else 2 if self.strategy == "scan" else 1
+        builder.dense(ti.ij, (band_rows, capacity)).place(self.band_list)
         self._scratch_tree = builder.finalize()
         self.capacity = capacity
 
@@ -281,12 +304,13 @@ class Renderer:
             half_length, self.head_fraction, 0.5 * self.arrow_width, 0.5 * self.head_width,
             0.5 * self.min_width_px * supersample, near, depth_min, depth_scale, depth_levels,
             id_bits, self.saturation, self.depth_shading, self.outline, supersample,
-            *self.box_colour, self._background_packed, supersample, self.wide, self.banded)
+            *self.box_colour, self._background_packed, supersample, self.wide,
+            self._strategy_code)
         self._key_half = 1 - self._key_half
         image = words.view(np.uint8).reshape(H, 4 * groups, 3)
         if 4 * groups != W:
             image = np.ascontiguousarray(image[:, :W])
-        if self.legend or self.axes:
+        if self.legend:
             self._draw_legend(image, camera)
         if label:
             if isinstance(label, dict):
@@ -312,12 +336,10 @@ class Renderer:
     def _draw_legend(self, image: np.ndarray, camera: Camera) -> None:
         """The colour sphere seen from ``camera`` into the bottom right corner of ``image``."""
         size = self.legend_size
-        key = (round(camera.azimuth, 3), round(camera.elevation, 3), size, self.legend, self.axes)
-        # without the legend the axes alone would lack orientation: draw both
+        key = (round(camera.azimuth, 3), round(camera.elevation, 3), size, self.axes)
         patch = self._cached_patch(
             self._legend_cache, key, LEGEND_CACHE_SIZE,
-            lambda: colour_sphere(size, camera, axes=self.axes or not self.legend,
-                                  saturation=self.saturation))
+            lambda: colour_sphere(size, camera, axes=self.axes, saturation=self.saturation))
         margin = max(4, self.height // 60)
         blend_patch(image, patch, self.width - size - margin, self.height - size - margin)
 
