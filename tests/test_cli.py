@@ -33,7 +33,8 @@ def cfg_path(tmp_path, monkeypatch) -> Path:
 
 def fake_run(folder: Path, cfg, status: str = "completed", **extra) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
-    meta = {"format": "taichi-school-run-1", "name": cfg.name, "hash": cfg.hash8(), "status": status,
+    from taichi_school.run.meta import RUN_FORMAT
+    meta = {"format": RUN_FORMAT, "name": cfg.name, "hash": cfg.hash8(), "status": status,
             "config": cfg.to_dict(), "t": 0.5, "sessions": [], **extra}
     (folder / "run.json").write_text(json.dumps(meta), encoding="utf-8")
     return folder
@@ -150,7 +151,7 @@ def test_folder_of_another_config(cfg_path, capsys):
     other = ts.load_config(SMALL, {"model.zeta": 1.0})
     fake_run(Path("out"), other, status="interrupted")
     assert cli.main(["run", str(cfg_path), "--out", "out", "--resume"]) == 2
-    assert "another config" in error_line(capsys)
+    assert "other physics" in error_line(capsys)
 
 
 def test_nothing_to_resume(cfg_path, capsys):

@@ -387,7 +387,8 @@ def test_analysis_section_round_trip_overrides_and_strides():
                                     "start": 2500}})
     assert cfg.analysis.enabled and cfg.to_dict()["analysis"]["density_bins"] == [40, 30]
     assert load_config(cfg.to_dict()) == cfg and load_config(yaml.safe_load(cfg.to_yaml())) == cfg
-    assert cfg.hash8() != load_config({}).hash8()
+    # a recording setting: the same physics, the same hash (a run keeps its settings)
+    assert cfg.hash8() == load_config({}).hash8() and cfg.to_dict() != load_config({}).to_dict()
     assert (cfg.analysis_stride("msd_every"), cfg.analysis_stride("density_every"),
             cfg.analysis_stride("swirl_every")) == (2, 200, None)
     over = load_config({}, {"analysis.swirl_every": "0.5", "analysis.density_x_range": "[-10, 10]"})
@@ -416,7 +417,7 @@ def test_render_replicas_default_is_left_out_of_the_hash():
     spelled = load_config({"ensemble": {"replicas": 3}, "render": {"replicas": "first"}})
     assert spelled == cfg and spelled.hash8() == cfg.hash8()
     every = load_config({"ensemble": {"replicas": 3}, "render": {"replicas": "all"}})
-    assert every.render_replicas == [0, 1, 2] and every.hash8() != cfg.hash8()
+    assert every.render_replicas == [0, 1, 2] and every.hash8() == cfg.hash8()  # not physics
     some = load_config({"ensemble": {"replicas": 3}, "render": {"replicas": [2, 0, 2]}})
     assert some.render.replicas == [0, 2] and some.render_replicas == [0, 2]
     assert load_config(some.to_dict()) == some

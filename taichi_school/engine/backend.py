@@ -27,6 +27,9 @@ HEADER_VARIABLE = "ENABLE_TAICHI_HEADER_PRINT"
 #: The start of the line ``ti.init`` prints on stdout (``[Taichi] Starting on arch=x64``).
 STARTING_LINE = "[Taichi] Starting on arch="
 
+#: Taichi's own variable for the offline cache's folder; when the user sets it, it is used.
+CACHE_VARIABLE = "TI_OFFLINE_CACHE_FILE_PATH"
+
 ARCHES = ("cpu", "cuda", "vulkan", "metal")
 PRECISIONS = ("f64", "f32")
 
@@ -63,6 +66,22 @@ def _quiet_init(ti, **kwargs) -> None:
             print("\n".join(rest), file=sys.stderr, flush=True)
 
 
+def kernel_cache_dir(taichi_version: str) -> str:
+    """The folder of Taichi's offline cache of compiled kernels for this package:
+    ``$TI_OFFLINE_CACHE_FILE_PATH`` when set, else
+    ``$XDG_CACHE_HOME/taichi-school/taichi-<version>`` (``~/.cache/...`` without
+    ``XDG_CACHE_HOME``). A folder of its own, one per Taichi version: Taichi's shared
+    default (``~/.cache/taichi/ticache``) evicts the least recently used kernels once all
+    Taichi programs together pass 100 MB. Taichi keys every entry by the kernel's
+    compiled IR, the backend settings and its own version, so an edited kernel is
+    compiled again and a stale entry is never used; deleting the folder is always safe."""
+    explicit = os.environ.get(CACHE_VARIABLE)
+    if explicit:
+        return explicit
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "taichi-school", f"taichi-{taichi_version}")
+
+
 def init_taichi(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
                 debug: bool = False) -> BackendSettings:
     """Initialise Taichi once for ``arch`` ("cpu", "cuda", "vulkan", "metal").
@@ -88,13 +107,20 @@ def init_taichi(arch: str = "cpu", precision: str = "f64", threads: int | None =
         debug=debug,
         log_level=ti.WARN,
         offline_cache=True,
+        offline_cache_file_path=kernel_cache_dir(".".join(map(str, ti.__version__))),
     )
     if threads is not None and arch == "cpu":
         kwargs["cpu_max_num_threads"] = int(threads)
-    if arch != "cpu" and precision == "f64" and arch in ("vulkan", "metal"):
-        # Vulkan/Metal devices usually lack f64; fail here with a clear message
-        # rather than deep inside a kernel compile.
-        raise ValueError(f"backend.precision = 'f64' is not supported on arch {arch!r}; use 'f32'")
+    if precision == "f64" and arch == "metal":
+        # Metal has no float64 at all; fail here rather than deep inside a kernel compile.
+        raise ValueError("backend.precision = 'f64' is not supported on arch 'metal'; use 'f32'")
+    if precision == "f64" and arch == "vulkan":
+        # Ask the device (engine.devices): many Vulkan devices run f64, some do not.
+        from .devices import vulkan_capabilities
+        caps = vulkan_capabilities()
+        if caps is not None and not caps.get("spirv_has_float64"):
+            raise ValueError("backend.precision = 'f64': this Vulkan device has no float64 "
+                             "(spirv_has_float64 = 0); use backend.precision = 'f32'")
     _quiet_init(ti, **kwargs)
     actual = ti.lang.impl.current_cfg().arch
     if arch != "cpu" and actual == ti.cpu:
