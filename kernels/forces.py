@@ -16,7 +16,7 @@ Lengths are in r_e, times in tau0; every vector is a vec3.
 """
 import taichi as ti
 
-from .neighbours import minimum_image, wrap_cell
+from .neighbours import minimum_image, row_pieces, wrap_cell
 
 
 @ti.func
@@ -39,7 +39,7 @@ def self_propulsion(v, model: ti.template()):
 def excluded_volume(distance, model: ti.template()):
     """g(r) = r_b / r for 0 < r <= r_b, else 1 (coincident agents: 1, see README)."""
     g = 1.0
-    if distance <= model.r_b and distance > 0:
+    if (distance <= model.r_b) & (distance > 0):
         g = model.r_b / distance
     return g
 
@@ -121,17 +121,17 @@ def gap_to_cell(x, q: ti.i32, k: ti.template(), grid: ti.template()):
 
 
 @ti.func
-def attraction_shell(positions: ti.template(), velocities: ti.template(), buffer: ti.i32,
-                     r: ti.i32, i: ti.i32, query, query_radius, grid: ti.template(),
-                     model: ti.template(), cells: ti.template()):
-    """Sum over A_i = {j : r_e < |r_ij| <= r_a} of (v_a r_ji/|r_ji| - v_i), and |A_i|.
+def attraction_shell_block(positions: ti.template(), velocities: ti.template(), buffer: ti.i32,
+                           r: ti.i32, i: ti.i32, query, query_radius, block: ti.i32,
+                           grid: ti.template(), model: ti.template(), cells: ti.template()):
+    """Block ``block`` (0 .. grid.shell_blocks - 1) of the sum over A_i of
+    (v_a r_ji/|r_ji| - v_i), and its number of agents (see :func:`attraction_shell`).
 
-    Visits only the cells that meet the ball of ``query_radius`` about
-    ``query`` (i's position when the cells were built; the radius is r_a plus
-    the skin when positions have moved since), the y range shrinking with the
-    x gap and the z range with both, in a fixed order, agents by index within
-    a cell. Where the ball's window has more cells than the school has agents
-    (``grid.shell_scan_all``), every agent is visited in index order instead.
+    Block b is the x-slab of cells ``first + b`` of the window that meets the ball of
+    ``query_radius`` about ``query`` (nothing where the window has fewer slabs), the
+    y range shrinking with the x gap and the z range with both, in a fixed order,
+    agents by index within a cell. Where the ball's window has more cells than the
+    school has agents (``grid.shell_scan_all``) block b is the b-th run of agent indices.
     """
     xi = positions[buffer, r, i]
     vi = velocities[buffer, r, i]
@@ -140,16 +140,18 @@ def attraction_shell(positions: ti.template(), velocities: ti.template(), buffer
     inner2 = model.r_e * model.r_e
     outer2 = model.r_a * model.r_a
     if ti.static(grid.shell_scan_all):
-        for j in range(grid.n_agents):
+        run = (grid.n_agents + grid.shell_blocks - 1) // grid.shell_blocks
+        for j in range(block * run, ti.min((block + 1) * run, grid.n_agents)):
             r_ij = minimum_image(xi - positions[buffer, r, j], grid)
             d2 = r_ij.dot(r_ij)
-            if d2 > inner2 and d2 <= outer2:
+            if (d2 > inner2) & (d2 <= outer2):
                 total += attraction_pair(r_ij, vi, model)
                 size += 1
     else:
         reach2 = query_radius * query_radius
         x_first, x_last = axis_cell_range(query[0], query_radius, 0, grid)
-        for qx in range(x_first, x_last + 1):
+        qx = x_first + block
+        if qx <= x_last:
             gx = gap_to_cell(query[0], qx, 0, grid)
             rest_x = reach2 - gx * gx
             y_first, y_last = axis_cell_range(query[1], ti.sqrt(ti.max(rest_x, 0.0)), 1, grid)
@@ -159,15 +161,45 @@ def attraction_shell(positions: ti.template(), velocities: ti.template(), buffer
                 rest_y = rest_x - gy * gy
                 z_first, z_last = axis_cell_range(query[2], ti.sqrt(ti.max(rest_y, 0.0)), 2, grid)
                 row = (cx * grid.n[1] + wrap_cell(qy, grid.n[1])) * grid.n[2]
-                for qz in range(z_first, z_last + 1):
-                    c = row + wrap_cell(qz, grid.n[2])
-                    for a in range(cells.start[r, c], cells.start[r, c + 1]):
+                # The row's cells z_first..z_last are one or two runs of the cell list:
+                # the same agents in the same order as cell by cell, in fewer loops.
+                f0, l0, f1, l1 = row_pieces(z_first, z_last, grid.n[2])
+                for piece in range(2):
+                    begin = cells.start[r, row + f0]
+                    end = cells.start[r, row + l0 + 1]
+                    if piece == 1:
+                        begin = cells.start[r, row + f1]
+                        end = cells.start[r, row + l1 + 1]
+                    for a in range(begin, end):
                         j = cells.agents[r, a]
                         r_ij = minimum_image(xi - positions[buffer, r, j], grid)
                         d2 = r_ij.dot(r_ij)
-                        if d2 > inner2 and d2 <= outer2:
+                        if (d2 > inner2) & (d2 <= outer2):
                             total += attraction_pair(r_ij, vi, model)
                             size += 1
+    return total, size
+
+
+@ti.func
+def attraction_shell(positions: ti.template(), velocities: ti.template(), buffer: ti.i32,
+                     r: ti.i32, i: ti.i32, query, query_radius, grid: ti.template(),
+                     model: ti.template(), cells: ti.template()):
+    """Sum over A_i = {j : r_e < |r_ij| <= r_a} of (v_a r_ji/|r_ji| - v_i), and |A_i|.
+
+    Visits only the cells that meet the ball of ``query_radius`` about
+    ``query`` (i's position when the cells were built; the radius is r_a plus
+    the skin when positions have moved since). The sum is taken per block (an
+    x-slab of cells, :func:`attraction_shell_block`) and the blocks' sums are added
+    in block order: the stepping kernels compute the blocks of all attracted agents
+    in parallel and add them in the same order, so both give the same bits.
+    """
+    total = ti.Vector([0.0, 0.0, 0.0])
+    size = 0
+    for block in range(grid.shell_blocks):
+        part, count = attraction_shell_block(positions, velocities, buffer, r, i, query, query_radius,
+                                             block, grid, model, cells)
+        total += part
+        size += count
     return total, size
 
 
@@ -181,6 +213,20 @@ def attraction_term(strength, shell_sum, shell_size: ti.i32):
 
 
 @ti.func
+def local_terms(propulsion, alignment, repulsion):
+    """The first three terms of Eq. (1), summed in that order (see :func:`acceleration_from_terms`)."""
+    return propulsion + alignment + repulsion
+
+
+@ti.func
+def finish_acceleration(local, attraction, damping, model: ti.template()):
+    """dv/dt from :func:`local_terms` and the last two terms (see :func:`acceleration_from_terms`)."""
+    return (local + attraction + damping) / model.tau0
+
+
+@ti.func
 def acceleration_from_terms(propulsion, alignment, repulsion, attraction, damping, model: ti.template()):
-    """dv/dt = (sum of the terms of Eq. (1)) / tau0: the one place they are summed."""
-    return (propulsion + alignment + repulsion + attraction + damping) / model.tau0
+    """dv/dt = (sum of the terms of Eq. (1)) / tau0: the one place they are summed, left to
+    right; the stepping kernels take it in two parts (:func:`local_terms`, then
+    :func:`finish_acceleration`, after an attracted agent's shell sum), the same additions."""
+    return finish_acceleration(local_terms(propulsion, alignment, repulsion), attraction, damping, model)

@@ -21,7 +21,7 @@ def rk4_stage(stage: ti.i32, y0, k, weighted_sum, dt):
     ``next`` is the input of stage + 1, or y(t + dt) after stage 3.
     """
     weight = 1.0 / 3.0
-    if stage == 0 or stage == 3:
+    if (stage == 0) | (stage == 3):
         weight = 1.0 / 6.0
     if stage == 0:
         weighted_sum = weight * k

@@ -1,10 +1,12 @@
 """Cell lists and neighbour selection on a periodic box (Taichi).
 
 The cell list is a counting sort, rebuilt from scratch at every step start
-(and at every stage of a step run in exact mode, see ``step.py``): count
-agents per cell, exclusive prefix sum, scatter agent indices, then sort each
-cell's segment by agent index. The last step makes every later sum run in a
-fixed order, so results do not depend on the thread count. There is no
+(and at every stage of a step run in exact mode, see ``step.py``), serially
+per replica (one thread per replica; it costs about 0.1 ms at N = 3000, less
+than waking the thread pool for the passes of a parallel sort): count agents
+per cell, prefix sum, scatter agent indices in descending order from the end
+of each cell's segment. Each segment is then sorted by agent index, so every
+later sum runs in a fixed order and results do not depend on the thread count. There is no
 per-cell capacity, so no density can overflow it. Verlet lists (every agent
 within r_e + skin) are built from it; a list too long for its capacity is
 marked and its agent scans cells instead.
@@ -20,7 +22,7 @@ attributes are compile-time constants:
 
 Field shapes: ``positions`` (B, R, N) vec3 (B stage buffers), ``cell_count``
 (R, n_cells) i32, ``cell_start`` (R, n_cells + 1) i32, ``cell_agents`` (R, N)
-i32, ``agent_cell`` (R, N) i32, ``slab_offset`` (R, n_x) i32.
+i32, ``agent_cell`` (R, N) i32, ``slab_offset`` (R, n_x) i32 (GPUs' parallel sort only).
 """
 import taichi as ti
 
@@ -33,12 +35,10 @@ def minimum_image(d, grid: ti.template()):
     step slightly outside), so one conditional shift suffices; it is much
     cheaper than a division and a rounding per axis.
     """
-    for k in ti.static(range(3)):
-        if d[k] > 0.5 * grid.L[k]:
-            d[k] -= grid.L[k]
-        elif d[k] < -0.5 * grid.L[k]:
-            d[k] += grid.L[k]
-    return d
+    # Selects, not branches: Taichi keeps a vector whose components are assigned under
+    # an ``if`` in memory, which made this ten times slower; the values are the same.
+    L = ti.Vector([grid.L[0], grid.L[1], grid.L[2]])
+    return ti.select(d > 0.5 * L, d - L, ti.select(d < -0.5 * L, d + L, d))
 
 
 @ti.func
@@ -71,12 +71,43 @@ def cell_index(c, grid: ti.template()) -> ti.i32:
 
 
 @ti.func
+def bin_replica(positions: ti.template(), buffer: ti.i32, r: ti.i32, grid: ti.template(),
+                cells: ti.template()):
+    """Counting-sort the agents of replica r (``positions[buffer, r]``) into cells, serially.
+
+    Called once per replica inside a loop over replicas (one thread per replica):
+    count agents per cell, exclusive prefix sum over the cells, then scatter the
+    agents in descending index order from the end of each cell's segment, so each
+    segment comes out sorted by index (every later sum runs in this fixed order;
+    no sort pass, no atomics) and ``cells.count`` returns to all zero, as it must
+    be on entry (occupancy is ``start[c + 1] - start[c]``).
+    """
+    N = cells.agents.shape[1]
+    for i in range(N):
+        c = cell_index(cell_coordinates(positions[buffer, r, i], grid), grid)
+        cells.agent_cell[r, i] = c
+        cells.count[r, c] = cells.count[r, c] + 1
+    running = 0
+    for c in range(grid.n_cells):
+        running += cells.count[r, c]
+        cells.start[r, c + 1] = running
+    cells.start[r, 0] = 0
+    for k in range(N):
+        i = N - 1 - k
+        c = cells.agent_cell[r, i]
+        left = cells.count[r, c] - 1
+        cells.count[r, c] = left
+        cells.agents[r, cells.start[r, c] + left] = i
+
+
+@ti.func
 def build_cell_list(positions: ti.template(), buffer: ti.i32, grid: ti.template(),
                     cells: ti.template(), selected: ti.template(), everyone: ti.i32):
-    """Counting-sort agents of ``positions[buffer]`` into cells (six parallel passes).
+    """Counting-sort agents of ``positions[buffer]`` into cells (six parallel passes; on
+    GPUs, where a thread per replica would be slow, instead of :func:`bin_replica`).
 
     Must be called at kernel top level so that each pass is its own parallel
-    loop. ``cells.count`` must be all zero on entry and is all zero again on
+    loop. Gives the cells :func:`bin_replica` gives. ``cells.count`` must be all zero on entry and is all zero again on
     exit (occupancy is ``start[c + 1] - start[c]``). Unless ``everyone`` is
     nonzero, only replicas r with ``selected[r] != 0`` are rebuilt and the
     others keep their cells.
@@ -141,36 +172,64 @@ def neighbour_cell(centre, k: ti.i32, grid: ti.template()) -> ti.i32:
 
 
 @ti.func
+def row_pieces(first: ti.i32, last: ti.i32, n: ti.template()):
+    """Cells [first, last] of one z-row (unwrapped, at most n of them) as at most two runs
+    of wrapped cells, in scan order: (f0, l0) then (f1, l1), the second empty (l1 < f1)
+    unless the row wraps. The agents of a run of cells are contiguous in the cell list,
+    sorted by cell then index, so one loop visits them in the order the cells would."""
+    f0 = first
+    l0 = last
+    f1 = 0
+    l1 = -1
+    if first < 0:
+        f0 = first + n
+        l0 = n - 1
+        l1 = last
+    elif last >= n:
+        l0 = n - 1
+        l1 = last - n
+    return f0, l0, f1, l1
+
+
+@ti.func
 def precedes(d2a, ja, d2b, jb) -> ti.i32:
     """Order of neighbour candidates: by squared distance, ties by smaller index."""
-    return (d2a < d2b) or (d2a == d2b and ja < jb)
+    return (d2a < d2b) | ((d2a == d2b) & (ja < jb))
 
 
 @ti.func
 def insert_candidate(candidate_d2, candidate_j: ti.i32, best_d2, best_index, count: ti.i32,
                      capacity_used: ti.i32, capacity: ti.template()):
-    """Bounded-k insertion of candidate j into the sorted slots (best_d2, best_index).
+    """Bounded-k insertion of candidate j into the sorted slots (best_d2, best_index);
+    ``candidate_j`` < 0 inserts nothing.
 
     The candidate swaps with every filled slot it precedes, carrying the
     displaced entry on; the entry pushed past slot ``capacity_used`` - 1 is
     dropped; an empty slot takes it and stops. Returns the updated slots and count.
+    Written with selects, not branches: Taichi keeps a vector whose components are
+    assigned under an ``if`` in memory, which made this the costliest part of a stage.
     """
     for s in ti.static(range(capacity)):
-        if s < capacity_used and candidate_j >= 0:
-            if s >= count:
-                best_d2[s] = candidate_d2
-                best_index[s] = candidate_j
-                candidate_j = -1
-            elif precedes(candidate_d2, candidate_j, best_d2[s], best_index[s]):
-                held_d2 = best_d2[s]
-                held_j = best_index[s]
-                best_d2[s] = candidate_d2
-                best_index[s] = candidate_j
-                candidate_d2 = held_d2
-                candidate_j = held_j
-    if count < capacity_used:
-        count += 1
-    return best_d2, best_index, count
+        active = (s < capacity_used) & (candidate_j >= 0)
+        fill = active & (s >= count)
+        swap = active & (s < count) & precedes(candidate_d2, candidate_j, best_d2[s], best_index[s])
+        take = fill | swap
+        held_d2 = best_d2[s]
+        held_j = best_index[s]
+        best_d2[s] = ti.select(take, candidate_d2, held_d2)
+        best_index[s] = ti.select(take, candidate_j, held_j)
+        candidate_d2 = ti.select(swap, held_d2, candidate_d2)
+        candidate_j = ti.select(fill, -1, ti.select(swap, held_j, candidate_j))
+    return best_d2, best_index
+
+
+@ti.func
+def offer_candidate(d2, j: ti.i32, valid, best_d2, best_index, count: ti.i32, capacity_used: ti.i32,
+                    capacity: ti.template()):
+    """Insert j (squared distance d2) where ``valid``; returns the slots and the new count."""
+    best_d2, best_index = insert_candidate(d2, ti.select(valid, j, -1), best_d2, best_index, count,
+                                           capacity_used, capacity)
+    return best_d2, best_index, count + ti.select(valid & (count < capacity_used), 1, 0)
 
 
 @ti.func
@@ -179,7 +238,7 @@ def nearest_in_cells(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.
                      cells: ti.template(), capacity: ti.template()):
     """The up-to-``capacity_used`` nearest agents j != i with |r_ij|^2 <= ``radius2``.
 
-    Scans the 27 cells around ``query_cell`` (ivec3); valid while every agent
+    Scans the 27 cells around ``query_cell`` (ivec3), as 9 z-rows of 3; valid while every agent
     is within (h - sqrt(radius2))/2 of where it was binned. Ordered by squared
     distance with ties to the smaller index, so the result never depends on
     scan order. Returns (indices ivec[capacity], squared distances, count);
@@ -189,15 +248,22 @@ def nearest_in_cells(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.
     best_d2 = ti.Vector([0.0] * capacity)
     count = 0
     xi = positions[buffer, r, i]
-    for k in range(27):
-        c = neighbour_cell(query_cell, k, grid)
-        for a in range(cells.start[r, c], cells.start[r, c + 1]):
-            j = cells.agents[r, a]
-            d = minimum_image(xi - positions[buffer, r, j], grid)
-            d2 = d.dot(d)
-            if d2 <= radius2 and j != i:
-                best_d2, best_index, count = insert_candidate(
-                    d2, j, best_d2, best_index, count, capacity_used, capacity)
+    f0, l0, f1, l1 = row_pieces(query_cell[2] - 1, query_cell[2] + 1, grid.n[2])
+    for k in range(9):
+        row = (wrap_cell(query_cell[0] + k // 3 - 1, grid.n[0]) * grid.n[1]
+               + wrap_cell(query_cell[1] + k % 3 - 1, grid.n[1])) * grid.n[2]
+        for piece in range(2):
+            begin = cells.start[r, row + f0]
+            end = cells.start[r, row + l0 + 1]
+            if piece == 1:
+                begin = cells.start[r, row + f1]
+                end = cells.start[r, row + l1 + 1]
+            for a in range(begin, end):
+                j = cells.agents[r, a]
+                d = minimum_image(xi - positions[buffer, r, j], grid)
+                d2 = d.dot(d)
+                best_d2, best_index, count = offer_candidate(d2, j, (d2 <= radius2) & (j != i), best_d2,
+                                                             best_index, count, capacity_used, capacity)
     return best_index, best_d2, count
 
 
@@ -227,9 +293,8 @@ def nearest_in_candidates(positions: ti.template(), buffer: ti.i32, r: ti.i32, i
             j = candidates.index[r, i, a]
             d = minimum_image(xi - positions[buffer, r, j], grid)
             d2 = d.dot(d)
-            if d2 <= radius2:
-                best_d2, best_index, count = insert_candidate(
-                    d2, j, best_d2, best_index, count, capacity_used, capacity)
+            best_d2, best_index, count = offer_candidate(d2, j, d2 <= radius2, best_d2, best_index,
+                                                         count, capacity_used, capacity)
     return best_index, best_d2, count
 
 
@@ -238,22 +303,48 @@ def build_candidate_lists(positions: ti.template(), buffer: ti.i32, r: ti.i32, i
                           grid: ti.template(), cells: ti.template(), candidates: ti.template()):
     """Agent i's Verlet list: every j != i within ``radius2`` ((r_e + skin)^2) of it.
 
-    Uses the cell list built from the same positions. ``candidates.index`` is
+    Uses the cell list built from the same positions, row by row (z-rows of up to 3
+    cells), skipping the neighbour cells that lie farther than the radius from xi
+    (about a quarter of the 27): the order of a list never matters, since L_i is
+    chosen from it by distance. ``candidates.index`` is
     (R, N, C); a list that would exceed C is marked with size -1 and its
     agent scans cells instead (nothing is dropped).
     """
     xi = positions[buffer, r, i]
     ci = unflatten_cell(cells.agent_cell[r, i], grid)
+    # Squared gaps from xi to the lower and upper neighbour cell per axis, less a hair
+    # (binning rounds): cells farther than sqrt(radius2) hold no candidate and are skipped.
+    low2 = ti.Vector([0.0, 0.0, 0.0])
+    high2 = ti.Vector([0.0, 0.0, 0.0])
+    for k in ti.static(range(3)):
+        low = ti.max(xi[k] - ci[k] * grid.h[k] - 1e-6 * grid.h[k], 0.0)
+        high = ti.max((ci[k] + 1) * grid.h[k] - xi[k] - 1e-6 * grid.h[k], 0.0)
+        low2[k] = low * low
+        high2[k] = high * high
     size = 0
-    for k in range(27):
-        c = neighbour_cell(ci, k, grid)
-        for a in range(cells.start[r, c], cells.start[r, c + 1]):
-            j = cells.agents[r, a]
-            d = minimum_image(xi - positions[buffer, r, j], grid)
-            if d.dot(d) <= radius2 and j != i and size >= 0:
-                if size < candidates.index.shape[2]:
-                    candidates.index[r, i, size] = j
-                    size += 1
-                else:
-                    size = -1
+    for k in range(9):
+        ox = k // 3 - 1
+        oy = k % 3 - 1
+        gap2 = ti.select(ox < 0, low2[0], ti.select(ox > 0, high2[0], 0.0)) \
+            + ti.select(oy < 0, low2[1], ti.select(oy > 0, high2[1], 0.0))
+        if gap2 <= radius2:
+            first = ci[2] - ti.select(gap2 + low2[2] <= radius2, 1, 0)
+            last = ci[2] + ti.select(gap2 + high2[2] <= radius2, 1, 0)
+            f0, l0, f1, l1 = row_pieces(first, last, grid.n[2])
+            row = (wrap_cell(ci[0] + ox, grid.n[0]) * grid.n[1] + wrap_cell(ci[1] + oy, grid.n[1])) * grid.n[2]
+            for piece in range(2):
+                begin = cells.start[r, row + f0]
+                end = cells.start[r, row + l0 + 1]
+                if piece == 1:
+                    begin = cells.start[r, row + f1]
+                    end = cells.start[r, row + l1 + 1]
+                for a in range(begin, end):
+                    j = cells.agents[r, a]
+                    d = minimum_image(xi - positions[buffer, r, j], grid)
+                    if (d.dot(d) <= radius2) & (j != i) & (size >= 0):
+                        if size < candidates.index.shape[2]:
+                            candidates.index[r, i, size] = j
+                            size += 1
+                        else:
+                            size = -1
     candidates.size[r, i] = size

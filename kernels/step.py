@@ -25,10 +25,10 @@ split into calls or on the other replicas.
 import taichi as ti
 
 from .attraction_timer import attraction_timer_advance, attraction_timer_rule
-from .forces import (acceleration_from_terms, attraction_shell, attraction_term, gravity,
-                     local_interactions, self_propulsion)
+from .forces import (attraction_shell, attraction_shell_block, attraction_term,
+                     finish_acceleration, gravity, local_interactions, local_terms, self_propulsion)
 from .integrator import rk4_stage
-from .neighbours import (build_candidate_lists, build_cell_list, cell_coordinates, minimum_image,
+from .neighbours import (bin_replica, build_candidate_lists, build_cell_list, cell_coordinates, minimum_image,
                          nearest_in_candidates, nearest_in_cells)
 
 
@@ -49,28 +49,100 @@ def wrap_into_box(x, images, grid: ti.template()):
     return x, images
 
 
-@ti.kernel
-def rk4_stage_kernel(stage: ti.i32, step_index: ti.i32, state: ti.template(), work: ti.template(),
-                     cells: ti.template(), candidates: ti.template(), replica: ti.template(),
-                     grid: ti.template(), model: ti.template(), capacity: ti.template(),
-                     with_cells: ti.template()):
-    """Stage ``stage`` (0..3) of one RK4 step for every replica and agent.
+@ti.func
+def shell_query(stage: ti.i32, r: ti.i32, i: ti.i32, x, state: ti.template(), replica: ti.template(),
+                grid: ti.template(), model: ti.template()):
+    """Centre and radius of the ball whose cells hold A_i at this stage: the start-of-step
+    position, widened once agents have moved (each by less than skin/4 within the step);
+    in exact mode the stage position itself, with the cells binned from it."""
+    query = state.positions[r, i]
+    query_radius = model.r_a + 0.5 * grid.skin
+    if stage == 0:
+        query_radius = model.r_a
+    if (replica.exact[r] != 0) & (stage > 0):
+        query = x
+        query_radius = model.r_a
+    return query, query_radius
 
-    ``with_cells`` (compile-time) must be true at stage 0 and at any stage
-    where some replica has ``exact[r] != 0``; ``step_index`` numbers the step
-    within the host's chunk (for ``violation``).
+
+@ti.func
+def advance_agent(stage: ti.i32, step_index: ti.i32, r: ti.i32, i: ti.i32, acceleration,
+                  state: ti.template(), work: ti.template(), replica: ti.template(),
+                  grid: ti.template(), model: ti.template()):
+    """RK4 bookkeeping of agent i for this stage, given dv/dt at the stage input."""
+    source = stage % 2
+    target = 1 - source
+    v = work.velocities[source, r, i]
+    # dr/dt = v, dv/dt = acceleration; y0 is the state at the start of the step.
+    x0 = state.positions[r, i]
+    x_next, x_sum = rk4_stage(stage, x0, v, work.position_sum[r, i], model.dt)
+    v_next, v_sum = rk4_stage(stage, state.velocities[r, i], acceleration,
+                              work.velocity_sum[r, i], model.dt)
+    work.position_sum[r, i] = x_sum
+    work.velocity_sum[r, i] = v_sum
+    if stage < 3:
+        work.positions[target, r, i] = x_next
+        work.velocities[target, r, i] = v_next
+        if replica.exact[r] == 0:
+            moved = x_next - x0
+            if moved.dot(moved) >= grid.move_limit2:
+                ti.atomic_min(replica.violation[r], step_index)
+    else:
+        wrapped, images = wrap_into_box(x_next, state.images[r, i], grid)
+        state.positions[r, i] = wrapped
+        state.images[r, i] = images
+        state.velocities[r, i] = v_next
+        state.timer[r, i] = attraction_timer_advance(state.timer[r, i], model)
+        work.positions[0, r, i] = wrapped
+        work.velocities[0, r, i] = v_next
+
+
+@ti.func
+def rk4_stage_tasks(stage: ti.i32, step_index: ti.i32, state: ti.template(), work: ti.template(),
+                    cells: ti.template(), candidates: ti.template(), replica: ti.template(),
+                    attracted: ti.template(), grid: ti.template(), model: ti.template(),
+                    capacity: ti.template(), with_cells: ti.template()):
+    """The top-level loops of stage ``stage`` (0..3) of one RK4 step, every replica and agent.
+
+    ``with_cells`` (compile-time) must be true at stage 0 and at any stage where some
+    replica has ``exact[r] != 0``; ``step_index`` numbers the step within the host's
+    chunk (for ``violation``). In order, each loop a barrier for the next:
+
+    1. (with cells) bin each replica that needs it, serially per replica; at stage 0
+       first flag the replicas whose lists are stale (an agent moved skin/4 since);
+    2. (with cells, stage 0) rebuild the flagged replicas' Verlet lists;
+    3. every agent: L_i, alignment, repulsion, the timer rule (stage 0); an agent with
+       its attraction off is advanced at once; one with it on is appended to the
+       attracted list, its local terms kept in its target velocity slot;
+    4. every (attracted agent, block of cells): that block's shell sum;
+    5. every attracted agent: the blocks' sums in block order, then it is advanced.
     """
     source = stage % 2
     target = 1 - source
-    if ti.static(with_cells):
+    R = state.positions.shape[0]
+    N = state.positions.shape[1]
+    K = attracted.partial_sum.shape[0]
+    B = attracted.partial_sum.shape[1]
+    attracted.count[None] = 0
+    if ti.static(with_cells and grid.cpu):
+        for r in range(R):
+            if (replica.frozen[r] == 0) & ((stage == 0) | (replica.exact[r] != 0)):
+                if stage == 0:
+                    for i in range(N):
+                        moved = minimum_image(work.positions[0, r, i] - candidates.origin[r, i], grid)
+                        if moved.dot(moved) >= grid.move_limit2:
+                            replica.rebuild[r] = 1
+                bin_replica(work.positions, source, r, grid, cells)
+    if ti.static(with_cells and not grid.cpu):  # GPUs: parallel passes, the same cells
         for r, i in candidates.size:
             if stage == 0:
                 moved = minimum_image(work.positions[0, r, i] - candidates.origin[r, i], grid)
                 if moved.dot(moved) >= grid.move_limit2:
                     ti.atomic_max(replica.rebuild[r], 1)
         build_cell_list(work.positions, source, grid, cells, replica.exact, stage == 0)
+    if ti.static(with_cells):
         for r, i in candidates.size:
-            if stage == 0 and replica.rebuild[r] != 0:
+            if (stage == 0) & (replica.rebuild[r] != 0) & (replica.frozen[r] == 0):
                 build_candidate_lists(work.positions, source, r, i, grid.candidate_radius2, grid,
                                       cells, candidates)
                 candidates.origin[r, i] = work.positions[0, r, i]
@@ -79,21 +151,13 @@ def rk4_stage_kernel(stage: ti.i32, step_index: ti.i32, state: ti.template(), wo
             N_u = replica.N_u[r]
             x = work.positions[source, r, i]
             v = work.velocities[source, r, i]
-            exact = replica.exact[r] != 0 and stage > 0
+            exact = (replica.exact[r] != 0) & (stage > 0)
             neighbours = ti.Vector([-1] * capacity)
             count = 0
-            # The ball about the start-of-step position, widened once agents have moved
-            # (each by less than skin/4 within the step).
-            query = state.positions[r, i]
-            query_radius = model.r_a + 0.5 * grid.skin
-            if stage == 0:
-                query_radius = model.r_a
             if exact:
                 neighbours, _, count = nearest_in_cells(work.positions, source, r, i,
                                                         cell_coordinates(x, grid), N_u,
                                                         model.r_e * model.r_e, grid, cells, capacity)
-                query = x
-                query_radius = model.r_a
             else:
                 neighbours, _, count = nearest_in_candidates(work.positions, source, r, i, N_u,
                                                              model.r_e * model.r_e, grid, cells,
@@ -108,38 +172,73 @@ def rk4_stage_kernel(stage: ti.i32, step_index: ti.i32, state: ti.template(), wo
                                                         state.attraction[r, i], state.timer[r, i], model)
                 state.attraction[r, i] = strength
                 state.timer[r, i] = timer
-            strength = state.attraction[r, i]
-            attraction = ti.Vector([0.0, 0.0, 0.0])
-            if strength != 0:
-                shell_sum, shell_size = attraction_shell(work.positions, work.velocities, source, r, i,
-                                                         query, query_radius, grid, model, cells)
-                attraction = attraction_term(strength, shell_sum, shell_size)
-            acceleration = acceleration_from_terms(self_propulsion(v, model), alignment, repulsion,
-                                                   attraction, gravity(v, replica.zeta[r]), model)
-            # dr/dt = v, dv/dt = acceleration; y0 is the state at the start of the step.
-            x0 = state.positions[r, i]
-            x_next, x_sum = rk4_stage(stage, x0, v, work.position_sum[r, i], model.dt)
-            v_next, v_sum = rk4_stage(stage, state.velocities[r, i], acceleration,
-                                      work.velocity_sum[r, i], model.dt)
-            work.position_sum[r, i] = x_sum
-            work.velocity_sum[r, i] = v_sum
-            if stage < 3:
-                work.positions[target, r, i] = x_next
-                work.velocities[target, r, i] = v_next
-                if replica.exact[r] == 0:
-                    moved = x_next - x0
-                    if moved.dot(moved) >= grid.move_limit2:
-                        ti.atomic_min(replica.violation[r], step_index)
+            local = local_terms(self_propulsion(v, model), alignment, repulsion)
+            if state.attraction[r, i] != 0:
+                slot = ti.atomic_add(attracted.count[None], 1)
+                attracted.agents[slot] = r * N + i
+                work.velocities[target, r, i] = local  # read back by loop 5, which overwrites it
             else:
-                wrapped, images = wrap_into_box(x_next, state.images[r, i], grid)
-                state.positions[r, i] = wrapped
-                state.images[r, i] = images
-                state.velocities[r, i] = v_next
-                state.timer[r, i] = attraction_timer_advance(state.timer[r, i], model)
-                work.positions[0, r, i] = wrapped
-                work.velocities[0, r, i] = v_next
-        elif stage == 0 and i == 0:
+                acceleration = finish_acceleration(local, ti.Vector([0.0, 0.0, 0.0]),
+                                                   gravity(v, replica.zeta[r]), model)
+                advance_agent(stage, step_index, r, i, acceleration, state, work, replica, grid, model)
+        elif (stage == 0) & (i == 0):
             replica.rebuild[r] = 0  # a held replica never needs its lists again
+    if ti.static(grid.cpu):
+        ti.loop_config(block_dim=1)  # each item is long: hand them out one by one
+    for item in range(ti.min(attracted.count[None], K) * B):
+        e = item // B
+        block = item % B
+        r = attracted.agents[e] // N
+        i = attracted.agents[e] % N
+        query, query_radius = shell_query(stage, r, i, work.positions[source, r, i], state, replica,
+                                          grid, model)
+        part, size = attraction_shell_block(work.positions, work.velocities, source, r, i, query,
+                                            query_radius, block, grid, model, cells)
+        attracted.partial_sum[e, block] = part
+        attracted.partial_size[e, block] = size
+    if ti.static(grid.cpu):
+        ti.loop_config(block_dim=1)
+    for e in range(attracted.count[None]):
+        r = attracted.agents[e] // N
+        i = attracted.agents[e] % N
+        v = work.velocities[source, r, i]
+        shell_sum = ti.Vector([0.0, 0.0, 0.0])
+        shell_size = 0
+        if e < K:
+            for block in range(B):
+                shell_sum += attracted.partial_sum[e, block]
+                shell_size += attracted.partial_size[e, block]
+        else:  # beyond the kept blocks: the same sums, block by block, on this thread
+            query, query_radius = shell_query(stage, r, i, work.positions[source, r, i], state,
+                                              replica, grid, model)
+            shell_sum, shell_size = attraction_shell(work.positions, work.velocities, source, r, i,
+                                                     query, query_radius, grid, model, cells)
+        attraction = attraction_term(state.attraction[r, i], shell_sum, shell_size)
+        acceleration = finish_acceleration(work.velocities[target, r, i], attraction,
+                                           gravity(v, replica.zeta[r]), model)
+        advance_agent(stage, step_index, r, i, acceleration, state, work, replica, grid, model)
+
+
+def bind_stage_kernels(state, work, cells, candidates, replica, attracted, grid, model, capacity):
+    """The two stage kernels for one batch's fields, bound once: ``fast(stage, step_index)``
+    (stages 1-3 of a step without exact replicas) and ``with_cells(stage, step_index)``
+    (stage 0, and every stage of a step with exact replicas; see :func:`rk4_stage_tasks`).
+
+    Binding the fields, geometry and constants in a closure instead of passing them as
+    ``ti.template()`` arguments saves Taichi's per-call walk of the template arguments
+    (about 0.1 ms a launch, four launches a step)."""
+
+    @ti.kernel
+    def fast(stage: ti.i32, step_index: ti.i32):
+        rk4_stage_tasks(stage, step_index, state, work, cells, candidates, replica, attracted, grid,
+                        model, capacity, False)
+
+    @ti.kernel
+    def with_cells(stage: ti.i32, step_index: ti.i32):
+        rk4_stage_tasks(stage, step_index, state, work, cells, candidates, replica, attracted, grid,
+                        model, capacity, True)
+
+    return fast, with_cells
 
 
 @ti.kernel
@@ -170,7 +269,11 @@ def diagnose(state: ti.template(), work: ti.template(), cells: ti.template(),
     ``diagnostics.terms`` is (5, R, N) vec3 in the order self-propulsion,
     alignment, repulsion, attraction, gravity, each divided by tau0.
     """
-    build_cell_list(work.positions, 0, grid, cells, replica.exact, 1)
+    if ti.static(grid.cpu):
+        for r in range(state.positions.shape[0]):
+            bin_replica(work.positions, 0, r, grid, cells)
+    else:
+        build_cell_list(work.positions, 0, grid, cells, replica.exact, 1)
     for r, i in state.positions:
         x = work.positions[0, r, i]
         v = work.velocities[0, r, i]

@@ -52,6 +52,8 @@ class Grid(NamedTuple):
     skin: float
     candidate_radius2: float
     move_limit2: float
+    shell_blocks: int
+    cpu: bool = True   # bin serially per replica (CPU) or in parallel passes (GPUs)
 
 
 def model_constants(model, per_replica, dt: float):
@@ -103,10 +105,14 @@ def make_grid(L, r_e: float, r_a: float, n_agents: int, skin: float = NEIGHBOUR_
     # One cell more than the ball needs, for the search margin.
     full = tuple(2 * m + 2 >= nk for m, nk in zip(reach, n))
     window = tuple(nk if f else 2 * m + 1 for m, nk, f in zip(reach, n, full))
+    scan_all = window[0] * window[1] * window[2] > n_agents
+    # Blocks of an attraction shell sum (kernels/forces.py): the x-slabs of the window
+    # (one more than the ball can meet), or runs of agents where every agent is scanned.
+    blocks = max(1, min(16, int(n_agents))) if scan_all else (n[0] if full[0] else 2 * reach[0] + 2)
     return Grid(L=tuple(float(x) for x in L), n=n, h=h, n_cells=n[0] * n[1] * n[2],
                 slab=n[1] * n[2], reach=reach, full=full, n_agents=int(n_agents),
-                shell_scan_all=window[0] * window[1] * window[2] > n_agents, skin=skin,
-                candidate_radius2=(r_e + skin) ** 2, move_limit2=(0.25 * skin) ** 2)
+                shell_scan_all=scan_all, skin=skin, candidate_radius2=(r_e + skin) ** 2,
+                move_limit2=(0.25 * skin) ** 2, shell_blocks=int(blocks))
 
 
 class Simulation:
@@ -141,7 +147,7 @@ class Simulation:
         self.n_replicas = int(cfg.n_replicas)
         self.box = np.asarray(cfg.box.L, dtype=np.float64)
         self.dt = float(cfg.integrator.dt)
-        self.grid = make_grid(tuple(self.box), m.r_e, m.r_a, self.n_agents)
+        self.grid = make_grid(tuple(self.box), m.r_e, m.r_a, self.n_agents)._replace(cpu=b.arch == "cpu")
         self.capacity = int(np.max(params["N_u"]))
         #: Bytes of the Taichi fields (engine.sanity.field_bytes), checked before any is allocated.
         self.field_bytes = field_bytes(self.n_replicas, self.n_agents, self.grid.n_cells,
@@ -154,7 +160,11 @@ class Simulation:
         # One Taichi field per control parameter (state.replica_fields); kernels read replica.<name>[r].
         self._school = SchoolState(self.n_replicas, self.n_agents, self.grid.n_cells,
                                    self.grid.n[0], self.capacity, CANDIDATE_CAPACITY,
-                                   backend.real_dtype(b.precision), params)
+                                   backend.real_dtype(b.precision), params, self.grid.shell_blocks)
+        school = self._school
+        self._stage_kernels = step_kernels.bind_stage_kernels(
+            school.fields, school.work, school.cells, school.candidates, school.replica,
+            school.attracted, self.grid, self.model, self.capacity)
         self.step_count = 0
         #: What :meth:`step` does without ``check``: True (check the state); the run loop
         #: sets False, as it checks every stretch itself (speed included).
@@ -354,9 +364,8 @@ class Simulation:
         self.step_count += steps
 
     def _run_steps(self, steps: int, exact_steps: dict):
-        school, stage_kernel = self._school, self._kernels.rk4_stage_kernel
-        args = (school.fields, school.work, school.cells, school.candidates, school.replica,
-                self.grid, self.model, self.capacity)
+        school = self._school
+        fast, with_cells = self._stage_kernels
         flagged = None  # replicas whose exact flag is set on the device; None = unknown
         for k in range(steps):
             exact = exact_steps.get(k, set())
@@ -365,9 +374,10 @@ class Simulation:
                 flags[sorted(exact)] = 1
                 school.replica.exact.from_numpy(flags)
                 flagged = exact
-            stage_kernel(0, k, *args, True)
+            with_cells(0, k)
+            later = with_cells if exact else fast
             for stage in (1, 2, 3):
-                stage_kernel(stage, k, *args, bool(exact))
+                later(stage, k)
         if flagged:
             # Never leave a flag behind: the next call must start from the fast path.
             school.replica.exact.fill(0)

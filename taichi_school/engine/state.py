@@ -52,7 +52,7 @@ class CellFields(NamedTuple):
     start: object        # (R, n_cells + 1) i32
     agents: object       # (R, N) i32 agent indices sorted by cell, then index
     agent_cell: object   # (R, N) i32
-    slab_offset: object  # (R, n_x) i32
+    slab_offset: object  # (R, n_x) i32 (the parallel sort on GPUs)
 
 
 class CandidateFields(NamedTuple):
@@ -60,6 +60,30 @@ class CandidateFields(NamedTuple):
     index: object   # (R, N, C) i32
     size: object    # (R, N) i32; -1 where the list overflowed C (then cells are scanned)
     origin: object  # (R, N) vec3: wrapped position at the last build
+
+
+class AttractedFields(NamedTuple):
+    """The agents whose attraction is on in the current RK4 stage, and their shell sums
+    per block (see kernels/step.py): the shell scans run in parallel over (agent, block)."""
+    count: object         # () i32: agents listed in this stage
+    agents: object        # (R N,) i32: r N + i, in no particular order
+    partial_sum: object   # (K, B) vec3: block b's sum for list entry e < K
+    partial_size: object  # (K, B) i32: block b's agent count
+
+
+def attracted_capacity(n_replicas: int, n_agents: int) -> int:
+    """K, the list entries whose shell blocks are kept (more are summed block by block by
+    their own thread, with the same bits): an eighth of the agents, at least 4096, at most 2^17."""
+    agents = int(n_replicas) * int(n_agents)
+    return max(1, min(agents, max(4096, min(agents // 8, 1 << 17))))
+
+
+def attracted_fields(n_replicas: int, n_agents: int, shell_blocks: int, vec) -> AttractedFields:
+    K, B = attracted_capacity(n_replicas, n_agents), int(shell_blocks)
+    return AttractedFields(count=ti.field(ti.i32, shape=()),
+                           agents=ti.field(ti.i32, shape=int(n_replicas) * int(n_agents)),
+                           partial_sum=ti.field(vec, shape=(K, B)),
+                           partial_size=ti.field(ti.i32, shape=(K, B)))
 
 
 #: Per-replica fields the engine keeps besides the control parameters: i32, shape (R,).
@@ -132,7 +156,7 @@ class SchoolState:
 
     def __init__(self, n_replicas: int, n_agents: int, n_cells: int, n_slabs: int,
                  capacity: int, candidate_capacity: int, real,
-                 parameters: Mapping[str, np.ndarray]):
+                 parameters: Mapping[str, np.ndarray], shell_blocks: int = 1):
         R, N = n_replicas, n_agents
         vec = ti.types.vector(3, real)
         ivec = ti.types.vector(3, ti.i32)
@@ -167,6 +191,7 @@ class SchoolState:
             agent_cell=ti.field(ti.i32, shape=(R, N)),
             slab_offset=ti.field(ti.i32, shape=(R, n_slabs)),
         )
+        self.attracted = attracted_fields(R, N, shell_blocks, vec)
         #: Control parameters (one field per entry of ``parameters``) and the engine's flags.
         self.replica = replica_fields(parameters, R, real)
         self._diagnostics: DiagnosticFields | None = None
