@@ -48,7 +48,7 @@ def test_every_figure_at_the_smoke_scale(smoke, fig):
     points = {tuple(sorted(j.point.items())) for j in make_plan(spec, folder / "sweep", create=False).jobs}
     rows = _table(folder / "table.csv")
     report = (folder / "report.md").read_text(encoding="utf-8")
-    assert f"scale `smoke`" in report and f"![{fig}]({fig}.png)" in report
+    assert "scale `smoke`" in report and f"![{fig}]({fig}.png)" in report
     assert "versions: taichi_school" in report and "agent-steps/s" in report
     if fig == "fig4":  # the density map, bin by bin, per state point
         bins = spec.set["analysis.density_bins"]

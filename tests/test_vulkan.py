@@ -70,16 +70,6 @@ def _state(seed: int = 11):
     return pos, vel, lam, timer
 
 
-#: A known defect, kept visible: since the CPU speed work of issue 11 (serial binning, bound
-#: stage kernels, attraction blocks), float64 on lavapipe gives agent 0 of replica 0 a
-#: wrong velocity in the stage buffer (its self-propulsion off by ~1e-7, after steps its
-#: Lambda_i holds the bits of an int), while float32 on Vulkan and every CPU path are right.
-#: Not yet found whether it is lavapipe (which miscompiles atomics in divergent loops, see
-#: kernels/raster.py) or the kernels; strict, so the marker goes when it is fixed.
-F64_DEFECT = pytest.mark.xfail(strict=True, reason="float64 on lavapipe: agent 0's stage-buffer "
-                               "velocity is wrong since the issue-11 kernels (see F64_DEFECT)")
-
-
 @pytest.fixture(scope="module", params=["f64", "f32"])
 def device_run(request, vulkan, tmp_path_factory):
     precision = request.param
@@ -102,14 +92,8 @@ def device_run(request, vulkan, tmp_path_factory):
     return precision, (pos, vel, lam, timer), picture, result
 
 
-def _known_defect(request, precision):
-    if precision == "f64":
-        request.applymarker(F64_DEFECT)
-
-
-def test_every_term_of_eq1_matches_the_reference(device_run, request):
+def test_every_term_of_eq1_matches_the_reference(device_run):
     precision, (pos, vel, lam, timer), _, out = device_run
-    _known_defect(request, precision)
     tol = TOLERANCE[precision]
     for r, p in enumerate(params_for(CONFIG)):
         expected = ref.acceleration_terms(pos[r] % p.L, vel[r], lam[r], p)
@@ -130,10 +114,9 @@ def test_neighbour_lists_and_shells_match_the_reference(device_run):
         assert np.array_equal(out["shell_size"][r], ref.shell_sizes(pos[r] % p.L, p))
 
 
-def test_100_steps_follow_the_cpu_trajectory(device_run, request):
+def test_100_steps_follow_the_cpu_trajectory(device_run):
     import taichi_school as ts
     precision, (pos, vel, lam, timer), _, out = device_run
-    _known_defect(request, precision)
     cfg = ts.load_config({**CONFIG, "backend": {"arch": "cpu", "precision": "f64"}})
     sim = ts.Simulation(cfg)
     sim.set_state(pos, vel, attraction=lam, timer=timer)

@@ -7,6 +7,23 @@ import sys
 from .common import PROG
 
 
+SLURM_OPTIONS = ("partition", "time_min", "cpus_per_task", "mem_gb", "account")
+
+
+def add_slurm_options(p: argparse.ArgumentParser) -> None:
+    """The flags that override a sweep file's ``slurm:`` section (:data:`SLURM_OPTIONS`)."""
+    g = p.add_argument_group("slurm options (override the sweep file's slurm: section)")
+    g.add_argument("--partition")
+    g.add_argument("--time-min", type=int, dest="time_min", metavar="MIN")
+    g.add_argument("--cpus-per-task", type=int, dest="cpus_per_task", metavar="N")
+    g.add_argument("--mem-gb", type=float, dest="mem_gb", metavar="GB")
+    g.add_argument("--account")
+
+
+def slurm_options(args: argparse.Namespace) -> dict:
+    return {k: getattr(args, k) for k in SLURM_OPTIONS}
+
+
 def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", metavar="FILE", help="sweep file (YAML: base config, grid, samples ...)")
     p.add_argument("--out", metavar="DIR", help="the sweep's data space (default: renders/sweeps/<name>)")
@@ -24,12 +41,7 @@ def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
                    help="the rate the --dry-run estimate uses (default: measured, else the benchmark)")
     p.add_argument("--progress", choices=("auto", "bar", "log", "none"), default="auto",
                    help="progress display of the local executor (default: auto)")
-    g = p.add_argument_group("slurm options (override the file's slurm: section)")
-    g.add_argument("--partition")
-    g.add_argument("--time-min", type=int, dest="time_min", metavar="MIN")
-    g.add_argument("--cpus-per-task", type=int, dest="cpus_per_task", metavar="N")
-    g.add_argument("--mem-gb", type=float, dest="mem_gb", metavar="GB")
-    g.add_argument("--account")
+    add_slurm_options(p)
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -37,8 +49,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from ..sweep import run_sweep
     if args.jobs is not None and args.jobs < 1:
         raise UsageError(f"--jobs {args.jobs}: must be >= 1")
-    options = {k: getattr(args, k) for k in ("partition", "time_min", "cpus_per_task", "mem_gb",
-                                             "account")}
+    options = slurm_options(args)
     result = run_sweep(args.file, args.out, executor=args.executor, jobs=args.jobs, wait=args.wait,
                        dry_run=args.dry_run, scale=args.scale, progress=args.progress,
                        rate=args.rate, slurm_options=options)
@@ -95,17 +106,11 @@ def add_reproduce_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--wait", action="store_true", help="slurm: wait for the jobs, then draw")
     p.add_argument("--dry-run", action="store_true", help="print the jobs, agent-steps and time estimate")
     p.add_argument("--progress", choices=("auto", "bar", "log", "none"), default="auto")
-    g = p.add_argument_group("slurm options (override the sweep file's slurm: section)")
-    g.add_argument("--partition")
-    g.add_argument("--time-min", type=int, dest="time_min", metavar="MIN")
-    g.add_argument("--cpus-per-task", type=int, dest="cpus_per_task", metavar="N")
-    g.add_argument("--mem-gb", type=float, dest="mem_gb", metavar="GB")
-    g.add_argument("--account")
+    add_slurm_options(p)
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from ..reproduce import reproduce
-    options = {k: getattr(args, k) for k in ("partition", "time_min", "cpus_per_task", "mem_gb",
-                                             "account")}
+    options = slurm_options(args)
     return reproduce(args.figure, args.scale, out=args.out, executor=args.executor, jobs=args.jobs,
                      wait=args.wait, dry_run=args.dry_run, progress=args.progress, slurm_options=options)

@@ -62,6 +62,40 @@ class CandidateFields(NamedTuple):
     origin: object  # (R, N) vec3: wrapped position at the last build
 
 
+class FieldTrees:
+    """Places fields in two Taichi SNode trees by the width of their scalars.
+
+    Taichi's SPIR-V backends (Vulkan, Metal) lay out the fields of one tree back to back,
+    sorted by size, with no alignment, and address a 64-bit scalar by its byte offset // 8:
+    a float64 field placed after an odd number of 32-bit words is read and written 4 bytes
+    early, over the last 32-bit word of the field before it (e.g. ``cells.start[r, n_cells]``
+    and ``work.velocities[0, 0, 0]``). In a tree of only 64-bit scalars, or only 32-bit ones,
+    every offset is aligned. Call :meth:`finalize` before any kernel uses the fields.
+    """
+
+    def __init__(self):
+        self._builders = {}
+        self.trees = []
+
+    def field(self, dtype, shape):
+        f = ti.field(dtype)
+        scalar = getattr(dtype, "dtype", dtype)
+        wide = scalar in (ti.f64, ti.i64, ti.u64)
+        if wide not in self._builders:
+            self._builders[wide] = ti.FieldsBuilder()
+        builder = self._builders[wide]
+        shape = tuple(int(n) for n in (shape if isinstance(shape, tuple) else (shape,)))
+        if shape:
+            builder.dense(ti.axes(*range(len(shape))), shape).place(f)
+        else:
+            builder.place(f)
+        return f
+
+    def finalize(self):
+        self.trees += [builder.finalize() for builder in self._builders.values()]
+        self._builders = {}
+
+
 class AttractedFields(NamedTuple):
     """The agents whose attraction is on in the current RK4 stage, and their shell sums
     per block (see kernels/step.py): the shell scans run in parallel over (agent, block)."""
@@ -78,12 +112,13 @@ def attracted_capacity(n_replicas: int, n_agents: int) -> int:
     return max(1, min(agents, max(4096, min(agents // 8, 1 << 17))))
 
 
-def attracted_fields(n_replicas: int, n_agents: int, shell_blocks: int, vec) -> AttractedFields:
+def attracted_fields(n_replicas: int, n_agents: int, shell_blocks: int, vec,
+                     trees: FieldTrees) -> AttractedFields:
     K, B = attracted_capacity(n_replicas, n_agents), int(shell_blocks)
-    return AttractedFields(count=ti.field(ti.i32, shape=()),
-                           agents=ti.field(ti.i32, shape=int(n_replicas) * int(n_agents)),
-                           partial_sum=ti.field(vec, shape=(K, B)),
-                           partial_size=ti.field(ti.i32, shape=(K, B)))
+    return AttractedFields(count=trees.field(ti.i32, shape=()),
+                           agents=trees.field(ti.i32, shape=int(n_replicas) * int(n_agents)),
+                           partial_sum=trees.field(vec, shape=(K, B)),
+                           partial_size=trees.field(ti.i32, shape=(K, B)))
 
 
 #: Per-replica fields the engine keeps besides the control parameters: i32, shape (R,).
@@ -106,7 +141,8 @@ def _replica_fields_type(names: tuple):
     return collections.namedtuple("ReplicaFields", names)
 
 
-def replica_fields(parameters: Mapping[str, np.ndarray], n_replicas: int, real):
+def replica_fields(parameters: Mapping[str, np.ndarray], n_replicas: int, real,
+                   trees: FieldTrees | None = None, fills: list | None = None):
     """Per-replica Taichi fields, shape (R,), filled from ``parameters``.
 
     ``parameters`` is ``cfg.replica_parameters()`` (name -> (R,) array): one field
@@ -117,7 +153,10 @@ def replica_fields(parameters: Mapping[str, np.ndarray], n_replicas: int, real):
     ``replica.<name>[r]``), so a new control parameter needs no edit here.
     """
     R = int(n_replicas)
-    names, fields = [], []
+    own = trees is None
+    if own:
+        trees = FieldTrees()
+    names, fields, hosts = [], [], []
     for parameter, values in parameters.items():
         name = replica_field_name(parameter)
         if not name.isidentifier() or name in ENGINE_REPLICA_FIELDS or name in names:
@@ -129,18 +168,24 @@ def replica_fields(parameters: Mapping[str, np.ndarray], n_replicas: int, real):
         if a.dtype.kind in "iu":
             if a.size and (a.min() < np.iinfo(np.int32).min or a.max() > np.iinfo(np.int32).max):
                 raise ValueError(f"replica parameter {parameter!r} does not fit in int32")
-            field, host = ti.field(ti.i32, shape=R), a.astype(np.int32)
+            field, host = trees.field(ti.i32, shape=R), a.astype(np.int32)
         elif a.dtype.kind == "f":
-            field, host = ti.field(real, shape=R), a.astype(np.float64 if real == ti.f64 else np.float32)
+            field, host = trees.field(real, shape=R), a.astype(np.float64 if real == ti.f64 else np.float32)
         else:
             raise TypeError(f"replica parameter {parameter!r} has dtype {a.dtype}; "
                             "expected an integer or float array")
-        field.from_numpy(np.ascontiguousarray(host))
+        hosts.append((field, host))
         names.append(name)
         fields.append(field)
     for name in ENGINE_REPLICA_FIELDS:
         names.append(name)
-        fields.append(ti.field(ti.i32, shape=R))
+        fields.append(trees.field(ti.i32, shape=R))
+    if own:
+        trees.finalize()
+        for field, host in hosts:
+            field.from_numpy(np.ascontiguousarray(host))
+    else:  # the caller fills them once it has finalized ``trees``
+        fills.extend(hosts)
     return _replica_fields_type(tuple(names))(*fields)
 
 
@@ -161,39 +206,44 @@ class SchoolState:
         vec = ti.types.vector(3, real)
         ivec = ti.types.vector(3, ti.i32)
         self.n_replicas, self.n_agents, self.capacity = R, N, capacity
+        trees = self._trees = FieldTrees()
         def state_fields():
             return StateFields(
-                positions=ti.field(vec, shape=(R, N)),
-                velocities=ti.field(vec, shape=(R, N)),
-                attraction=ti.field(real, shape=(R, N)),
-                timer=ti.field(real, shape=(R, N)),
-                images=ti.field(ivec, shape=(R, N)),
+                positions=trees.field(vec, shape=(R, N)),
+                velocities=trees.field(vec, shape=(R, N)),
+                attraction=trees.field(real, shape=(R, N)),
+                timer=trees.field(real, shape=(R, N)),
+                images=trees.field(ivec, shape=(R, N)),
             )
         self.fields = state_fields()
         #: A copy of the state at the start of a chunk, to replay it (see Simulation.step).
         self.backup = state_fields()
         self.candidates = CandidateFields(
-            index=ti.field(ti.i32, shape=(R, N, candidate_capacity)),
-            size=ti.field(ti.i32, shape=(R, N)),
-            origin=ti.field(vec, shape=(R, N)),
+            index=trees.field(ti.i32, shape=(R, N, candidate_capacity)),
+            size=trees.field(ti.i32, shape=(R, N)),
+            origin=trees.field(vec, shape=(R, N)),
         )
         self.work = WorkFields(
-            positions=ti.field(vec, shape=(2, R, N)),
-            velocities=ti.field(vec, shape=(2, R, N)),
-            position_sum=ti.field(vec, shape=(R, N)),
-            velocity_sum=ti.field(vec, shape=(R, N)),
-            neighbour_count=ti.field(ti.i32, shape=(R, N)),
+            positions=trees.field(vec, shape=(2, R, N)),
+            velocities=trees.field(vec, shape=(2, R, N)),
+            position_sum=trees.field(vec, shape=(R, N)),
+            velocity_sum=trees.field(vec, shape=(R, N)),
+            neighbour_count=trees.field(ti.i32, shape=(R, N)),
         )
         self.cells = CellFields(
-            count=ti.field(ti.i32, shape=(R, n_cells)),
-            start=ti.field(ti.i32, shape=(R, n_cells + 1)),
-            agents=ti.field(ti.i32, shape=(R, N)),
-            agent_cell=ti.field(ti.i32, shape=(R, N)),
-            slab_offset=ti.field(ti.i32, shape=(R, n_slabs)),
+            count=trees.field(ti.i32, shape=(R, n_cells)),
+            start=trees.field(ti.i32, shape=(R, n_cells + 1)),
+            agents=trees.field(ti.i32, shape=(R, N)),
+            agent_cell=trees.field(ti.i32, shape=(R, N)),
+            slab_offset=trees.field(ti.i32, shape=(R, n_slabs)),
         )
-        self.attracted = attracted_fields(R, N, shell_blocks, vec)
+        self.attracted = attracted_fields(R, N, shell_blocks, vec, trees)
         #: Control parameters (one field per entry of ``parameters``) and the engine's flags.
-        self.replica = replica_fields(parameters, R, real)
+        fills = []
+        self.replica = replica_fields(parameters, R, real, trees, fills)
+        trees.finalize()
+        for field, host in fills:
+            field.from_numpy(np.ascontiguousarray(host))
         self._diagnostics: DiagnosticFields | None = None
 
     @property
@@ -202,10 +252,13 @@ class SchoolState:
         if self._diagnostics is None:
             R, N, K = self.n_replicas, self.n_agents, self.capacity
             real = self.fields.attraction.dtype
+            trees = FieldTrees()
             self._diagnostics = DiagnosticFields(
-                terms=ti.field(ti.types.vector(3, real), shape=(5, R, N)),
-                neighbour_index=ti.field(ti.i32, shape=(R, N, K)),
-                neighbour_count=ti.field(ti.i32, shape=(R, N)),
-                shell_size=ti.field(ti.i32, shape=(R, N)),
+                terms=trees.field(ti.types.vector(3, real), shape=(5, R, N)),
+                neighbour_index=trees.field(ti.i32, shape=(R, N, K)),
+                neighbour_count=trees.field(ti.i32, shape=(R, N)),
+                shell_size=trees.field(ti.i32, shape=(R, N)),
             )
+            trees.finalize()
+            self._diagnostic_trees = trees
         return self._diagnostics

@@ -287,6 +287,20 @@ def _identity_differences(prior: dict, cfg) -> str:
         f" and {len(keys) - _SHOWN} more" if len(keys) > _SHOWN else "")
 
 
+def _recorded_config(prior: dict):
+    """The config the run of ``prior`` recorded, validated (so keys it leaves at their
+    defaults compare as defaults); as stored when this version cannot read it."""
+    from ..config import load_config
+    from ..errors import ConfigError
+    stored = prior.get("config")
+    if not isinstance(stored, dict):
+        return {}
+    try:
+        return load_config(stored)
+    except ConfigError:
+        return stored
+
+
 def _end_step(prior: dict, cfg) -> int:
     """The end step a session of ``cfg`` gives the run of ``prior``."""
     return int(prior.get("start_step", 0)) + int(cfg.integrator.n_steps)
@@ -332,7 +346,7 @@ def plan_run(folder: Path, cfg, writers, *, resume: bool, force: bool):
                        f"config {cfg.hash8()}: {_identity_differences(prior, cfg)}); use --force "
                        "to overwrite it or --out to choose another folder")
     from ..config.identity import recording_changes
-    changes = recording_changes(prior.get("config") or {}, cfg)
+    changes = recording_changes(_recorded_config(prior), cfg)
     if changes:
         raise RunError(f"the run in {where} recorded its files with other settings: "
                        f"{'; '.join(changes)}; a run continues only with the settings it "

@@ -263,7 +263,7 @@ class OnlineAnalysisWriter(Writer):
             out = reopen_h5_for_resume(self.path, resume_count, clock="swirl/t" if swirl else None,
                                        keep=self.swirl_count, what="swirl records")
             self._out, self._file = out, out.h5
-            refresh_session_attrs(out.h5, self.cfg, ctx.meta)
+            refresh_session_attrs(out.h5, self.cfg, getattr(ctx, "meta", None))
             if swirl:
                 # the three series grow together, so swirl/t's length vouches for all of them
                 for key in ("t", "step", "w"):

@@ -438,5 +438,5 @@ def refresh_session_attrs(f, cfg, meta) -> None:
     f.attrs["name"] = cfg.name or ""
     f.attrs["hash"] = cfg.hash8()
     f.attrs["config"] = cfg.canonical_json()
-    if "run" in f.attrs:
+    if "run" in f.attrs and meta is not None:
         f.attrs["run"] = json.dumps(meta)

@@ -171,7 +171,7 @@ class ObservablesWriter(Writer):
                 ds.resize(resume_count, axis=0)
             self._out, self._file = out, f
             self.count = resume_count
-            refresh_session_attrs(f, self.cfg, ctx.meta)
+            refresh_session_attrs(f, self.cfg, getattr(ctx, "meta", None))
             self._commit_or_close()
         else:
             self._out = out = RecordFile(self.path, "w")
