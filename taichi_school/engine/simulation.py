@@ -31,7 +31,7 @@ from .sanity import (
     count_nonfinite,
     field_bytes,
 )
-from .state import SchoolState, replica_field_name
+from .state import SchoolState, attracted_capacity, replica_field_name
 from .statefile import read_state_file
 
 STATE_FORMAT = "taichi-school-state-1"
@@ -152,7 +152,9 @@ class Simulation:
         #: Bytes of the Taichi fields (engine.sanity.field_bytes), checked before any is allocated.
         self.field_bytes = field_bytes(self.n_replicas, self.n_agents, self.grid.n_cells,
                                        self.grid.n[0], self.capacity, CANDIDATE_CAPACITY,
-                                       b.precision, len(params))
+                                       b.precision, len(params),
+                                       attracted_capacity(self.n_replicas, self.n_agents),
+                                       self.grid.shell_blocks)
         check_fields_fit(self.field_bytes, self.n_replicas, self.n_agents, b.arch)
         backend.init_taichi(b.arch, b.precision, b.threads)
         self.real_numpy = backend.numpy_real(b.precision)
