@@ -16,7 +16,7 @@ Lengths are in r_e, times in tau0; every vector is a vec3.
 """
 import taichi as ti
 
-from .neighbours import minimum_image, row_pieces, wrap_cell
+from .neighbours import minimum_image, piece_range, row_pieces, wrap_cell
 
 
 @ti.func
@@ -165,11 +165,7 @@ def attraction_shell_block(positions: ti.template(), velocities: ti.template(), 
                 # the same agents in the same order as cell by cell, in fewer loops.
                 f0, l0, f1, l1 = row_pieces(z_first, z_last, grid.n[2])
                 for piece in range(2):
-                    begin = cells.start[r, row + f0]
-                    end = cells.start[r, row + l0 + 1]
-                    if piece == 1:
-                        begin = cells.start[r, row + f1]
-                        end = cells.start[r, row + l1 + 1]
+                    begin, end = piece_range(cells, r, row, f0, l0, f1, l1, piece)
                     for a in range(begin, end):
                         j = cells.agents[r, a]
                         r_ij = minimum_image(xi - positions[buffer, r, j], grid)

@@ -192,6 +192,19 @@ def row_pieces(first: ti.i32, last: ti.i32, n: ti.template()):
 
 
 @ti.func
+def piece_range(cells: ti.template(), r: ti.i32, row: ti.i32, f0: ti.i32, l0: ti.i32, f1: ti.i32,
+                l1: ti.i32, piece: ti.i32):
+    """[begin, end) in replica r's cell list of run ``piece`` (0 or 1) of :func:`row_pieces`
+    in the z-row starting at cell ``row``."""
+    begin = cells.start[r, row + f0]
+    end = cells.start[r, row + l0 + 1]
+    if piece == 1:
+        begin = cells.start[r, row + f1]
+        end = cells.start[r, row + l1 + 1]
+    return begin, end
+
+
+@ti.func
 def precedes(d2a, ja, d2b, jb) -> ti.i32:
     """Order of neighbour candidates: by squared distance, ties by smaller index."""
     return (d2a < d2b) | ((d2a == d2b) & (ja < jb))
@@ -253,11 +266,7 @@ def nearest_in_cells(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.
         row = (wrap_cell(query_cell[0] + k // 3 - 1, grid.n[0]) * grid.n[1]
                + wrap_cell(query_cell[1] + k % 3 - 1, grid.n[1])) * grid.n[2]
         for piece in range(2):
-            begin = cells.start[r, row + f0]
-            end = cells.start[r, row + l0 + 1]
-            if piece == 1:
-                begin = cells.start[r, row + f1]
-                end = cells.start[r, row + l1 + 1]
+            begin, end = piece_range(cells, r, row, f0, l0, f1, l1, piece)
             for a in range(begin, end):
                 j = cells.agents[r, a]
                 d = minimum_image(xi - positions[buffer, r, j], grid)
@@ -333,11 +342,7 @@ def build_candidate_lists(positions: ti.template(), buffer: ti.i32, r: ti.i32, i
             f0, l0, f1, l1 = row_pieces(first, last, grid.n[2])
             row = (wrap_cell(ci[0] + ox, grid.n[0]) * grid.n[1] + wrap_cell(ci[1] + oy, grid.n[1])) * grid.n[2]
             for piece in range(2):
-                begin = cells.start[r, row + f0]
-                end = cells.start[r, row + l0 + 1]
-                if piece == 1:
-                    begin = cells.start[r, row + f1]
-                    end = cells.start[r, row + l1 + 1]
+                begin, end = piece_range(cells, r, row, f0, l0, f1, l1, piece)
                 for a in range(begin, end):
                     j = cells.agents[r, a]
                     d = minimum_image(xi - positions[buffer, r, j], grid)

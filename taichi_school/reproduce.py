@@ -236,14 +236,14 @@ def _jobs_wall(jobs) -> float:
 def _write_density_table(path: Path, analysis) -> Path:
     """Fig. 4's plotted values: per panel (state point) and bin, the bin centre (x_P, z)
     [r_e], the density f [r_e^-2] (the map normalised to 1) and the samples (n)."""
-    from .analysis.plots import _density_panels, state_keys
+    from .analysis.plots import density_panels, state_keys
     from .files import atomic_write
     keys = state_keys(analysis.rows)
     header = [k for k in _KEYS if k not in ("window_start", "window_end")] + ["x_P", "z", "f", "n"]
     with atomic_write(path, "w", encoding="utf-8") as handle:
         w = csv.writer(handle)
         w.writerow(header)
-        for row, f, ref, n in _density_panels(analysis, keys):
+        for row, f, ref, n in density_panels(analysis, keys):
             xc = 0.5 * (ref["x_edges"][1:] + ref["x_edges"][:-1])
             zc = 0.5 * (ref["z_edges"][1:] + ref["z_edges"][:-1])
             for i, x in enumerate(xc):

@@ -260,7 +260,9 @@ def _figure_order_size(Figure, analysis, groups, keys, opts):
     return fig
 
 
-def _density_panels(analysis, keys):
+def density_panels(analysis, keys):
+    """Per state point of ``keys``: (its row, the summed density map normalised to 1
+    [r_e^-2] (n_x, n_z), the first map (edges), the number of maps summed)."""
     panels = []
     for key, (row, idx) in _group_members(analysis, keys).items():
         maps = [analysis.curves[i]["density"] for i in idx if analysis.curves[i]["density"] is not None]
@@ -291,7 +293,7 @@ def _occupied(edges_list, occupied_list):
 
 
 def _figure_density(Figure, analysis, groups, keys, opts):
-    panels = _density_panels(analysis, keys)
+    panels = density_panels(analysis, keys)
     labels = differing([p[0] for p in panels], keys)
     vmin, vmax = opts.get("density_range") or (0.0, max(float(np.max(p[1])) for p in panels) or 1.0)
     n = len(panels)

@@ -180,7 +180,8 @@ def make_plan(spec: SweepSpec, folder, *, create: bool = True) -> Plan:
             except ConfigError:
                 continue
             held.setdefault(_coverage_key(cfg), []).append((job, cfg))
-    for point in _points(spec):
+    points = _points(spec)
+    for point in points:
         base = _point_config(spec, point)
         key = _coverage_key(base)
         taken = set()
@@ -196,7 +197,8 @@ def make_plan(spec: SweepSpec, folder, *, create: bool = True) -> Plan:
         for first, count in _blocks(missing, spec.replicas_per_job):
             cfg = base.with_overrides({"ensemble.replicas": count, "ensemble.first_sample": first})
             plan.jobs.append(Job(point, first, count, cfg))
-    plan.jobs.sort(key=lambda j: (_points_index(spec, j.point), j.first))
+    order = {json.dumps(p, sort_keys=True): k for k, p in enumerate(points)}
+    plan.jobs.sort(key=lambda j: (order[json.dumps(j.point, sort_keys=True)], j.first))
     too_big = [j for j in plan.jobs if j.agents > spec.max_agents_per_job]
     if too_big:
         j = too_big[0]
@@ -208,10 +210,6 @@ def make_plan(spec: SweepSpec, folder, *, create: bool = True) -> Plan:
     if create:
         _write(plan, project)
     return plan
-
-
-def _points_index(spec: SweepSpec, point: dict) -> int:
-    return _points(spec).index(point)
 
 
 def _write(plan: Plan, project) -> None:
