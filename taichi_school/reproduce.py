@@ -3,10 +3,14 @@
 For figure FIG (``fig1`` ... ``fig6``, or ``all``) at scale S (``smoke``, ``laptop`` or
 ``paper``, the sweep file itself) it
 
-1. creates or updates the sweep ``configs/sweeps/paper/FIG.yaml`` (its scale S) in the data
-   space ``renders/reproduce/FIG-S/sweep/`` and runs what is missing (resumable: a second
+1. creates or updates the figure's sweep (its scale S) in the data space
+   ``renders/reproduce/FIG-S/sweep/`` and runs what is missing (resumable: a second
    call after an interrupt continues; ``--executor slurm`` submits and, without
-   ``--wait``, returns before the figure);
+   ``--wait``, returns before the figure). The sweep is ``configs/sweeps/paper/FIG.yaml``,
+   except that Fig. 3 is measured on Fig. 2's runs (the paper's Fig. 3 is the same
+   ensemble as Fig. 2's N_u = 1 and 3): ``reproduce fig3`` runs ``fig2.yaml`` in
+   ``renders/reproduce/fig2-S/sweep/`` (what it lacks) and draws from the N_u it shows,
+   so the two figures cost one sweep;
 2. measures it (:func:`taichi_school.analysis.table.analyze_runs` with the sweep's
    ``measure`` window and fit range; groups never pool unlike runs);
 3. writes into ``renders/reproduce/FIG-S/``: ``FIG.png`` and ``FIG.pdf`` (the paper's
@@ -38,13 +42,25 @@ SCALES = ("smoke", "laptop", "paper")
 
 @dataclass(frozen=True)
 class FigureSpec:
-    """One figure: its ``sweep`` (shipped sweep name), the plot ``kind``
-    (:data:`taichi_school.analysis.plots.FIGURES`, or "snapshots"), ``what`` it shows and
-    the group ``columns`` of its table.csv."""
+    """One figure: its ``name``, ``what`` it shows, the plot ``kind``
+    (:data:`taichi_school.analysis.plots.FIGURES`, or "snapshots"), the group ``columns``
+    of its table.csv, the ``sweep`` whose runs it draws (``configs/sweeps/paper/<sweep>.yaml``;
+    default: its own name) and ``N_u`` (the N_u values it shows; None: every one of the
+    sweep)."""
     name: str
     what: str
     kind: str
     columns: tuple
+    sweep: str = ""
+    N_u: tuple | None = None
+
+    @property
+    def sweep_name(self) -> str:
+        return self.sweep or self.name
+
+    @property
+    def shares_runs(self) -> bool:
+        return self.sweep_name != self.name
 
 
 _KEYS = ("N_u", "lambda", "zeta", "N", "window_start", "window_end")
@@ -54,7 +70,8 @@ FIGURES = {
     "fig2": FigureSpec("fig2", "p_m, the fraction of rotating clusters, vs zeta", "pm",
                        ("n_samples", "n_used", "n_rotating", "p_m", "p_m_low", "p_m_high")),
     "fig3": FigureSpec("fig3", "P, M, R_o, S_1, S_2, S_3 vs zeta and the cylinder prediction",
-                       "order-size", ("P", "M", "R_o", "S_1", "S_2", "S_3", "w", "M_cylinder")),
+                       "order-size", ("P", "M", "R_o", "S_1", "S_2", "S_3", "w", "M_cylinder"),
+                       sweep="fig2", N_u=(1, 3)),
     "fig4": FigureSpec("fig4", "the density f(x_P, z) on the vertical cross-section", "density",
                        ("n_used",)),
     "fig5": FigureSpec("fig5", "the vertical MSD; gamma and D_z vs zeta", "msd", ("D_z", "gamma")),
@@ -66,6 +83,16 @@ FIGURES = {
 def reproduction_folder(fig: str, scale: str) -> Path:
     """``renders/reproduce/<fig>-<scale>`` relative to the current directory."""
     return Path("renders") / "reproduce" / f"{fig}-{scale}"
+
+
+def data_space(spec: FigureSpec, scale: str, folder: Path, *, own: bool = False) -> Path:
+    """The sweep data space of figure ``spec`` drawn into ``folder``: ``folder/sweep``,
+    or for a figure that draws another figure's runs (Fig. 3: Fig. 2's) that figure's,
+    ``<folder's parent>/<sweep>-<scale>/sweep``; ``own`` (a single figure with ``--out``):
+    always ``folder/sweep``."""
+    if own or not spec.shares_runs:
+        return Path(folder) / "sweep"
+    return Path(folder).parent / f"{spec.sweep_name}-{scale}" / "sweep"
 
 
 def _check(fig: str, scale: str) -> list[str]:
@@ -89,25 +116,31 @@ def reproduce(fig: str, scale: str = "smoke", *, out=None, executor: str = "loca
     for name in _check(fig, scale):
         folder = Path(out) / f"{name}-{scale}" if out is not None and fig == "all" else \
             Path(out) if out is not None else reproduction_folder(name, scale)
-        code = max(code, _one(FIGURES[name], scale, folder, executor=executor, jobs=jobs, wait=wait,
-                              dry_run=dry_run, progress=progress, slurm_options=slurm_options, log=log))
+        data = data_space(FIGURES[name], scale, folder, own=out is not None and fig != "all")
+        code = max(code, _one(FIGURES[name], scale, folder, data, executor=executor, jobs=jobs,
+                              wait=wait, dry_run=dry_run, progress=progress,
+                              slurm_options=slurm_options, log=log))
         if code >= 128:
             break
     return code
 
 
-def _one(spec: FigureSpec, scale: str, folder: Path, *, executor, jobs, wait, dry_run, progress,
-         slurm_options, log) -> int:
+def _one(spec: FigureSpec, scale: str, folder: Path, data: Path, *, executor, jobs, wait, dry_run,
+         progress, slurm_options, log) -> int:
     import time
 
     from .sweep.run import run_sweep
-    sweep_name = f"paper/{spec.name}"
+    sweep_name = f"paper/{spec.sweep_name}"
     t0 = time.monotonic()
-    result = run_sweep(sweep_name, folder / "sweep", executor=executor, jobs=jobs, wait=wait,
+    result = run_sweep(sweep_name, data, executor=executor, jobs=jobs, wait=wait,
                        dry_run=dry_run, scale=None if scale == "paper" else scale, progress=progress,
                        slurm_options=slurm_options)
     if dry_run:
         print(f"{spec.name} ({scale}): {spec.what}")
+        if spec.shares_runs:
+            print(f"(drawn from the runs of {spec.sweep_name}'s sweep, configs/sweeps/{sweep_name}.yaml, "
+                  f"in {data}: the two figures share them" +
+                  (f"; it shows N_u = {', '.join(map(str, spec.N_u))})" if spec.N_u else ")"))
         print(result.text)
         return 0
     if result.exit_code >= 128:
@@ -117,10 +150,17 @@ def _one(spec: FigureSpec, scale: str, folder: Path, *, executor, jobs, wait, dr
             "they have ended) to draw the figure")
         return 0
     wall = time.monotonic() - t0
-    return _draw(spec, scale, folder, result.plan, wall, log)
+    return _draw(spec, scale, folder, data, result.plan, wall, log)
 
 
-def _draw(spec: FigureSpec, scale: str, folder: Path, plan, wall: float, log) -> int:
+def _shown(spec: FigureSpec, plan) -> list:
+    """The jobs of ``plan`` whose runs figure ``spec`` draws (its N_u values)."""
+    if spec.N_u is None:
+        return list(plan.jobs)
+    return [j for j in plan.jobs if int(j.config.model.N_u) in spec.N_u]
+
+
+def _draw(spec: FigureSpec, scale: str, folder: Path, data: Path, plan, wall: float, log) -> int:
     from .analysis.rundata import find_run_folders
     from .analysis.table import DEFAULT_FIT_RANGE, DEFAULT_WINDOW, GROUP_KEYS, analyze_runs, group_rows
     from .sweep.status import sweep_status
@@ -128,22 +168,25 @@ def _draw(spec: FigureSpec, scale: str, folder: Path, plan, wall: float, log) ->
     window = tuple(m.window) if m.window else DEFAULT_WINDOW
     fit_range = tuple(m.fit_range) if m.fit_range else DEFAULT_FIT_RANGE
     notes: list[str] = []
-    runs = find_run_folders([folder / "sweep"])
+    jobs = _shown(spec, plan)
+    wanted = {j.path.resolve() for j in jobs}
+    runs = [r for r in find_run_folders([data]) if Path(r).resolve() in wanted]
     analysis = analyze_runs(runs, window=window, fit_range=fit_range, single_since=m.single_since,
                             want_density=spec.kind == "density", warn=notes.append,
                             skip_unreadable=True)
     groups = group_rows(analysis.rows, GROUP_KEYS)
     found = {Path(r).resolve() for r in runs}
-    ordered = [j.path for j in plan.jobs if j.path.resolve() in found]  # the grid's order: the paper's
+    ordered = [j.path for j in jobs if j.path.resolve() in found]  # the grid's order: the paper's
     paths = _figure(spec, scale, folder, analysis, groups, ordered, window)
     if spec.kind == "density":
         table = _write_density_table(folder / "table.csv", analysis)
     else:
         table = _write_table(spec, folder / "table.csv", groups)
-    rows = sweep_status(folder / "sweep")
+    rows = [r for r in sweep_status(data)
+            if spec.N_u is None or r.point.get("model.N_u", spec.N_u[0]) in spec.N_u]
     complete = all(r.counts["completed"] == r.samples for r in rows)
-    report = _write_report(spec, scale, folder, plan, analysis, groups, rows, window, fit_range, wall,
-                           notes, paths)
+    report = _write_report(spec, scale, folder, data, plan, jobs, analysis, groups, rows, window,
+                           fit_range, wall, notes, paths)
     log(f"{spec.name} ({scale}): wrote " + ", ".join(str(p) for p in [*paths, table, report]))
     if not complete:
         log(f"{spec.name}: not every sample completed; the figure shows those that did (see "
@@ -252,20 +295,21 @@ def _write_density_table(path: Path, analysis) -> Path:
     return path
 
 
-def _write_report(spec, scale, folder, plan, analysis, groups, rows, window, fit_range, wall, notes,
-                  paths) -> Path:
+def _write_report(spec, scale, folder, data, plan, jobs, analysis, groups, rows, window, fit_range,
+                  wall, notes, paths) -> Path:
     from .engine.backend import versions
     from .files import atomic_write
     from .sweep.status import format_status
     rates = [r for row in rows for r in row.rates]
-    steps = plan.agent_steps
-    jobs = plan.jobs
+    steps = sum(j.agent_steps for j in jobs)
     t_end = max(j.config.integrator.duration for j in jobs)
     n = jobs[0].config.model.N
     lines = [f"# {spec.name}: {spec.what} ({scale} scale)", "",
              f"![{spec.name}]({paths[0].name})", "",
              "## What was run", "",
-             f"- sweep `configs/sweeps/paper/{spec.name}.yaml`, scale `{scale}`: "
+             f"- sweep `configs/sweeps/paper/{spec.sweep_name}.yaml`, scale `{scale}`, data space "
+             f"`{data}`" + (f" (shared with {spec.sweep_name}; this figure shows N_u = "
+                             f"{', '.join(map(str, spec.N_u))})" if spec.shares_runs else "") + ": "
              f"{len(jobs)} job(s), {sum(j.count for j in jobs)} sample(s), N = {n}, runs to t = {t_end:g} "
              f"(dt = {jobs[0].config.integrator.dt:g}); {steps:.3g} agent-steps in all",
              f"- averaging window: {_window_note(plan, window)}; MSD fit range [{fit_range[0]:g}, "

@@ -9,7 +9,7 @@ import subprocess
 
 import pytest
 
-from taichi_school.reproduce import FIGURES
+from taichi_school.reproduce import FIGURES, data_space
 from taichi_school.sweep.plan import make_plan
 from taichi_school.sweep.spec import load_sweep_spec
 
@@ -44,8 +44,12 @@ def test_every_figure_at_the_smoke_scale(smoke, fig):
     folder = where / "renders" / "reproduce" / f"{fig}-smoke"
     for name in (f"{fig}.png", f"{fig}.pdf", "table.csv", "report.md"):
         assert (folder / name).is_file() and (folder / name).stat().st_size > 0, name
-    spec = load_sweep_spec(f"paper/{fig}", "smoke")
-    points = {tuple(sorted(j.point.items())) for j in make_plan(spec, folder / "sweep", create=False).jobs}
+    figure = FIGURES[fig]
+    spec = load_sweep_spec(f"paper/{figure.sweep_name}", "smoke")
+    plan = make_plan(spec, data_space(figure, "smoke", folder), create=False)
+    assert plan.jobs and all(j.existing for j in plan.jobs)
+    points = {tuple(sorted(j.point.items())) for j in plan.jobs
+              if figure.N_u is None or j.point["model.N_u"] in figure.N_u}
     rows = _table(folder / "table.csv")
     report = (folder / "report.md").read_text(encoding="utf-8")
     assert "scale `smoke`" in report and f"![{fig}]({fig}.png)" in report
@@ -75,6 +79,19 @@ def test_every_figure_at_the_smoke_scale(smoke, fig):
         assert all(_finite(r, "D_z") and float(r["D_z"]) > 0 for r in rows)
 
 
+def test_fig3_draws_from_the_runs_of_fig2(smoke):
+    """Figs. 2 and 3 are one ensemble: ``reproduce all`` runs it once, in fig2's data space."""
+    where, p = smoke
+    base = where / "renders" / "reproduce"
+    assert not (base / "fig3-smoke" / "sweep").exists()
+    spec = load_sweep_spec("paper/fig2", "smoke")
+    workspace = [d for d in (base / "fig2-smoke" / "sweep" / "workspace").iterdir() if d.is_dir()]
+    assert len(workspace) == len(make_plan(spec, base / "fig2-smoke" / "sweep", create=False).jobs)
+    report = (base / "fig3-smoke" / "report.md").read_text(encoding="utf-8")
+    assert "configs/sweeps/paper/fig2.yaml" in report and "shared with fig2" in report
+    assert p.stderr.count("running") >= 1 and "sweep fig3" not in p.stderr
+
+
 def test_a_second_call_runs_nothing_and_bad_input_is_refused(smoke):
     where, _ = smoke
     p = _cli("reproduce", "fig2", cwd=where)
@@ -84,3 +101,15 @@ def test_a_second_call_runs_nothing_and_bad_input_is_refused(smoke):
     p = _cli("reproduce", "fig5", "--scale", "laptop", "--dry-run", cwd=where)
     assert p.returncode == 0 and "agent-steps" in p.stdout and "fig5 (laptop)" in p.stdout
     assert not (where / "renders" / "reproduce" / "fig5-laptop" / "sweep" / ".signac").exists()
+
+
+def test_fig3_shows_the_paper_s_N_u_of_the_shared_runs(tmp_path):
+    """At the paper scale fig2's sweep has N_u = 1, 2, 3; Fig. 3 draws N_u = 1 and 3 of it."""
+    from taichi_school.reproduce import _shown
+    plan = make_plan(load_sweep_spec("paper/fig2"), tmp_path / "sweep", create=False)
+    assert {j.point["model.N_u"] for j in _shown(FIGURES["fig2"], plan)} == {1, 2, 3}
+    shown = _shown(FIGURES["fig3"], plan)
+    assert {j.point["model.N_u"] for j in shown} == {1, 3}
+    assert len(shown) == 2 * len(plan.jobs) // 3
+    assert data_space(FIGURES["fig3"], "paper", tmp_path / "fig3-paper") == tmp_path / "fig2-paper" / "sweep"
+    assert data_space(FIGURES["fig3"], "paper", tmp_path / "mine", own=True) == tmp_path / "mine" / "sweep"

@@ -109,7 +109,9 @@ register("reproduce", "reproduce a figure of the paper: sweep, analysis, figure,
          description="Run the sweep of one of the paper's figures (configs/sweeps/paper/FIG.yaml) at a "
                      "scale (smoke, laptop, paper), analyse it and draw the figure into "
                      "renders/reproduce/<fig>-<scale>/: FIG.png, FIG.pdf, table.csv, report.md. "
-                     "Resumable: run it again after an interrupt.")
+                     "Fig. 3 draws from the runs of Fig. 2's sweep (fig2.yaml, in "
+                     "renders/reproduce/fig2-<scale>/sweep/). Resumable: run it again after an "
+                     "interrupt.")
 register("sweep-job", argparse.SUPPRESS, "taichi_school.cli.sweep:add_job_arguments",
          "taichi_school.cli.sweep:cmd_job",
          description="One job of a sweep in its job folder (started by the sweep's executors).")

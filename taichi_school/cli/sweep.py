@@ -100,7 +100,7 @@ def add_reproduce_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scale", choices=SCALES, default="smoke",
                    help="smoke (minutes, proves the pipeline; default), laptop (N = 3000, hours on 2 "
                         "cores) or paper (the paper's sweep)")
-    p.add_argument("--out", metavar="DIR", help="output folder (default: renders/reproduce/<fig>-<scale>)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: renders/reproduce/<fig>-<scale>; the runs go to DIR/sweep; with all, DIR/<fig>-<scale>)")
     p.add_argument("--executor", choices=("local", "slurm"), default="local")
     p.add_argument("--jobs", type=int, metavar="K", help="local: jobs run at once")
     p.add_argument("--wait", action="store_true", help="slurm: wait for the jobs, then draw")
