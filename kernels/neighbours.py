@@ -210,39 +210,59 @@ def precedes(d2a, ja, d2b, jb) -> ti.i32:
     return (d2a < d2b) | ((d2a == d2b) & (ja < jb))
 
 
-@ti.func
-def insert_candidate(candidate_d2, candidate_j: ti.i32, best_d2, best_index, count: ti.i32,
-                     capacity_used: ti.i32, capacity: ti.template()):
-    """Bounded-k insertion of candidate j into the sorted slots (best_d2, best_index);
-    ``candidate_j`` < 0 inserts nothing.
+#: Squared distance and index of an empty slot (and of a candidate that is not offered):
+#: farther than any candidate, so it never precedes a filled slot; indices are < 2^31 - 1.
+EMPTY_D2 = 1e30
+EMPTY_INDEX = 2147483647
 
-    The candidate swaps with every filled slot it precedes, carrying the
-    displaced entry on; the entry pushed past slot ``capacity_used`` - 1 is
-    dropped; an empty slot takes it and stops. Returns the updated slots and count.
-    Written with selects, not branches: Taichi keeps a vector whose components are
-    assigned under an ``if`` in memory, which made this the costliest part of a stage.
+
+@ti.func
+def empty_slots(capacity: ti.template()):
+    """Slots (squared distances, indices) for :func:`offer_candidate`, all empty."""
+    return ti.Vector([EMPTY_D2] * capacity), ti.Vector([EMPTY_INDEX] * capacity)
+
+
+@ti.func
+def insert_candidate(candidate_d2, candidate_j: ti.i32, best_d2, best_index, capacity_used: ti.i32,
+                     capacity: ti.template()):
+    """Bounded-k insertion of candidate j into the sorted slots (best_d2, best_index).
+
+    The candidate swaps with every slot of the first ``capacity_used`` it precedes, carrying
+    the displaced entry on; what is carried past the last one is dropped. Empty slots hold
+    (EMPTY_D2, EMPTY_INDEX), which every real candidate precedes, and an empty candidate
+    precedes nothing, so one comparison and four selects per slot do it all. Written
+    with selects, not branches: Taichi keeps a vector whose components are assigned
+    under an ``if`` in memory, which made this the costliest part of a stage.
     """
     for s in ti.static(range(capacity)):
-        active = (s < capacity_used) & (candidate_j >= 0)
-        fill = active & (s >= count)
-        swap = active & (s < count) & precedes(candidate_d2, candidate_j, best_d2[s], best_index[s])
-        take = fill | swap
+        take = (s < capacity_used) & precedes(candidate_d2, candidate_j, best_d2[s], best_index[s])
         held_d2 = best_d2[s]
         held_j = best_index[s]
         best_d2[s] = ti.select(take, candidate_d2, held_d2)
         best_index[s] = ti.select(take, candidate_j, held_j)
-        candidate_d2 = ti.select(swap, held_d2, candidate_d2)
-        candidate_j = ti.select(fill, -1, ti.select(swap, held_j, candidate_j))
+        candidate_d2 = ti.select(take, held_d2, candidate_d2)
+        candidate_j = ti.select(take, held_j, candidate_j)
     return best_d2, best_index
 
 
 @ti.func
 def offer_candidate(d2, j: ti.i32, valid, best_d2, best_index, count: ti.i32, capacity_used: ti.i32,
                     capacity: ti.template()):
-    """Insert j (squared distance d2) where ``valid``; returns the slots and the new count."""
-    best_d2, best_index = insert_candidate(d2, ti.select(valid, j, -1), best_d2, best_index, count,
-                                           capacity_used, capacity)
-    return best_d2, best_index, count + ti.select(valid & (count < capacity_used), 1, 0)
+    """Insert j (squared distance d2) where ``valid``; returns the slots and the number of
+    valid candidates offered so far (more than the filled slots once they are full)."""
+    best_d2, best_index = insert_candidate(ti.select(valid, d2, EMPTY_D2), ti.select(valid, j, EMPTY_INDEX),
+                                           best_d2, best_index, capacity_used, capacity)
+    return best_d2, best_index, count + ti.select(valid, 1, 0)
+
+
+@ti.func
+def finish_slots(best_d2, best_index, offered: ti.i32, capacity_used: ti.i32, capacity: ti.template()):
+    """The filled slots as the neighbour search returns them: (indices with -1 in unused
+    slots, squared distances, count = min(offered, capacity_used))."""
+    count = ti.min(offered, capacity_used)
+    for s in ti.static(range(capacity)):
+        best_index[s] = ti.select(s < count, best_index[s], -1)
+    return best_index, best_d2, count
 
 
 @ti.func
@@ -257,9 +277,8 @@ def nearest_in_cells(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.
     scan order. Returns (indices ivec[capacity], squared distances, count);
     unused slots hold index -1. ``capacity`` (compile-time) >= ``capacity_used``.
     """
-    best_index = ti.Vector([-1] * capacity)
-    best_d2 = ti.Vector([0.0] * capacity)
-    count = 0
+    best_d2, best_index = empty_slots(capacity)
+    offered = 0
     xi = positions[buffer, r, i]
     f0, l0, f1, l1 = row_pieces(query_cell[2] - 1, query_cell[2] + 1, grid.n[2])
     for k in range(9):
@@ -271,9 +290,9 @@ def nearest_in_cells(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.
                 j = cells.agents[r, a]
                 d = minimum_image(xi - positions[buffer, r, j], grid)
                 d2 = d.dot(d)
-                best_d2, best_index, count = offer_candidate(d2, j, (d2 <= radius2) & (j != i), best_d2,
-                                                             best_index, count, capacity_used, capacity)
-    return best_index, best_d2, count
+                best_d2, best_index, offered = offer_candidate(d2, j, (d2 <= radius2) & (j != i), best_d2,
+                                                               best_index, offered, capacity_used, capacity)
+    return finish_slots(best_d2, best_index, offered, capacity_used, capacity)
 
 
 @ti.func
@@ -296,15 +315,50 @@ def nearest_in_candidates(positions: ti.template(), buffer: ti.i32, r: ti.i32, i
         best_index, best_d2, count = nearest_in_cells(
             positions, buffer, r, i, unflatten_cell(cells.agent_cell[r, i], grid), capacity_used,
             radius2, grid, cells, capacity)
+    elif interior(positions[buffer, r, i], grid):
+        best_index, best_d2, count = scan_candidates(positions, buffer, r, i, capacity_used, radius2, grid,
+                                                     candidates, capacity, False)
     else:
-        xi = positions[buffer, r, i]
-        for a in range(size):
-            j = candidates.index[r, i, a]
-            d = minimum_image(xi - positions[buffer, r, j], grid)
-            d2 = d.dot(d)
-            best_d2, best_index, count = offer_candidate(d2, j, d2 <= radius2, best_d2, best_index,
-                                                         count, capacity_used, capacity)
+        best_index, best_d2, count = scan_candidates(positions, buffer, r, i, capacity_used, radius2, grid,
+                                                     candidates, capacity, True)
     return best_index, best_d2, count
+
+
+@ti.func
+def interior(x, grid: ti.template()):
+    """Whether x is ``grid.interior_margin`` (r_e + 3 S) or more from every face of the box.
+
+    Then every agent of its Verlet list (within r_e + S at the build, each moved less than
+    S/2 since) is held in the same periodic image as x: its stored position (the wrapped
+    start-of-step one, moved less than S/4 in the step) is within r_e + 2 S of x and more
+    than S from every face, where no other image of it lies, so x - x_j is already the
+    minimum image, which would return it unchanged."""
+    m = grid.interior_margin
+    inside = True
+    for k in ti.static(range(3)):
+        inside = inside & (x[k] >= m) & (x[k] < grid.L[k] - m)
+    return inside
+
+
+@ti.func
+def scan_candidates(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32,
+                    capacity_used: ti.i32, radius2, grid: ti.template(), candidates: ti.template(),
+                    capacity: ti.template(), wrap: ti.template()):
+    """The nearest of i's Verlet list (see :func:`nearest_in_candidates`); ``wrap``
+    (compile-time): take the minimum image of each displacement (not needed, and skipped,
+    for an :func:`interior` agent)."""
+    slot_d2, slot_index = empty_slots(capacity)
+    offered = 0
+    xi = positions[buffer, r, i]
+    for a in range(candidates.size[r, i]):
+        j = candidates.index[r, i, a]
+        d = xi - positions[buffer, r, j]
+        if ti.static(wrap):
+            d = minimum_image(d, grid)
+        d2 = d.dot(d)
+        slot_d2, slot_index, offered = offer_candidate(d2, j, d2 <= radius2, slot_d2, slot_index,
+                                                       offered, capacity_used, capacity)
+    return finish_slots(slot_d2, slot_index, offered, capacity_used, capacity)
 
 
 @ti.func

@@ -53,6 +53,7 @@ class Grid(NamedTuple):
     candidate_radius2: float
     move_limit2: float
     shell_blocks: int
+    interior_margin: float  # an agent this far from every face scans its list without wrapping
     cpu: bool = True   # bin serially per replica (CPU) or in parallel passes (GPUs)
 
 
@@ -112,7 +113,8 @@ def make_grid(L, r_e: float, r_a: float, n_agents: int, skin: float = NEIGHBOUR_
     return Grid(L=tuple(float(x) for x in L), n=n, h=h, n_cells=n[0] * n[1] * n[2],
                 slab=n[1] * n[2], reach=reach, full=full, n_agents=int(n_agents),
                 shell_scan_all=scan_all, skin=skin, candidate_radius2=(r_e + skin) ** 2,
-                move_limit2=(0.25 * skin) ** 2, shell_blocks=int(blocks))
+                move_limit2=(0.25 * skin) ** 2, shell_blocks=int(blocks),
+                interior_margin=r_e + 3 * skin)
 
 
 class Simulation:
