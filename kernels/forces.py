@@ -23,10 +23,9 @@ from .neighbours import minimum_image, piece_range, row_pieces, wrap_cell
 def unit_or_zero(d):
     """d/|d|, or the zero vector where |d| = 0 (no direction, never NaN)."""
     length = d.norm()
-    result = ti.Vector([0.0, 0.0, 0.0])
-    if length > 0:
-        result = d / length
-    return result
+    # Selects, not a branch (a vector assigned under an ``if`` is kept in memory); the
+    # division is the same one, by 1 where it is thrown away.
+    return ti.select(length > 0, d / ti.select(length > 0, length, 1.0), 0.0)
 
 
 @ti.func

@@ -20,16 +20,10 @@ def rk4_stage(stage: ti.i32, y0, k, weighted_sum, dt):
     stage 0), with w = (1/6, 1/3, 1/3, 1/6). Returns (next, weighted_sum):
     ``next`` is the input of stage + 1, or y(t + dt) after stage 3.
     """
-    weight = 1.0 / 3.0
-    if (stage == 0) | (stage == 3):
-        weight = 1.0 / 6.0
-    if stage == 0:
-        weighted_sum = weight * k
-    else:
-        weighted_sum = weighted_sum + weight * k
-    next_value = y0 + dt * weighted_sum
-    if stage < 2:
-        next_value = y0 + 0.5 * dt * k
-    elif stage == 2:
-        next_value = y0 + dt * k
+    # Selects, not branches (a vector assigned under an ``if`` is kept in memory); each
+    # value is the one the branch would give, bit for bit.
+    weight = ti.select((stage == 0) | (stage == 3), 1.0 / 6.0, 1.0 / 3.0)
+    weighted_sum = ti.select(stage == 0, weight * k, weighted_sum + weight * k)
+    next_value = ti.select(stage < 2, y0 + 0.5 * dt * k,
+                           ti.select(stage == 2, y0 + dt * k, y0 + dt * weighted_sum))
     return next_value, weighted_sum
