@@ -219,3 +219,13 @@ def subprocess_env() -> dict:
     env = dict(os.environ)
     env.pop("PYTHONPATH", None)
     return env
+
+
+def require_part(problem: str | None) -> None:
+    """Skip with ``problem`` (why a real part a test needs, SLURM or a Vulkan device, is not
+    usable here), or fail under ``CI=true``, where CI has installed the part and a missing
+    one is a broken CI, not a reason to skip. ``None``: the part is there."""
+    if problem:
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"CI=true but {problem}")
+        pytest.skip(problem)

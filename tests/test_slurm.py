@@ -6,7 +6,6 @@ warning checkpoints and requeues. Without SLURM these tests skip, saying why; wi
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import time
@@ -44,11 +43,8 @@ def _slurm_problem() -> str | None:
 
 @pytest.fixture(scope="module")
 def slurm():
-    problem = _slurm_problem()
-    if problem:
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"CI=true but {problem}")
-        pytest.skip(problem)
+    from conftest import require_part
+    require_part(_slurm_problem())
 
 
 def _write(folder: Path, name: str, **changes) -> Path:

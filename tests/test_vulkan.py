@@ -47,11 +47,8 @@ def _vulkan_problem() -> str | None:
 
 @pytest.fixture(scope="module")
 def vulkan():
-    problem = _vulkan_problem()
-    if problem:
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"CI=true but {problem}")
-        pytest.skip(problem)
+    from conftest import require_part
+    require_part(_vulkan_problem())
     from taichi_school.engine.devices import vulkan_has_float64
     return {"f64": vulkan_has_float64()}
 

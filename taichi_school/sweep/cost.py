@@ -12,8 +12,9 @@ from __future__ import annotations
 __all__ = ["BENCHMARK_RATES", "benchmark_rate", "format_duration"]
 
 #: Agent-steps per second of one job on 2 CPU threads (f64, N = 3000, settled school) by
-#: replicas in the job: README "Performance" (2026-12-12).
-BENCHMARK_RATES = {1: 6.6e5, 8: 1.05e6}
+#: replicas in the job: README "Performance" (2026-12-16; the middle of the measured
+#: ranges, which drift by up to 1.5x on the shared development machine).
+BENCHMARK_RATES = {1: 7.5e5, 8: 1.2e6}
 
 
 def benchmark_rate(replicas: int) -> float:

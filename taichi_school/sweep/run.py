@@ -30,30 +30,27 @@ class SweepResult:
     text: str = ""
 
 
-def _known_rate(plan: Plan) -> float | None:
-    rates = []
-    for j in plan.jobs:
-        if j.job is not None:
-            st = job_state(j.path, j.count)
-            if st.rate:
-                rates.append(float(st.rate))
-    return sum(rates) / len(rates) if rates else None
-
-
 def dry_run_table(plan: Plan, rate: float | None = None) -> str:
-    """The jobs of ``plan`` with their agents, agent-steps and estimated wall time."""
-    measured = _known_rate(plan)
+    """The jobs of ``plan`` with their agents, agent-steps and estimated wall time (at
+    ``rate``, else the mean rate of this sweep's jobs that ran, else the benchmark's)."""
     lines = [f"sweep {plan.spec.name}: {len(plan.jobs)} job(s) in {plan.folder}"]
     head = ["job", "state point", "samples", "agents", "agent-steps", "state"]
     rows = []
+    rates = []
     todo_steps = 0
     for k, j in enumerate(plan.jobs):
-        state = job_state(j.path, j.count, j.config.integrator.n_steps).state if j.job else "new"
+        state = "new"
+        if j.job is not None:
+            st = job_state(j.path, j.count, j.config.integrator.n_steps)  # one read of run.json
+            state = st.state
+            if st.rate:
+                rates.append(float(st.rate))
         if state not in ("completed",):
             todo_steps += j.agent_steps
         first, last = j.first, j.first + j.count - 1
         rows.append([str(k), j.label().rsplit(" sample", 1)[0], f"{first}-{last}" if last > first else
                      str(first), str(j.agents), f"{j.agent_steps:.3g}", state])
+    measured = sum(rates) / len(rates) if rates else None
     widths = [max(len(r[i]) for r in [head] + rows) for i in range(len(head))]
     lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in [head] + rows]
     per_job = [benchmark_rate(j.count) for j in plan.jobs] or [benchmark_rate(1)]
