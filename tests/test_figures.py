@@ -133,17 +133,43 @@ def test_pm_one_curve_per_size_with_wilson_bars(sizes):
 
 
 def test_order_size_standard_errors_and_curves(sizes):
+    """Two series (N = 100, 300): a column each, as the paper's Fig. 3 (a), (b); order
+    parameters on top, sizes below, the cylinder predictions in (a) only."""
     fig = plots.make_figure("order-size", sizes)
     no_title_no_unit_one(fig)
-    ax1, ax2 = fig.axes
-    assert ax1.get_ylabel() == "$P$, $M$" and ax2.get_ylabel() == "$R_o$, $S_a$ [$r_e$]"
-    assert len(errorbars(ax1)) == 2 * 2 and len(errorbars(ax2)) == 2 * 4  # (P, M), (R_o, S_1..3) per size
-    labels = [c.get_label() for c in errorbars(ax2)]
-    assert "$R_o$ ($N$ = 100)" in labels and "$R_o$ ($N$ = 300)" in labels
-    r_o = errorbars(ax2)[labels.index("$R_o$ ($N$ = 100)")]
+    order_a, order_b, sizes_a, sizes_b = fig.axes
+    assert order_a.get_ylabel() == order_b.get_ylabel() == "$P$, $M$"
+    assert sizes_a.get_ylabel() == sizes_b.get_ylabel() == "$R_o$, $S_a$ [$r_e$]"
+    assert [t.get_text() for t in order_a.texts][0] == "(a) $N$ = 100"
+    assert [t.get_text() for t in order_b.texts][0] == "(b) $N$ = 300"
+    for ax in (order_a, order_b):
+        assert [c.get_label() for c in errorbars(ax)] == ["$P$", "$M$"]
+    for ax in (sizes_a, sizes_b):
+        assert [c.get_label() for c in errorbars(ax)] == ["$R_o$", "$S_1$", "$S_2$", "$S_3$"]
+    r_o = errorbars(sizes_a)[0]
     assert list(r_o.lines[0].get_data()[1]) == pytest.approx([4.0, 4.0])
     half = np.diff(bar_extent(r_o), axis=1).ravel() / 2
     assert half == pytest.approx([1 / math.sqrt(3)] * 2)  # s / sqrt(n), s = 1, n = 3
+    # Psi(S_3/R_o) from the group means (S_3 = 3, R_o = 4), in (a) only; no w recorded here
+    from taichi_school.analysis.cylinder import psi
+    lines = {ln.get_label(): ln for ln in order_a.get_lines()}
+    assert list(lines["$\\Psi(S_3/R_o)$"].get_ydata()) == pytest.approx([float(psi(3.0 / 4.0))] * 2)
+    assert not any("Psi" in ln.get_label() for ln in order_b.get_lines())
+    assert any("no cylinder-theory curve" in t.get_text() for t in order_a.texts)
+
+
+def test_pm_close_up_panel_beside_every_zeta(tmp_path):
+    """Points at zeta <= 0.2 and beyond: the paper's Fig. 2, (a) the close-up, (b) all."""
+    folders = [make_run(tmp_path / f"z{zeta:g}", 100, zeta, (1, 0, 0)) for zeta in (0.0, 0.1, 0.2, 1.0)]
+    analysis = analyze_runs(folders, window=(2.0, 4.0), warn=lambda message: None)
+    fig = plots.make_figure("pm", analysis)
+    ax_a, ax_b = fig.axes
+    (a,), (b,) = errorbars(ax_a), errorbars(ax_b)
+    assert list(a.lines[0].get_data()[0]) == [0.0, 0.1, 0.2]
+    assert list(b.lines[0].get_data()[0]) == [0.0, 0.1, 0.2, 1.0]
+    assert list(b.lines[0].get_data()[1]) == pytest.approx([1 / 3] * 4)
+    assert ax_a.get_xlim()[1] == pytest.approx(0.21) and ax_a.get_xlabel() == ax_b.get_xlabel() == r"$\zeta$"
+    assert [t.get_text() for t in ax_a.texts] == ["(a)"] and [t.get_text() for t in ax_b.texts] == ["(b)"]
 
 
 def test_density_panels_share_one_colour_scale(sizes):

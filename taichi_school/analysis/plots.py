@@ -17,9 +17,12 @@ N, ...) agrees, and a legend names the keys that differ (``N = 100``, ``N = 300`
 - ``pm``: p_m (rotating clusters among the single-cluster samples) against
   zeta, one line per state point, error bars the 95 % Wilson score interval
   (:func:`~taichi_school.analysis.averages.wilson_interval`) of n_rotating out of n_used;
-- ``order-size``: mean P and M against zeta (left) with the rotating-cylinder
-  prediction M = w Psi(S_3/R_o) from the group means, and mean R_o, S_1, S_2,
-  S_3 (right);
+  as the paper's Fig. 2, a close-up (a) of zeta <= 0.2 beside (b) every zeta when
+  the points allow one;
+- ``order-size``: mean P and M against zeta with the rotating-cylinder predictions
+  M = Psi(S_3/R_o) and M = w Psi(S_3/R_o) from the group means, and mean R_o, S_1,
+  S_2, S_3; as the paper's Fig. 3, a column per series ((a) N_u = 1, (b) N_u = 3;
+  the predictions in (a)) for two to four series, else the series overlaid;
 - ``density``: the cross-section density map f(x_P, z) [r_e^-2] of each state
   point, summed over its samples, all panels on one colour scale (0 to the
   largest value, or ``density_range``) and the same axes, cut to the bins that
@@ -203,11 +206,16 @@ def _group_members(analysis, keys):
 
 # --------------------------------------------------------------------------- figures
 
-def _figure_pm(Figure, analysis, groups, keys, opts):
-    fig = Figure(figsize=(5.2, 3.9), layout="constrained")
-    ax = fig.add_subplot()
+#: The zeta range of Fig. 2 (a) of the paper, a close-up of the small-gravity side.
+PM_ZOOM = 0.2
+#: Series (state points other than zeta) drawn as panels of their own by ``order-size``
+#: (the paper's Fig. 3: (a) N_u = 1, (b) N_u = 3); more are overlaid in one pair of panels.
+MAX_PANEL_SERIES = 4
+
+
+def _draw_pm(ax, series) -> list:
     zetas = []
-    for i, (label, gs) in enumerate(_series(groups, keys).items()):
+    for i, (label, gs) in enumerate(series.items()):
         z, pm = _arr(gs, "zeta"), _arr(gs, "p_m")
         lo, hi = np.array([pm_interval(g) for g in gs], dtype=np.float64).reshape(-1, 2).T
         zetas += list(z)
@@ -215,48 +223,120 @@ def _figure_pm(Figure, analysis, groups, keys, opts):
         ax.errorbar(z, pm, yerr=yerr, marker=_MARKERS[i % len(_MARKERS)], capsize=3, label=label or None)
     ax.set_ylim(-0.05, 1.05)
     ax.set_ylabel("$p_m$")
-    _zeta_axis(ax, zetas)
-    _legend(ax, fontsize="small")
+    return zetas
+
+
+def _figure_pm(Figure, analysis, groups, keys, opts):
+    """One panel; or, when two or more points lie at zeta <= PM_ZOOM and some beyond it, the
+    paper's two: (a) zeta in [0, PM_ZOOM] (the points there), (b) every zeta."""
+    series = _series(groups, keys)
+    zetas = np.array([g["zeta"] for g in groups], dtype=np.float64)
+    zoom = np.sum(zetas <= PM_ZOOM * (1 + 1e-9)) >= 2 and np.any(zetas > PM_ZOOM * (1 + 1e-9))
+    if zoom:
+        fig = Figure(figsize=(9.6, 3.9), layout="constrained")
+        ax_a, ax_b = fig.subplots(1, 2)
+        near = {label: [g for g in gs if g["zeta"] <= PM_ZOOM * (1 + 1e-9)] for label, gs in series.items()}
+        _draw_pm(ax_a, {k: v for k, v in near.items() if v})
+        ax_a.set_xlim(-0.01 * PM_ZOOM, 1.05 * PM_ZOOM)
+        ax_a.set_xlabel(r"$\zeta$")
+        _zeta_axis(ax_b, _draw_pm(ax_b, series))
+        for ax, tag in ((ax_a, "(a)"), (ax_b, "(b)")):
+            ax.text(0.02, 0.97, tag, transform=ax.transAxes, va="top", fontsize="medium")
+        _legend(ax_b, fontsize="small")
+        axes_titles = ((ax_a, rf"$\zeta \leq$ {PM_ZOOM:g}"), (ax_b, r"every $\zeta$"))
+    else:
+        fig = Figure(figsize=(5.2, 3.9), layout="constrained")
+        ax = fig.add_subplot()
+        _zeta_axis(ax, _draw_pm(ax, series))
+        _legend(ax, fontsize="small")
+        axes_titles = ()
     n = sum(g["n_used"] for g in groups)
     _titles(fig, opts, analysis, keys, f"Rotating-cluster fraction $p_m$ ({n} single-cluster samples, "
-                                        "95 % Wilson intervals)")
+                                        "95 % Wilson intervals)", axes_titles)
     return fig
 
 
+def _draw_order(ax, gs, ls: str, suffix: str, theory: bool) -> None:
+    """P and M with standard errors; with ``theory`` the cylinder predictions from the
+    group means: M = Psi(S_3/R_o) (w = 1) and M = w Psi(S_3/R_o)."""
+    z = _arr(gs, "zeta")
+    ax.errorbar(z, _arr(gs, "P"), yerr=standard_error(gs, "P"), color="C0", ls=ls, marker="o",
+                capsize=3, label="$P$" + suffix)
+    ax.errorbar(z, _arr(gs, "M"), yerr=standard_error(gs, "M"), color="C3", ls=ls, marker="s",
+                capsize=3, label="$M$" + suffix)
+    if not theory:
+        return
+    from .cylinder import predicted_M
+    S3, Ro = _arr(gs, "S_3"), _arr(gs, "R_o")
+    ok = np.isfinite(S3) & np.isfinite(Ro) & (Ro > 0)
+    if np.any(ok):
+        psi = np.full(z.shape, np.nan)
+        psi[ok] = predicted_M(1.0, S3[ok], Ro[ok])
+        ax.plot(z, psi, color="0.5", ls=ls, marker="+", lw=1.0, label=r"$\Psi(S_3/R_o)$" + suffix)
+    mc = _arr(gs, "M_cylinder")
+    if np.any(np.isfinite(mc)):
+        ax.plot(z, mc, color="k", ls=ls, marker="x", lw=1.2, label=r"$w\,\Psi(S_3/R_o)$" + suffix)
+
+
+def _draw_sizes(ax, gs, ls: str, suffix: str) -> None:
+    z = _arr(gs, "zeta")
+    for q, sym, c, m in (("R_o", "$R_o$", "C2", "D"), ("S_1", "$S_1$", "C4", "^"),
+                         ("S_2", "$S_2$", "C5", "v"), ("S_3", "$S_3$", "C1", "o")):
+        ax.errorbar(z, _arr(gs, q), yerr=standard_error(gs, q), color=c, ls=ls, marker=m, capsize=3,
+                    label=sym + suffix)
+
+
 def _figure_order_size(Figure, analysis, groups, keys, opts):
-    fig = Figure(figsize=(10.0, 4.0), layout="constrained")
-    ax1, ax2 = fig.subplots(1, 2)
-    styles = ["-", "--", ":", "-."]
-    zetas = []
+    """Order parameters (top or left) and sizes (bottom or right) against zeta. Two to
+    MAX_PANEL_SERIES series (e.g. N_u = 1 and 3, the paper's Fig. 3 (a) and (b)) get a
+    column each, the cylinder predictions in the first; otherwise one pair of panels with
+    the series overlaid by line style."""
     series = _series(groups, keys)
-    for i, (label, gs) in enumerate(series.items()):
-        ls = styles[i % len(styles)]
-        suffix = f" ({label})" if label else ""
-        z = _arr(gs, "zeta")
-        zetas += list(z)
-        ax1.errorbar(z, _arr(gs, "P"), yerr=standard_error(gs, "P"), color="C0", ls=ls, marker="o",
-                     capsize=3, label="$P$" + suffix)
-        ax1.errorbar(z, _arr(gs, "M"), yerr=standard_error(gs, "M"), color="C3", ls=ls, marker="s",
-                     capsize=3, label="$M$" + suffix)
-        mc = _arr(gs, "M_cylinder")
-        if np.any(np.isfinite(mc)):
-            ax1.plot(z, mc, color="k", ls=ls, marker="x", lw=1.2, label=r"$w\,\Psi(S_3/R_o)$" + suffix)
-        for q, sym, c, m in (("R_o", "$R_o$", "C2", "D"), ("S_1", "$S_1$", "C4", "^"),
-                             ("S_2", "$S_2$", "C5", "v"), ("S_3", "$S_3$", "C1", "o")):
-            ax2.errorbar(z, _arr(gs, q), yerr=standard_error(gs, q), color=c, ls=ls, marker=m, capsize=3,
-                         label=sym + suffix)
-    if not any(np.any(np.isfinite(_arr(gs, "M_cylinder"))) for gs in series.values()):
-        ax1.text(0.02, 0.02, "no cylinder-theory curve: no swirl weight $w$ recorded\n"
-                 "(set analysis.swirl_every or keep a trajectory)", transform=ax1.transAxes,
-                 fontsize="x-small", va="bottom")
-    ax1.set_ylim(-0.05, 1.05)
-    ax1.set_ylabel("$P$, $M$")
-    ax2.set_ylabel("$R_o$, $S_a$ [$r_e$]")
-    for ax in (ax1, ax2):
-        _zeta_axis(ax, zetas)
+    zetas = [g["zeta"] for g in groups]
+    if 2 <= len(series) <= MAX_PANEL_SERIES:
+        cols = len(series)
+        fig = Figure(figsize=(4.4 * cols, 6.6), layout="constrained")
+        grid = fig.subplots(2, cols, sharex="col")
+        axes_titles = []
+        for k, (label, gs) in enumerate(series.items()):
+            top, bottom = grid[0][k], grid[1][k]
+            _draw_order(top, gs, "-", "", theory=k == 0)
+            _draw_sizes(bottom, gs, "-", "")
+            top.text(0.02, 0.97, f"({chr(ord('a') + k)}) {label}", transform=top.transAxes, va="top",
+                     fontsize="medium")
+            axes_titles.append((top, label))
+        panels = [ax for row in grid for ax in row]
+        order_axes, size_axes = list(grid[0]), list(grid[1])
+        for ax in panels[cols:]:
+            _zeta_axis(ax, zetas)
+        for ax in panels[:cols]:
+            _zeta_axis(ax, zetas)
+            ax.set_xlabel("")
+    else:
+        fig = Figure(figsize=(10.0, 4.0), layout="constrained")
+        ax1, ax2 = fig.subplots(1, 2)
+        styles = ["-", "--", ":", "-."]
+        for i, (label, gs) in enumerate(series.items()):
+            suffix = f" ({label})" if label else ""
+            _draw_order(ax1, gs, styles[i % len(styles)], suffix, theory=True)
+            _draw_sizes(ax2, gs, styles[i % len(styles)], suffix)
+        order_axes, size_axes, panels = [ax1], [ax2], [ax1, ax2]
+        for ax in panels:
+            _zeta_axis(ax, zetas)
+        axes_titles = ((ax1, "Order parameters"), (ax2, "Outer radius and sizes"))
+    for ax in order_axes:
+        ax.set_ylim(-0.05, 1.05)
+        ax.set_ylabel("$P$, $M$")
+    for ax in size_axes:
+        ax.set_ylabel("$R_o$, $S_a$ [$r_e$]")
+    for ax in panels:
         _legend(ax, fontsize="x-small")
+    if not any(np.any(np.isfinite(_arr(gs, "M_cylinder"))) for gs in series.values()):
+        order_axes[0].text(0.02, 0.02, "no cylinder-theory curve: no swirl weight $w$ recorded\n"
+                           "(set analysis.swirl_every or keep a trajectory)",
+                           transform=order_axes[0].transAxes, fontsize="x-small", va="bottom")
     _titles(fig, opts, analysis, keys, r"Order and size against $\zeta$ (mean $\pm$ s.e. over samples)",
-            ((ax1, "Order parameters"), (ax2, "Outer radius and sizes")))
+            axes_titles)
     return fig
 
 
