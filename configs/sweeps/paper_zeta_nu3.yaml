@@ -15,8 +15,6 @@ samples: 100
 replicas_per_job: 8                 # the engine's fastest batch on 2 cores (README, Performance)
 seed: 3
 max_agents_per_job: 2000000
-local:
-  jobs: 1
 slurm:
   time_min: 1440                    # a job of 8 x 3000 agents to t = 3000 takes about 1 day on 2 cores;
   cpus_per_task: 2                  #   longer jobs checkpoint and requeue at the limit

@@ -30,8 +30,8 @@ def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--executor", choices=("local", "slurm"), default="local",
                    help="local: worker processes on this machine (default); slurm: a SLURM job array")
     p.add_argument("--jobs", type=int, metavar="K",
-                   help="local: jobs run at once (default: the file's local.jobs, 1); the cores are "
-                        "split between them")
+                   help="local: jobs run at once (default: the file's local.jobs, else one per core); "
+                        "the cores are split between them")
     p.add_argument("--scale", metavar="NAME", help="a named scale of the file (its scales: section)")
     p.add_argument("--wait", action="store_true",
                    help="slurm: block until every job has ended, then print the status table")
@@ -102,7 +102,8 @@ def add_reproduce_arguments(p: argparse.ArgumentParser) -> None:
                         "cores) or paper (the paper's sweep)")
     p.add_argument("--out", metavar="DIR", help="output folder (default: renders/reproduce/<fig>-<scale>; the runs go to DIR/sweep; with all, DIR/<fig>-<scale>)")
     p.add_argument("--executor", choices=("local", "slurm"), default="local")
-    p.add_argument("--jobs", type=int, metavar="K", help="local: jobs run at once")
+    p.add_argument("--jobs", type=int, metavar="K",
+                   help="local: jobs run at once (default: one per core; the cores are split between them)")
     p.add_argument("--wait", action="store_true", help="slurm: wait for the jobs, then draw")
     p.add_argument("--dry-run", action="store_true", help="print the jobs, agent-steps and time estimate")
     p.add_argument("--progress", choices=("auto", "bar", "log", "none"), default="auto")

@@ -1,8 +1,11 @@
 """The embedded executor: the jobs of a sweep in K worker processes on this machine.
 
 Every job that is not completed and not running (:mod:`.jobs`) goes to a worker
-(``taichi-school sweep-job JOB_FOLDER --threads T``, its own process group), at most ``jobs`` at a time; the machine's cores are split between them
-(``T = max(1, cores // jobs)``). A worker's output goes to ``logs/<job id>.log`` in the
+(``taichi-school sweep-job JOB_FOLDER --threads T``, its own process group), at most ``jobs``
+at a time (default: one per core, at most one per job to run); the machine's cores are
+split between them (``T = max(1, cores // jobs)``). One thread per job is the default
+because Taichi's CPU loops scale sub-linearly: on 2 cores two one-thread jobs run
+1.3-1.4x the agent-steps per second of one two-thread job (README, Performance). A worker's output goes to ``logs/<job id>.log`` in the
 sweep folder. Progress: one line per job that ends (or a tqdm bar on a terminal).
 
 The first Ctrl-C (SIGINT) or SIGTERM is passed on to every worker as SIGTERM: each
@@ -55,17 +58,19 @@ def _log(msg: str, bar=None) -> None:
         print(line, file=sys.stderr, flush=True)
 
 
-def run_local(plan, jobs: int = 1, progress: str = "auto", threads: int | None = None) -> LocalResult:
+def run_local(plan, jobs: int | None = None, progress: str = "auto",
+              threads: int | None = None) -> LocalResult:
     """Run every job of ``plan`` (:class:`~.plan.Plan`) that is not completed or running,
-    in at most ``jobs`` worker processes; returns a :class:`LocalResult` (exit code 0 when
-    every job ran to completion, 1 when one failed, 130/143 after a signal)."""
+    in at most ``jobs`` worker processes (None: one per usable core); returns a
+    :class:`LocalResult` (exit code 0 when every job ran to completion, 1 when one failed,
+    130/143 after a signal)."""
     todo = [j for j in plan.jobs
             if job_state(j.path, j.count, j.config.integrator.n_steps).state
             not in ("completed", "running")]
     result = LocalResult()
     if not todo:
         return result
-    jobs = max(1, min(int(jobs), len(todo)))
+    jobs = max(1, min(int(jobs or usable_cores()), len(todo)))
     threads = threads or max(1, usable_cores() // jobs)
     logs = Path(plan.folder) / LOGS
     logs.mkdir(parents=True, exist_ok=True)
