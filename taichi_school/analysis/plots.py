@@ -50,13 +50,11 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import UsageError
+from .plot_common import (AUTO_TITLE, SYMBOLS, column, differing, group_members,  # noqa: F401
+                          legend_if_labelled, pm_interval, run_names, series_by_state, set_titles,
+                          standard_error, state_keys, state_label, zeta_axis)
 
 FIGURES = ("pm", "order-size", "density", "msd", "axis")
-#: mathtext symbols of the state-point keys (others are shown as they are).
-SYMBOLS = {"N": "$N$", "N_u": "$N_u$", "lambda": r"$\lambda$", "zeta": r"$\zeta$", "L": "$L$",
-           "dt": r"$\delta t$", "window_start": r"$t_\mathrm{start}$", "window_end": r"$t_\mathrm{end}$"}
-#: ``title`` of :func:`make_figure` that asks for the generated titles.
-AUTO_TITLE = "auto"
 _MARKERS = "os^vDP*X"
 
 
@@ -72,138 +70,6 @@ def require_matplotlib():
     return Figure
 
 
-# --------------------------------------------------------------------------- state points
-
-def _hashable(v):
-    return tuple(_hashable(x) for x in v) if isinstance(v, (list, tuple, np.ndarray)) else v
-
-
-def _fmt(v) -> str:
-    if isinstance(v, (list, tuple, np.ndarray)):
-        return "×".join(_fmt(x) for x in v)
-    return f"{v:g}" if isinstance(v, (int, float, np.number)) else str(v)
-
-
-def _value(row, key):
-    """A row's (or group's) value of a state-point key: its own column, else its ``state`` entry."""
-    return _hashable(row[key] if key in row else row.get("state", {}).get(key))
-
-
-def state_keys(rows) -> tuple[str, ...]:
-    """The keys of a state point in ``rows`` (:attr:`Analysis.rows`): those
-    :func:`~taichi_school.analysis.table.grouping_keys` forms groups of N_u, lambda, zeta by
-    (N, L, dt, the window and every other state-point key that differs). Samples are
-    averaged together only when all of them agree."""
-    from .table import GROUP_KEYS, grouping_keys
-    return tuple(grouping_keys(rows, GROUP_KEYS))
-
-
-def differing(items, keys) -> tuple[str, ...]:
-    """The ``keys`` whose values differ between ``items`` (rows or groups: dicts)."""
-    return tuple(k for k in keys if len({_value(it, k) for it in items}) > 1)
-
-
-def state_label(item, keys) -> str:
-    """``$N_u$ = 3, $\\lambda$ = 9`` for ``keys`` of ``item`` ("" without keys)."""
-    return ", ".join(f"{SYMBOLS.get(k, k)} = {_fmt(_value(item, k))}" for k in keys)
-
-
-def run_names(runs) -> dict:
-    """Run labels -> names relative to their common parent folder (one run: its folder name)."""
-    runs = list(dict.fromkeys(runs))
-    if len(runs) == 1:
-        return {runs[0]: Path(runs[0]).name or runs[0]}
-    try:
-        common = os.path.commonpath([os.path.abspath(r) for r in runs])
-    except ValueError:  # different drives
-        return {r: r for r in runs}
-    return {r: os.path.relpath(os.path.abspath(r), common) for r in runs}
-
-
-def _series(groups, keys, x="zeta"):
-    """Groups -> {legend label: groups sorted by ``x``}, one entry per value of the keys
-    (other than ``x``) that differ between the groups."""
-    split = [k for k in differing(groups, keys) if k != x]
-    out: dict = {}
-    for g in groups:
-        out.setdefault(tuple(_value(g, k) for k in split), []).append(g)
-    return {state_label(v[0], split): sorted(v, key=lambda g: g[x])
-            for _, v in sorted(out.items(), key=lambda kv: tuple(map(str, kv[0])))}
-
-
-# --------------------------------------------------------------------------- errors
-
-def pm_interval(group) -> tuple[float, float]:
-    """(low, high) of a group's p_m: its ``p_m_low``/``p_m_high`` columns when the table
-    gives them, else the 95 % :func:`~taichi_school.analysis.averages.wilson_interval` of
-    ``n_rotating`` out of ``n_used``."""
-    from .averages import wilson_interval
-    if "p_m_low" in group and "p_m_high" in group:
-        return float(group["p_m_low"]), float(group["p_m_high"])
-    return wilson_interval(group["n_rotating"], group["n_used"])
-
-
-def standard_error(groups, q) -> np.ndarray:
-    """s/sqrt(n) of quantity ``q`` per group (its ``q_std``, ``q_n`` columns); NaN for n < 2."""
-    std, n = _arr(groups, q + "_std"), _arr(groups, q + "_n")
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(n >= 2, std / np.sqrt(np.maximum(n, 1)), np.nan)
-
-
-# --------------------------------------------------------------------------- helpers
-
-def _arr(groups, key):
-    return np.array([g[key] for g in groups], dtype=np.float64)
-
-
-def _zeta_axis(ax, zetas) -> None:
-    z = np.asarray([x for x in zetas if np.isfinite(x)], dtype=np.float64)
-    if z.size and np.all(z > 0) and z.max() / z.min() > 50:
-        ax.set_xscale("log")
-    ax.set_xlabel(r"$\zeta$")
-
-
-def _legend(ax, **kw) -> None:
-    if any(not h.startswith("_") for h in ax.get_legend_handles_labels()[1]):
-        ax.legend(**kw)
-
-
-def _title_text(analysis, keys, what: str) -> str:
-    rows = analysis.rows
-    const = [k for k in keys if k not in differing(rows, keys) and not k.startswith("window_")]
-    windows = list(dict.fromkeys((r["window_start"], r["window_end"]) for r in rows))
-    win = (f"$t$ in [{windows[0][0]:.4g}, {windows[0][1]:.4g}]" if len(windows) == 1
-           else f"{len(windows)} windows")
-    parts = ", ".join(p for p in (state_label(rows[0], const),) if p)
-    return f"{what}\n{parts}{'; ' if parts else ''}{win}"
-
-
-def _titles(fig, opts, analysis, keys, what, axes_titles=()) -> None:
-    """No title by default; ``opts["title"]`` AUTO_TITLE: the generated ones, other text: that."""
-    title = opts.get("title")
-    if not title:
-        return
-    if title == AUTO_TITLE:
-        for ax, text in axes_titles:
-            ax.set_title(text, fontsize="medium")
-        fig.suptitle(_title_text(analysis, keys, what), fontsize="medium")
-    else:
-        fig.suptitle(str(title), fontsize="medium")
-
-
-def _group_members(analysis, keys):
-    """{group key tuple: (first row, indices of rows)}: used rows preferred (all when none is)."""
-    groups: dict = {}
-    for i, row in enumerate(analysis.rows):
-        groups.setdefault(tuple(_value(row, k) for k in keys), []).append(i)
-    out = {}
-    for key in sorted(groups, key=lambda k: tuple(map(str, k))):
-        idx = groups[key]
-        used = [i for i in idx if analysis.rows[i]["used"]]
-        out[key] = (analysis.rows[idx[0]], used or idx)
-    return out
-
-
 # --------------------------------------------------------------------------- figures
 
 #: The zeta range of Fig. 2 (a) of the paper, a close-up of the small-gravity side.
@@ -216,7 +82,7 @@ MAX_PANEL_SERIES = 4
 def _draw_pm(ax, series) -> list:
     zetas = []
     for i, (label, gs) in enumerate(series.items()):
-        z, pm = _arr(gs, "zeta"), _arr(gs, "p_m")
+        z, pm = column(gs, "zeta"), column(gs, "p_m")
         lo, hi = np.array([pm_interval(g) for g in gs], dtype=np.float64).reshape(-1, 2).T
         zetas += list(z)
         yerr = np.clip(np.stack([pm - lo, hi - pm]), 0.0, None)
@@ -229,7 +95,7 @@ def _draw_pm(ax, series) -> list:
 def _figure_pm(Figure, analysis, groups, keys, opts):
     """One panel; or, when two or more points lie at zeta <= PM_ZOOM and some beyond it, the
     paper's two: (a) zeta in [0, PM_ZOOM] (the points there), (b) every zeta."""
-    series = _series(groups, keys)
+    series = series_by_state(groups, keys)
     zetas = np.array([g["zeta"] for g in groups], dtype=np.float64)
     zoom = np.sum(zetas <= PM_ZOOM * (1 + 1e-9)) >= 2 and np.any(zetas > PM_ZOOM * (1 + 1e-9))
     if zoom:
@@ -239,19 +105,19 @@ def _figure_pm(Figure, analysis, groups, keys, opts):
         _draw_pm(ax_a, {k: v for k, v in near.items() if v})
         ax_a.set_xlim(-0.01 * PM_ZOOM, 1.05 * PM_ZOOM)
         ax_a.set_xlabel(r"$\zeta$")
-        _zeta_axis(ax_b, _draw_pm(ax_b, series))
+        zeta_axis(ax_b, _draw_pm(ax_b, series))
         for ax, tag in ((ax_a, "(a)"), (ax_b, "(b)")):
             ax.text(0.02, 0.97, tag, transform=ax.transAxes, va="top", fontsize="medium")
-        _legend(ax_b, fontsize="small")
+        legend_if_labelled(ax_b, fontsize="small")
         axes_titles = ((ax_a, rf"$\zeta \leq$ {PM_ZOOM:g}"), (ax_b, r"every $\zeta$"))
     else:
         fig = Figure(figsize=(5.2, 3.9), layout="constrained")
         ax = fig.add_subplot()
-        _zeta_axis(ax, _draw_pm(ax, series))
-        _legend(ax, fontsize="small")
+        zeta_axis(ax, _draw_pm(ax, series))
+        legend_if_labelled(ax, fontsize="small")
         axes_titles = ()
     n = sum(g["n_used"] for g in groups)
-    _titles(fig, opts, analysis, keys, f"Rotating-cluster fraction $p_m$ ({n} single-cluster samples, "
+    set_titles(fig, opts, analysis, keys, f"Rotating-cluster fraction $p_m$ ({n} single-cluster samples, "
                                         "95 % Wilson intervals)", axes_titles)
     return fig
 
@@ -259,30 +125,30 @@ def _figure_pm(Figure, analysis, groups, keys, opts):
 def _draw_order(ax, gs, ls: str, suffix: str, theory: bool) -> None:
     """P and M with standard errors; with ``theory`` the cylinder predictions from the
     group means: M = Psi(S_3/R_o) (w = 1) and M = w Psi(S_3/R_o)."""
-    z = _arr(gs, "zeta")
-    ax.errorbar(z, _arr(gs, "P"), yerr=standard_error(gs, "P"), color="C0", ls=ls, marker="o",
+    z = column(gs, "zeta")
+    ax.errorbar(z, column(gs, "P"), yerr=standard_error(gs, "P"), color="C0", ls=ls, marker="o",
                 capsize=3, label="$P$" + suffix)
-    ax.errorbar(z, _arr(gs, "M"), yerr=standard_error(gs, "M"), color="C3", ls=ls, marker="s",
+    ax.errorbar(z, column(gs, "M"), yerr=standard_error(gs, "M"), color="C3", ls=ls, marker="s",
                 capsize=3, label="$M$" + suffix)
     if not theory:
         return
     from .cylinder import predicted_M
-    S3, Ro = _arr(gs, "S_3"), _arr(gs, "R_o")
+    S3, Ro = column(gs, "S_3"), column(gs, "R_o")
     ok = np.isfinite(S3) & np.isfinite(Ro) & (Ro > 0)
     if np.any(ok):
         psi = np.full(z.shape, np.nan)
         psi[ok] = predicted_M(1.0, S3[ok], Ro[ok])
         ax.plot(z, psi, color="0.5", ls=ls, marker="+", lw=1.0, label=r"$\Psi(S_3/R_o)$" + suffix)
-    mc = _arr(gs, "M_cylinder")
+    mc = column(gs, "M_cylinder")
     if np.any(np.isfinite(mc)):
         ax.plot(z, mc, color="k", ls=ls, marker="x", lw=1.2, label=r"$w\,\Psi(S_3/R_o)$" + suffix)
 
 
 def _draw_sizes(ax, gs, ls: str, suffix: str) -> None:
-    z = _arr(gs, "zeta")
+    z = column(gs, "zeta")
     for q, sym, c, m in (("R_o", "$R_o$", "C2", "D"), ("S_1", "$S_1$", "C4", "^"),
                          ("S_2", "$S_2$", "C5", "v"), ("S_3", "$S_3$", "C1", "o")):
-        ax.errorbar(z, _arr(gs, q), yerr=standard_error(gs, q), color=c, ls=ls, marker=m, capsize=3,
+        ax.errorbar(z, column(gs, q), yerr=standard_error(gs, q), color=c, ls=ls, marker=m, capsize=3,
                     label=sym + suffix)
 
 
@@ -291,7 +157,7 @@ def _figure_order_size(Figure, analysis, groups, keys, opts):
     MAX_PANEL_SERIES series (e.g. N_u = 1 and 3, the paper's Fig. 3 (a) and (b)) get a
     column each, the cylinder predictions in the first; otherwise one pair of panels with
     the series overlaid by line style."""
-    series = _series(groups, keys)
+    series = series_by_state(groups, keys)
     zetas = [g["zeta"] for g in groups]
     if 2 <= len(series) <= MAX_PANEL_SERIES:
         cols = len(series)
@@ -308,9 +174,9 @@ def _figure_order_size(Figure, analysis, groups, keys, opts):
         panels = [ax for row in grid for ax in row]
         order_axes, size_axes = list(grid[0]), list(grid[1])
         for ax in panels[cols:]:
-            _zeta_axis(ax, zetas)
+            zeta_axis(ax, zetas)
         for ax in panels[:cols]:
-            _zeta_axis(ax, zetas)
+            zeta_axis(ax, zetas)
             ax.set_xlabel("")
     else:
         fig = Figure(figsize=(10.0, 4.0), layout="constrained")
@@ -322,7 +188,7 @@ def _figure_order_size(Figure, analysis, groups, keys, opts):
             _draw_sizes(ax2, gs, styles[i % len(styles)], suffix)
         order_axes, size_axes, panels = [ax1], [ax2], [ax1, ax2]
         for ax in panels:
-            _zeta_axis(ax, zetas)
+            zeta_axis(ax, zetas)
         axes_titles = ((ax1, "Order parameters"), (ax2, "Outer radius and sizes"))
     for ax in order_axes:
         ax.set_ylim(-0.05, 1.05)
@@ -330,12 +196,12 @@ def _figure_order_size(Figure, analysis, groups, keys, opts):
     for ax in size_axes:
         ax.set_ylabel("$R_o$, $S_a$ [$r_e$]")
     for ax in panels:
-        _legend(ax, fontsize="x-small")
-    if not any(np.any(np.isfinite(_arr(gs, "M_cylinder"))) for gs in series.values()):
+        legend_if_labelled(ax, fontsize="x-small")
+    if not any(np.any(np.isfinite(column(gs, "M_cylinder"))) for gs in series.values()):
         order_axes[0].text(0.02, 0.02, "no cylinder-theory curve: no swirl weight $w$ recorded\n"
                            "(set analysis.swirl_every or keep a trajectory)",
                            transform=order_axes[0].transAxes, fontsize="x-small", va="bottom")
-    _titles(fig, opts, analysis, keys, r"Order and size against $\zeta$ (mean $\pm$ s.e. over samples)",
+    set_titles(fig, opts, analysis, keys, r"Order and size against $\zeta$ (mean $\pm$ s.e. over samples)",
             axes_titles)
     return fig
 
@@ -344,7 +210,7 @@ def density_panels(analysis, keys):
     """Per state point of ``keys``: (its row, the summed density map normalised to 1
     [r_e^-2] (n_x, n_z), the first map (edges), the number of maps summed)."""
     panels = []
-    for key, (row, idx) in _group_members(analysis, keys).items():
+    for key, (row, idx) in group_members(analysis, keys).items():
         maps = [analysis.curves[i]["density"] for i in idx if analysis.curves[i]["density"] is not None]
         if not maps:
             continue
@@ -404,7 +270,7 @@ def _figure_density(Figure, analysis, groups, keys, opts):
     cb = fig.colorbar(mesh, ax=list(axes[:n]), shrink=0.85)
     cb.set_label("$f(x_P, z)$ [$r_e^{-2}$]")
     ref = panels[0][2]
-    _titles(fig, opts, analysis, keys, r"Density $f(x_P, z)$ on the cross-section $|y_P| < r_e/2$ "
+    set_titles(fig, opts, analysis, keys, r"Density $f(x_P, z)$ on the cross-section $|y_P| < r_e/2$ "
             f"({ref['source']}, $t$ in [{ref['t_first']:.4g}, {ref['t_last']:.4g}])")
     return fig
 
@@ -414,7 +280,7 @@ def _figure_msd(Figure, analysis, groups, keys, opts):
     fit_range = analysis.settings["fit_range"]
     fig = Figure(figsize=(5.6, 4.4), layout="constrained")
     ax = fig.add_subplot()
-    members = _group_members(analysis, keys)
+    members = group_members(analysis, keys)
     labels = differing([row for row, _ in members.values()], keys)
     drawn, anchor, lag_span = 0, None, [np.inf, 0.0]
     for i, (row, idx) in enumerate(members.values()):
@@ -459,8 +325,8 @@ def _figure_msd(Figure, analysis, groups, keys, opts):
                label=r"fit range, dashed: $2 D_z \Delta t^\gamma$")
     ax.set_xlabel(r"$\Delta t$ [$\tau_0$]")
     ax.set_ylabel(r"$\Delta_z$ [$r_e^2$]")
-    _legend(ax, fontsize="x-small")
-    _titles(fig, opts, analysis, keys, r"Vertical mean-square displacement of $c_z$ (mean $\pm$ s.e.)")
+    legend_if_labelled(ax, fontsize="x-small")
+    set_titles(fig, opts, analysis, keys, r"Vertical mean-square displacement of $c_z$ (mean $\pm$ s.e.)")
     return fig
 
 
@@ -483,20 +349,20 @@ def _figure_axis(Figure, analysis, groups, keys, opts):
     ax1.set_ylabel(r"$\Theta_z$")
     ax1.legend(fontsize="xx-small", ncol=2)
     zetas = []
-    for i, (label, gs) in enumerate(_series(groups, keys).items()):
-        z = _arr(gs, "zeta")
+    for i, (label, gs) in enumerate(series_by_state(groups, keys).items()):
+        z = column(gs, "zeta")
         zetas += list(z)
-        ax2.errorbar(z, _arr(gs, "abs_Theta_z"), yerr=standard_error(gs, "abs_Theta_z"),
+        ax2.errorbar(z, column(gs, "abs_Theta_z"), yerr=standard_error(gs, "abs_Theta_z"),
                      marker=_MARKERS[i % len(_MARKERS)], capsize=3, label=label or None)
     ax2.axhline(THETA_0, color="k", ls="--", lw=1,
                 label=rf"$\Theta_0 = 1/2 - 1/\pi \approx {THETA_0:.3f}$ (random axis)")
     ax2.axhline(0.5, color="0.5", ls=":", lw=1, label="1/2 (vertical axis)")
     ax2.set_ylim(-0.02, 0.55)
     ax2.set_ylabel(r"$\langle|\Theta_z|\rangle$")
-    _zeta_axis(ax2, zetas)
+    zeta_axis(ax2, zetas)
     ax2.legend(fontsize="x-small")
     shown = min(limit, len(analysis.rows))
-    _titles(fig, opts, analysis, keys, "Vortex axis",
+    set_titles(fig, opts, analysis, keys, "Vortex axis",
             ((ax1, r"$\Theta_z(t)$" + (f" (first {shown} of {len(analysis.rows)} samples)"
                                        if shown < len(analysis.rows) else "")),
              (ax2, r"Mean $|\Theta_z|$ over the window ($\pm$ s.e. over samples)")))

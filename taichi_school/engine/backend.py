@@ -16,6 +16,7 @@ unless the user set it), and the ``[Taichi] Starting on arch=...`` line that
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import os
 import sys
@@ -149,8 +150,24 @@ def numpy_real(precision: str):
     return np.float64 if precision == "f64" else np.float32
 
 
+@functools.lru_cache(maxsize=None)
+def kernels_digest() -> str:
+    """The first 12 hex digits of the SHA-256 of the Taichi kernels' sources
+    (``taichi_school.kernels``, file by file in name order): which kernels computed a
+    result, whether the package is installed or a checkout, released or not."""
+    import hashlib
+    from pathlib import Path
+
+    from .. import kernels
+    digest = hashlib.sha256()
+    for path in sorted(Path(kernels.__file__).parent.glob("*.py")):
+        digest.update(path.name.encode("utf-8") + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()[:12]
+
+
 def versions() -> dict:
-    """Versions of everything that shapes a result (for run metadata)."""
+    """Versions of everything that shapes a result (for run metadata): the package, its
+    kernels (:func:`kernels_digest`), Taichi, NumPy, Python, and the host and process."""
     import platform
 
     import numpy as np
@@ -159,6 +176,7 @@ def versions() -> dict:
     ti = import_taichi()
     return {
         "taichi_school": __version__,
+        "kernels": kernels_digest(),
         "taichi": ".".join(map(str, ti.__version__)),
         "numpy": np.__version__,
         "python": platform.python_version(),
