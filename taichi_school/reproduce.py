@@ -112,8 +112,12 @@ def reproduce(fig: str, scale: str = "smoke", *, out=None, executor: str = "loca
     0 when every figure was drawn, 1 when some sample did not complete (the figure is then
     drawn from those that did, and the report says so), 130/143 after a signal."""
     log = log or (lambda m: print(f"taichi-school: {m}", file=sys.stderr, flush=True))
+    names = _check(fig, scale)
+    if not dry_run:  # before hours of runs, not after them
+        from .analysis.plots import require_matplotlib
+        require_matplotlib()
     code = 0
-    for name in _check(fig, scale):
+    for name in names:
         folder = Path(out) / f"{name}-{scale}" if out is not None and fig == "all" else \
             Path(out) if out is not None else reproduction_folder(name, scale)
         data = data_space(FIGURES[name], scale, folder, own=out is not None and fig != "all")

@@ -113,3 +113,16 @@ def test_fig3_shows_the_paper_s_N_u_of_the_shared_runs(tmp_path):
     assert len(shown) == 2 * len(plan.jobs) // 3
     assert data_space(FIGURES["fig3"], "paper", tmp_path / "fig3-paper") == tmp_path / "fig2-paper" / "sweep"
     assert data_space(FIGURES["fig3"], "paper", tmp_path / "mine", own=True) == tmp_path / "mine" / "sweep"
+
+
+def test_without_matplotlib_it_refuses_before_running(tmp_path, monkeypatch):
+    """The figure needs matplotlib: say so at once, not after the sweep's hours."""
+    import sys
+
+    from taichi_school.errors import UsageError
+    from taichi_school.reproduce import reproduce
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib -> ImportError
+    with pytest.raises(UsageError, match=r"taichi-school\[plot\]"):
+        reproduce("fig2", "smoke", out=tmp_path / "fig2")
+    assert not (tmp_path / "fig2").exists()
+    assert reproduce("fig2", "smoke", out=tmp_path / "fig2", dry_run=True) == 0  # a plan needs no plot
