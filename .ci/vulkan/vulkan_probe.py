@@ -16,26 +16,17 @@ from __future__ import annotations
 import json
 import sys
 
-def vulkan_caps() -> dict[str, int] | None:
-    """Device caps of Vulkan device 0 through Taichi's C API (the package's own query,
-    taichi_school.engine.devices, in a subprocess); None if no Vulkan."""
-    from taichi_school.engine.devices import vulkan_capabilities
-    return vulkan_capabilities()
-
-
-def vulkan_has_f64() -> bool:
-    from taichi_school.engine.devices import vulkan_has_float64
-    return vulkan_has_float64()
+from taichi_school.engine.devices import vulkan_capabilities, vulkan_has_float64
 
 
 def main() -> int:
+    caps = vulkan_capabilities()  # cached: one query of the device
     if sys.argv[1:] == ["caps"]:
-        print("CAPS " + json.dumps(vulkan_caps()))
+        print("CAPS " + json.dumps(caps))
         return 0
 
-    caps = vulkan_caps()
     print("C-API caps:", caps)
-    print("spirv_has_float64:", vulkan_has_f64())
+    print("spirv_has_float64:", vulkan_has_float64())
 
     import numpy as np
     import taichi as ti

@@ -96,12 +96,12 @@ def _figure_pm(Figure, analysis, groups, keys, opts):
     """One panel; or, when two or more points lie at zeta <= PM_ZOOM and some beyond it, the
     paper's two: (a) zeta in [0, PM_ZOOM] (the points there), (b) every zeta."""
     series = series_by_state(groups, keys)
+    limit = PM_ZOOM * (1 + 1e-9)  # a grid value of 0.2 written as 0.2000000001 still counts
     zetas = np.array([g["zeta"] for g in groups], dtype=np.float64)
-    zoom = np.sum(zetas <= PM_ZOOM * (1 + 1e-9)) >= 2 and np.any(zetas > PM_ZOOM * (1 + 1e-9))
-    if zoom:
+    if np.sum(zetas <= limit) >= 2 and np.any(zetas > limit):
         fig = Figure(figsize=(9.6, 3.9), layout="constrained")
         ax_a, ax_b = fig.subplots(1, 2)
-        near = {label: [g for g in gs if g["zeta"] <= PM_ZOOM * (1 + 1e-9)] for label, gs in series.items()}
+        near = {label: [g for g in gs if g["zeta"] <= limit] for label, gs in series.items()}
         _draw_pm(ax_a, {k: v for k, v in near.items() if v})
         ax_a.set_xlim(-0.01 * PM_ZOOM, 1.05 * PM_ZOOM)
         ax_a.set_xlabel(r"$\zeta$")
@@ -171,13 +171,9 @@ def _figure_order_size(Figure, analysis, groups, keys, opts):
             top.text(0.02, 0.97, f"({chr(ord('a') + k)}) {label}", transform=top.transAxes, va="top",
                      fontsize="medium")
             axes_titles.append((top, label))
-        panels = [ax for row in grid for ax in row]
         order_axes, size_axes = list(grid[0]), list(grid[1])
-        for ax in panels[cols:]:
-            zeta_axis(ax, zetas)
-        for ax in panels[:cols]:
-            zeta_axis(ax, zetas)
-            ax.set_xlabel("")
+        panels = order_axes + size_axes
+        unlabelled_x = order_axes  # the sizes below carry the shared zeta axis
     else:
         fig = Figure(figsize=(10.0, 4.0), layout="constrained")
         ax1, ax2 = fig.subplots(1, 2)
@@ -187,9 +183,12 @@ def _figure_order_size(Figure, analysis, groups, keys, opts):
             _draw_order(ax1, gs, styles[i % len(styles)], suffix, theory=True)
             _draw_sizes(ax2, gs, styles[i % len(styles)], suffix)
         order_axes, size_axes, panels = [ax1], [ax2], [ax1, ax2]
-        for ax in panels:
-            zeta_axis(ax, zetas)
+        unlabelled_x = []
         axes_titles = ((ax1, "Order parameters"), (ax2, "Outer radius and sizes"))
+    for ax in panels:
+        zeta_axis(ax, zetas)
+    for ax in unlabelled_x:
+        ax.set_xlabel("")
     for ax in order_axes:
         ax.set_ylim(-0.05, 1.05)
         ax.set_ylabel("$P$, $M$")
