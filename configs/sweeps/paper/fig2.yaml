@@ -26,9 +26,9 @@ scales:
     samples: 2
     replicas_per_job: 2
     measure: {window: [3, 6]}
-  laptop:         # N = 3000 to t = 500, 4 samples at 4 zeta, N_u = 1 and 3; window [400, 500]
-    set: {integrator.t_end: 500, analysis.start: 400}
+  laptop:         # N = 3000 to t = 400, 4 samples at 4 zeta, N_u = 1 and 3; window [300, 400]
+    set: {integrator.t_end: 400, analysis.start: 300}
     grid: {N_u: [1, 3], zeta: [0.0, 0.1, 0.5, 2.0]}
     samples: 4
     replicas_per_job: 4
-    measure: {window: [400, 500]}
+    measure: {window: [300, 400]}
