@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import yaml
 
-from taichi_school.config import MAX_INTERACTION_CAPACITY, ConfigError, RunConfig, list_shipped_configs, load_config, shipped_config_text
+from taichi_school.config import MAX_INTERACTION_CAPACITY, ConfigError, RunConfig, list_shipped_configs, load_config, shipped_config_text, with_overrides
 
 
 def bad(data, *patterns, overrides=None):
@@ -345,7 +345,7 @@ def test_round_trip_of_a_rich_config(tmp_path):
         path.write_text(cfg.to_yaml())
         assert load_config(path) == cfg
     assert cfgs[0].n_replicas == 4 and cfgs[0].cluster_link_distance == 2.5
-    assert cfgs[0].with_overrides({"model.N": 60}).model.N == 60
+    assert with_overrides(cfgs[0], {"model.N": 60}).model.N == 60
 
 
 def test_name_defaults_to_file_stem(tmp_path):

@@ -14,6 +14,7 @@ import yaml
 
 import taichi_school as ts
 from taichi_school import cli
+from taichi_school.config import with_overrides
 from taichi_school.config.identity import identity, recording_changes, recording_settings
 from taichi_school.engine.simulation import Simulation
 
@@ -43,12 +44,12 @@ def test_hash_ignores_session_and_recording_settings_but_not_physics():
             {"output.checkpoint_every": "10"}, {"output.observe_every": "0.5"}, {"name": "other"},
             {"render.every": "0.5"}, {"output.trajectory_every": "null"}]
     for o in same:
-        assert base.with_overrides(o).hash8() == base.hash8(), o
+        assert with_overrides(base, o).hash8() == base.hash8(), o
     other = [{"model.zeta": "0.6"}, {"model.N": "41"}, {"box.L": "[11, 10, 10]"},
              {"integrator.dt": "0.005"}, {"initial.radius": "2.4"}, {"ensemble.seed": "1"},
              {"ensemble.replicas": "2"}, {"ensemble.first_sample": "3"},
              {"backend.precision": "f32"}, {"model.v_a": "4"}]
-    hashes = {base.with_overrides(o).hash8() for o in other}
+    hashes = {with_overrides(base, o).hash8() for o in other}
     assert base.hash8() not in hashes and len(hashes) == len(other)
 
 
@@ -58,9 +59,9 @@ def test_identity_is_the_physics_keys_and_recording_changes_name_them():
     assert set(ident) == {"model", "box", "integrator", "initial", "ensemble", "backend"}
     assert ident["integrator"] == {"dt": 0.01} and ident["backend"] == {"precision": "f64"}
     assert identity(cfg.to_dict()) == ident == cfg.identity()
-    lines = recording_changes(cfg, cfg.with_overrides({"output.observe_every": "0.2"}))
+    lines = recording_changes(cfg, with_overrides(cfg, {"output.observe_every": "0.2"}))
     assert lines == ["output.observe_every = 0.2 (the run recorded 0.1)"]
-    assert recording_changes(cfg, cfg.with_overrides({"backend.threads": "1",
+    assert recording_changes(cfg, with_overrides(cfg, {"backend.threads": "1",
                                                       "integrator.t_end": "9"})) == []
 
 

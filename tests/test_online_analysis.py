@@ -19,6 +19,7 @@ pytest.importorskip("gsd.hoomd")
 import taichi_school as ts  # noqa: E402
 from taichi_school import run as run_mod  # noqa: E402
 from taichi_school.analysis.msd import direct_msd  # noqa: E402
+from taichi_school.config import with_overrides  # noqa: E402
 from taichi_school.errors import RunError  # noqa: E402
 from taichi_school.writers.defaults import default_writers  # noqa: E402
 from taichi_school.writers.analysis_h5 import ANALYSIS_FORMAT  # noqa: E402
@@ -176,7 +177,7 @@ def test_interrupted_and_resumed_run_equals_the_uninterrupted_one(reference, tmp
     from taichi_school.engine.simulation import Simulation
     cfg = ts.load_config(TINY)
     # Checkpoints after every chunk (checkpoint_state refreshes the results), then SIGTERM at t ~ 1.3.
-    cfg = cfg.with_overrides({"output.checkpoint_every": 1e-4})
+    cfg = with_overrides(cfg, {"output.checkpoint_every": 1e-4})
     original = sigterm_at_step(monkeypatch, 260)
     folder = tmp_path / "resumed"
     result = run_mod.run(cfg, folder, progress="none", log_result=False)
@@ -211,7 +212,7 @@ def test_interrupted_and_resumed_run_equals_the_uninterrupted_one(reference, tmp
 
 def test_resume_without_the_accumulator_state_is_refused(tmp_path, monkeypatch):
     from taichi_school.engine.simulation import Simulation
-    cfg = ts.load_config(TINY).with_overrides({"integrator.t_end": 0.5, "analysis.start": 0.0})
+    cfg = with_overrides(ts.load_config(TINY), {"integrator.t_end": 0.5, "analysis.start": 0.0})
     original = Simulation.step
 
     def step(self, n=1):

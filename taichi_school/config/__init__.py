@@ -16,14 +16,14 @@
 This package imports neither Taichi nor anything that does, so reading and
 checking a config is cheap.
 """
-from .load import list_shipped_configs, load_config, shipped_config_text
+from .load import list_shipped_configs, load_config, shipped_config_text, with_overrides
 from .messages import ConfigError
 from .schema import (DEFAULT_T_END, MAX_INTERACTION_CAPACITY, AnalysisConfig, BackendConfig, BoxConfig,
                      EnsembleConfig, InitialConfig, IntegratorConfig, ModelConfig, OutputConfig,
                      RenderConfig, RunConfig)
 
 __all__ = [
-    "ConfigError", "load_config", "list_shipped_configs", "shipped_config_text",
+    "ConfigError", "load_config", "with_overrides", "list_shipped_configs", "shipped_config_text",
     "RunConfig", "ModelConfig", "BoxConfig", "IntegratorConfig", "InitialConfig",
     "EnsembleConfig", "BackendConfig", "OutputConfig", "RenderConfig", "AnalysisConfig",
     "MAX_INTERACTION_CAPACITY", "DEFAULT_T_END",

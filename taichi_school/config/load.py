@@ -31,7 +31,7 @@ from .ensemble import control_parameters
 from .messages import format_value
 from .schema import INITIAL_OPTIONS, ModelConfig, RunConfig
 
-__all__ = ["load_config", "list_shipped_configs", "shipped_config_text", "read_yaml_file", "configs_root"]
+__all__ = ["load_config", "with_overrides", "list_shipped_configs", "shipped_config_text", "read_yaml_file", "configs_root"]
 
 #: Override keys whose string values are taken as they are (not parsed as YAML).
 STRING_KEYS = {"name", "initial.kind", "initial.path", "backend.arch", "backend.precision"}
@@ -473,3 +473,9 @@ def load_config(source, overrides: Mapping[str, Any] | None = None) -> RunConfig
         return RunConfig.model_validate(data)
     except ConfigError as exc:
         raise ConfigError(exc.problems, label) from None
+
+
+def with_overrides(cfg: RunConfig, overrides: Mapping[str, Any]) -> RunConfig:
+    """A validated copy of ``cfg`` with dotted-key ``overrides`` applied, as by
+    :func:`load_config` (``cfg`` itself is immutable and stays as it is)."""
+    return load_config(cfg.to_dict(), overrides)

@@ -313,7 +313,7 @@ def _multiple_of_dt(x: float, dt: float) -> bool:
 
 class RunConfig(_Section):
     """A whole run. Build it with :func:`~taichi_school.config.load_config`; it is
-    immutable (use :meth:`with_overrides` for a changed copy)."""
+    immutable (:func:`~taichi_school.config.with_overrides` gives a changed copy)."""
 
     name: RunName = None
     model: ModelConfig = Field(default_factory=ModelConfig)
@@ -485,12 +485,6 @@ class RunConfig(_Section):
     def to_yaml(self) -> str:
         """The resolved config as YAML (sections in their usual order)."""
         return yaml.dump(self.to_dict(), Dumper=_FlowListDumper, sort_keys=False, allow_unicode=True)
-
-    def with_overrides(self, overrides: Mapping) -> "RunConfig":
-        """A validated copy with dotted-key overrides applied (see :func:`~.load.load_config`)."""
-        from . import load_config  # the package's, which imports this module first
-        return load_config(self.to_dict(), overrides)
-
 
 class _FlowListDumper(yaml.SafeDumper):
     """Block-style sections with short flow-style lists (``L: [40.0, 40.0, 50.0]``)."""

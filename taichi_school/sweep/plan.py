@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import load_config
+from ..config import load_config, with_overrides
 from ..config.identity import flatten, identity
 from ..errors import ConfigError
 from .spec import SweepSpec
@@ -125,7 +125,7 @@ def _point_config(spec: SweepSpec, point: dict):
         raise ConfigError(f"base: {what} gives several replicas their own values; a sweep makes "
                           "its state points with its own grid: move them there")
     name = f"{spec.name}"
-    return cfg.with_overrides({"name": name, "ensemble.seed": point_seed(spec.seed, identity(cfg))})
+    return with_overrides(cfg, {"name": name, "ensemble.seed": point_seed(spec.seed, identity(cfg))})
 
 
 def open_project(folder: Path):
@@ -190,12 +190,12 @@ def make_plan(spec: SweepSpec, folder, *, create: bool = True) -> Plan:
             if first >= spec.samples:
                 continue
             # the job keeps its samples; its session settings follow the sweep file
-            current = base.with_overrides({"ensemble.replicas": count, "ensemble.first_sample": first})
+            current = with_overrides(base, {"ensemble.replicas": count, "ensemble.first_sample": first})
             plan.jobs.append(Job(point, first, count, current, job, existing=True))
             taken.update(range(first, first + count))
         missing = [k for k in range(spec.samples) if k not in taken]
         for first, count in _blocks(missing, spec.replicas_per_job):
-            cfg = base.with_overrides({"ensemble.replicas": count, "ensemble.first_sample": first})
+            cfg = with_overrides(base, {"ensemble.replicas": count, "ensemble.first_sample": first})
             plan.jobs.append(Job(point, first, count, cfg))
     order = {json.dumps(p, sort_keys=True): k for k, p in enumerate(points)}
     plan.jobs.sort(key=lambda j: (order[json.dumps(j.point, sort_keys=True)], j.first))
