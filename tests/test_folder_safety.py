@@ -113,14 +113,16 @@ def test_force_removes_only_the_files_the_run_recorded(here, capsys):
         (r / name).write_bytes(data)
     debris = r / ".checkpoint.npz.k2j4h5.tmp"  # an atomic write of a run killed meanwhile
     debris.write_bytes(b"half a checkpoint")
-    old = (r / "trajectory.gsd").stat().st_ino
+    # A hard link keeps the old file's inode alive, so the new file cannot reuse its number.
+    old = here / "trajectory-before-force.gsd"
+    os.link(r / "trajectory.gsd", old)
     capsys.readouterr()
     assert main(["run", "cfg.yaml", "--out", "r", "--force"]) == 0, capsys.readouterr().err
     for name, data in users.items():
         assert (r / name).read_bytes() == data, name
     assert not debris.exists()
     assert {p.name for p in r.iterdir()} == ours | set(users)
-    assert (r / "trajectory.gsd").stat().st_ino != old  # written anew
+    assert not (r / "trajectory.gsd").samefile(old)  # written anew
     assert json.loads((r / "run.json").read_text())["status"] == "completed"
 
 
