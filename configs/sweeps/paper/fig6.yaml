@@ -24,9 +24,9 @@ scales:
     samples: 2
     replicas_per_job: 2
     measure: {window: [2, 6]}
-  laptop:        # a meaningful subset: N = 3000 to t = 1000 (the paper: 21500), N_u = 1, 2 samples at 4 zeta
-    set: {integrator.t_end: 1000}
+  laptop:        # a meaningful subset: N = 3000 to t = 800 (the paper: 21500), N_u = 1, 2 samples at 4 zeta
+    set: {integrator.t_end: 800}
     grid: {N_u: [1], zeta: [0.0001, 0.001, 0.01, 0.1]}
     samples: 2
     replicas_per_job: 2
-    measure: {window: [300, 1000]}
+    measure: {window: [300, 800]}
