@@ -172,6 +172,21 @@ def test_pm_close_up_panel_beside_every_zeta(tmp_path):
     assert [t.get_text() for t in ax_a.texts] == ["(a)"] and [t.get_text() for t in ax_b.texts] == ["(b)"]
 
 
+def test_pm_series_keep_their_colour_and_marker_in_both_panels(tmp_path):
+    """A series with no point at zeta <= 0.2 is missing from the close-up (a), and the
+    others keep the colour and marker they have in (b) (the laptop Fig. 2 once drew
+    N_u = 3 in N_u = 1's colour there)."""
+    points = [(100, 1.0), (100, 2.0), (300, 0.0), (300, 0.1), (300, 1.0)]
+    folders = [make_run(tmp_path / f"n{n}z{zeta:g}", n, zeta, (1, 0, 0)) for n, zeta in points]
+    analysis = analyze_runs(folders, window=(2.0, 4.0), warn=lambda message: None)
+    ax_a, ax_b = plots.make_figure("pm", analysis).axes
+    look = {c.get_label(): (c.lines[0].get_color(), c.lines[0].get_marker()) for c in errorbars(ax_b)}
+    assert len(look) == 2 and len(set(look.values())) == 2
+    (close_up,) = errorbars(ax_a)
+    assert list(close_up.lines[0].get_data()[0]) == [0.0, 0.1]
+    assert (close_up.lines[0].get_color(), close_up.lines[0].get_marker()) == look["$N$ = 300"]
+
+
 def test_density_panels_share_one_colour_scale(sizes):
     fig = plots.make_figure("density", sizes)
     no_title_no_unit_one(fig)

@@ -80,13 +80,18 @@ MAX_PANEL_SERIES = 4
 
 
 def _draw_pm(ax, series) -> list:
+    """Each series in its own colour and marker, fixed by its place in ``series`` (an empty
+    one is skipped but keeps its place, so a series has the same look in every panel)."""
     zetas = []
     for i, (label, gs) in enumerate(series.items()):
+        if not gs:
+            continue
         z, pm = column(gs, "zeta"), column(gs, "p_m")
         lo, hi = np.array([pm_interval(g) for g in gs], dtype=np.float64).reshape(-1, 2).T
         zetas += list(z)
         yerr = np.clip(np.stack([pm - lo, hi - pm]), 0.0, None)
-        ax.errorbar(z, pm, yerr=yerr, marker=_MARKERS[i % len(_MARKERS)], capsize=3, label=label or None)
+        ax.errorbar(z, pm, yerr=yerr, marker=_MARKERS[i % len(_MARKERS)], color=f"C{i % 10}", capsize=3,
+                    label=label or None)
     ax.set_ylim(-0.05, 1.05)
     ax.set_ylabel("$p_m$")
     return zetas
@@ -102,7 +107,7 @@ def _figure_pm(Figure, analysis, groups, keys, opts):
         fig = Figure(figsize=(9.6, 3.9), layout="constrained")
         ax_a, ax_b = fig.subplots(1, 2)
         near = {label: [g for g in gs if g["zeta"] <= limit] for label, gs in series.items()}
-        _draw_pm(ax_a, {k: v for k, v in near.items() if v})
+        _draw_pm(ax_a, near)
         ax_a.set_xlim(-0.01 * PM_ZOOM, 1.05 * PM_ZOOM)
         ax_a.set_xlabel(r"$\zeta$")
         zeta_axis(ax_b, _draw_pm(ax_b, series))
