@@ -81,8 +81,11 @@ MAX_PANEL_SERIES = 4
 
 def _draw_pm(ax, series) -> list:
     """Each series in its own colour and marker, fixed by its place in ``series`` (an empty
-    one is skipped but keeps its place, so a series has the same look in every panel)."""
+    one is skipped but keeps its place, so a series has the same look in every panel).
+    Markers are open and the later series' smaller, so equal values (p_m = 1 at several
+    N_u) show as nested markers instead of one hiding the other."""
     zetas = []
+    n = len(series)
     for i, (label, gs) in enumerate(series.items()):
         if not gs:
             continue
@@ -91,8 +94,8 @@ def _draw_pm(ax, series) -> list:
         zetas += list(z)
         yerr = np.clip(np.stack([pm - lo, hi - pm]), 0.0, None)
         ax.errorbar(z, pm, yerr=yerr, marker=_MARKERS[i % len(_MARKERS)], color=f"C{i % 10}", capsize=3,
-                    label=label or None)
-    ax.set_ylim(-0.05, 1.05)
+                    ms=6 + 3 * (n - 1 - i), mfc="none", mew=1.5, label=label or None)
+    ax.set_ylim(-0.05, 1.15)  # room above p_m = 1 for the panel's tag
     ax.set_ylabel("$p_m$")
     return zetas
 
