@@ -241,6 +241,24 @@ def test_axis_legend_names_are_relative(sizes):
     assert [c.get_label() for c in errorbars(ax2)] == ["$N$ = 100", "$N$ = 300"]
 
 
+def test_axis_curves_of_sweep_jobs_are_named_by_their_state(tmp_path):
+    """Sweep jobs live in folders named by 32-hex signac ids: the Theta_z(t) legend names
+    the state and replica instead, and the curves of one state share a colour (one dash
+    style per replica)."""
+    ids = {(100, 0.5): "0" * 31 + "a", (300, 0.5): "b" * 32}
+    folders = [make_run(tmp_path / "workspace" / ids[key], key[0], key[1], ROTATING[key]) for key in ids]
+    analysis = analyze_runs(folders, window=(2.0, 4.0), warn=lambda message: None)
+    ax1 = plots.make_figure("axis", analysis).axes[0]
+    lines = [ln for ln in ax1.get_lines() if not ln.get_label().startswith("_")]
+    labels = [ln.get_label() for ln in lines]
+    assert "$N$ = 100, r0" in labels and "$N$ = 300, r2" in labels and not any(i in "".join(labels) for i in ids.values())
+    colour = {}
+    for ln in lines:
+        colour.setdefault(ln.get_label().split(",")[0], set()).add(ln.get_color())
+    assert all(len(c) == 1 for c in colour.values()) and len(set.union(*colour.values())) == 2
+    assert len({ln.get_linestyle() for ln in lines if ln.get_label().startswith("$N$ = 100")}) == 3
+
+
 def test_plot_command_options(sizes, tmp_path, capsys):
     from taichi_school.cli import plot as cli_plot
     parser = argparse.ArgumentParser()

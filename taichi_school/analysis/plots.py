@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +57,9 @@ from .plot_common import (AUTO_TITLE, SYMBOLS, column, differing, group_members,
 
 FIGURES = ("pm", "order-size", "density", "msd", "axis")
 _MARKERS = "os^vDP*X"
+_DASHES = ("-", "--", ":", "-.")
+#: A signac job id (a sweep's job folder name).
+SIGNAC_ID = re.compile(r"[0-9a-f]{32}")
 
 
 def require_matplotlib():
@@ -344,17 +348,25 @@ def _figure_axis(Figure, analysis, groups, keys, opts):
     limit = 12
     names = run_names([r["run"] for r in analysis.rows])
     labels = differing(analysis.rows, keys)
+    states: dict = {}  # state label -> curves drawn so far: one colour per state, a dash per curve
     for row, curve in list(zip(analysis.rows, analysis.curves))[:limit]:
         extra = state_label(row, labels)
-        ax1.plot(curve["theta_t"], curve["theta"], lw=0.8,
-                 label=f"{names[row['run']]} r{row['replica']}" + (f" ({extra})" if extra else ""))
+        drawn = states.setdefault(extra, 0)
+        colour, dash = f"C{list(states).index(extra) % 10}", _DASHES[drawn % len(_DASHES)]
+        states[extra] = drawn + 1
+        name = names[row["run"]]
+        # A sweep's job folder is named by its signac id, which says nothing: the state does.
+        label = (f"{extra}, r{row['replica']}" if extra and SIGNAC_ID.fullmatch(Path(name).name)
+                 else f"{name} r{row['replica']}" + (f" ({extra})" if extra else ""))
+        ax1.plot(curve["theta_t"], curve["theta"], lw=0.8, color=colour, ls=dash, label=label)
     windows = list(dict.fromkeys((r["window_start"], r["window_end"]) for r in analysis.rows))
     if len(windows) == 1:
         ax1.axvspan(*windows[0], color="0.92", zorder=0, label="averaging window")
     ax1.set_ylim(-0.52, 0.52)
     ax1.set_xlabel(r"$t$ [$\tau_0$]")
     ax1.set_ylabel(r"$\Theta_z$")
-    ax1.legend(fontsize="xx-small", ncol=2)
+    # Below the panel: inside it the legend hid the curves near Theta_z = +-1/2.
+    ax1.legend(fontsize="xx-small", ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.16))
     zetas = []
     for i, (label, gs) in enumerate(series_by_state(groups, keys).items()):
         z = column(gs, "zeta")
