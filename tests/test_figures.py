@@ -251,7 +251,8 @@ def test_axis_curves_of_sweep_jobs_are_named_by_their_state(tmp_path):
     ax1 = plots.make_figure("axis", analysis).axes[0]
     lines = [ln for ln in ax1.get_lines() if not ln.get_label().startswith("_")]
     labels = [ln.get_label() for ln in lines]
-    assert "$N$ = 100, r0" in labels and "$N$ = 300, r2" in labels and not any(i in "".join(labels) for i in ids.values())
+    assert "$N$ = 100, r0" in labels and "$N$ = 300, r2" in labels
+    assert not any(i in "".join(labels) for i in ids.values())
     colour = {}
     for ln in lines:
         colour.setdefault(ln.get_label().split(",")[0], set()).add(ln.get_color())

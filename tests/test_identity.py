@@ -62,7 +62,7 @@ def test_identity_is_the_physics_keys_and_recording_changes_name_them():
     lines = recording_changes(cfg, with_overrides(cfg, {"output.observe_every": "0.2"}))
     assert lines == ["output.observe_every = 0.2 (the run recorded 0.1)"]
     assert recording_changes(cfg, with_overrides(cfg, {"backend.threads": "1",
-                                                      "integrator.t_end": "9"})) == []
+                                                       "integrator.t_end": "9"})) == []
 
 
 def test_first_sample_offsets_the_seeds():

@@ -31,7 +31,8 @@ from .ensemble import control_parameters
 from .messages import format_value
 from .schema import INITIAL_OPTIONS, ModelConfig, RunConfig
 
-__all__ = ["load_config", "with_overrides", "list_shipped_configs", "shipped_config_text", "read_yaml_file", "configs_root"]
+__all__ = ["load_config", "with_overrides", "list_shipped_configs", "shipped_config_text", "read_yaml_file",
+           "configs_root"]
 
 #: Override keys whose string values are taken as they are (not parsed as YAML).
 STRING_KEYS = {"name", "initial.kind", "initial.path", "backend.arch", "backend.precision"}

@@ -486,6 +486,7 @@ class RunConfig(_Section):
         """The resolved config as YAML (sections in their usual order)."""
         return yaml.dump(self.to_dict(), Dumper=_FlowListDumper, sort_keys=False, allow_unicode=True)
 
+
 class _FlowListDumper(yaml.SafeDumper):
     """Block-style sections with short flow-style lists (``L: [40.0, 40.0, 50.0]``)."""
 
