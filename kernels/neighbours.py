@@ -223,35 +223,47 @@ def empty_slots(capacity: ti.template()):
 
 
 @ti.func
-def insert_candidate(candidate_d2, candidate_j: ti.i32, best_d2, best_index, capacity_used: ti.i32,
-                     capacity: ti.template()):
+def insert_candidate(candidate_d2, candidate_j: ti.i32, best_d2, best_index, capacity: ti.template(),
+                     in_index_order: ti.template()):
     """Bounded-k insertion of candidate j into the sorted slots (best_d2, best_index).
 
-    The candidate swaps with every slot of the first ``capacity_used`` it precedes, carrying
-    the displaced entry on; what is carried past the last one is dropped. Empty slots hold
-    (EMPTY_D2, EMPTY_INDEX), which every real candidate precedes, and an empty candidate
-    precedes nothing, so one comparison and four selects per slot do it all. Written
-    with selects, not branches: Taichi keeps a vector whose components are assigned
-    under an ``if`` in memory, which made this the costliest part of a stage.
+    The candidate goes into the first slot it precedes and every later slot takes the
+    entry of the one before it; what is shifted past the last slot is dropped. Each slot's
+    comparison is with the candidate itself, so the comparisons are independent of one
+    another. Empty slots hold (EMPTY_D2, EMPTY_INDEX), which every real candidate
+    precedes, and an empty candidate precedes nothing. Where candidates come
+    ``in_index_order`` (compile-time: increasing j, as in a Verlet list), each filled slot
+    holds a smaller index than the candidate, so "precedes" is "nearer" and one comparison
+    per slot does. Written with selects, not branches: Taichi keeps a vector whose
+    components are assigned under an ``if`` in memory, which made this the costliest part
+    of a stage.
     """
+    took = False
+    incoming_d2 = candidate_d2
+    incoming_j = candidate_j
     for s in ti.static(range(capacity)):
-        take = (s < capacity_used) & precedes(candidate_d2, candidate_j, best_d2[s], best_index[s])
         held_d2 = best_d2[s]
         held_j = best_index[s]
-        best_d2[s] = ti.select(take, candidate_d2, held_d2)
-        best_index[s] = ti.select(take, candidate_j, held_j)
-        candidate_d2 = ti.select(take, held_d2, candidate_d2)
-        candidate_j = ti.select(take, held_j, candidate_j)
+        nearer = candidate_d2 < held_d2
+        if ti.static(not in_index_order):
+            nearer = precedes(candidate_d2, candidate_j, held_d2, held_j)
+        take = took | nearer
+        best_d2[s] = ti.select(take, incoming_d2, held_d2)
+        best_index[s] = ti.select(take, incoming_j, held_j)
+        incoming_d2 = ti.select(take, held_d2, incoming_d2)
+        incoming_j = ti.select(take, held_j, incoming_j)
+        took = take
     return best_d2, best_index
 
 
 @ti.func
-def offer_candidate(d2, j: ti.i32, valid, best_d2, best_index, count: ti.i32, capacity_used: ti.i32,
-                    capacity: ti.template()):
+def offer_candidate(d2, j: ti.i32, valid, best_d2, best_index, count: ti.i32, capacity: ti.template(),
+                    in_index_order: ti.template()):
     """Insert j (squared distance d2) where ``valid``; returns the slots and the number of
-    valid candidates offered so far (more than the filled slots once they are full)."""
+    valid candidates offered so far (more than the filled slots once they are full). Slots
+    beyond those the search uses may fill too: :func:`finish_slots` ignores them."""
     best_d2, best_index = insert_candidate(ti.select(valid, d2, EMPTY_D2), ti.select(valid, j, EMPTY_INDEX),
-                                           best_d2, best_index, capacity_used, capacity)
+                                           best_d2, best_index, capacity, in_index_order)
     return best_d2, best_index, count + ti.select(valid, 1, 0)
 
 
@@ -291,7 +303,7 @@ def nearest_in_cells(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.
                 d = minimum_image(xi - positions[buffer, r, j], grid)
                 d2 = d.dot(d)
                 best_d2, best_index, offered = offer_candidate(d2, j, (d2 <= radius2) & (j != i), best_d2,
-                                                               best_index, offered, capacity_used, capacity)
+                                                               best_index, offered, capacity, False)
     return finish_slots(best_d2, best_index, offered, capacity_used, capacity)
 
 
@@ -304,9 +316,15 @@ def unflatten_cell(c: ti.i32, grid: ti.template()):
 @ti.func
 def nearest_in_candidates(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32,
                           capacity_used: ti.i32, radius2, grid: ti.template(),
-                          cells: ti.template(), candidates: ti.template(), capacity: ti.template()):
+                          cells: ti.template(), candidates: ti.template(), capacity: ti.template(),
+                          step_list: ti.template()):
     """As :func:`nearest_in_cells`, from i's Verlet list (all j within r_e + skin of where
-    the list was built); an agent whose list overflowed scans its 27 cells instead."""
+    the list was built); an agent whose list overflowed scans its 27 cells instead.
+
+    ``step_list`` (compile-time): 0 scan the Verlet list; 1 (stage 0) scan it and keep the
+    agents that can be in L_i at a later stage of this step (:func:`keep_step_list`);
+    2 (stages 1-3) scan that shorter list, or the Verlet list where it overflowed. Both
+    hold every agent that the stage can choose, so L_i is the same either way."""
     best_index = ti.Vector([-1] * capacity)
     best_d2 = ti.Vector([0.0] * capacity)
     count = 0
@@ -315,12 +333,45 @@ def nearest_in_candidates(positions: ti.template(), buffer: ti.i32, r: ti.i32, i
         best_index, best_d2, count = nearest_in_cells(
             positions, buffer, r, i, unflatten_cell(cells.agent_cell[r, i], grid), capacity_used,
             radius2, grid, cells, capacity)
-    elif interior(positions[buffer, r, i], grid):
+        if ti.static(step_list == 1):
+            candidates.step_size[r, i] = -1
+    elif ti.static(step_list == 2):
+        if candidates.step_size[r, i] >= 0:
+            best_index, best_d2, count = scan_list(positions, buffer, r, i, capacity_used, radius2, grid,
+                                                   candidates, candidates.step_index,
+                                                   candidates.step_size[r, i], False, capacity)
+        else:
+            best_index, best_d2, count = scan_list(positions, buffer, r, i, capacity_used, radius2, grid,
+                                                   candidates, candidates.index, size, False, capacity)
+    else:
+        best_index, best_d2, count = scan_list(positions, buffer, r, i, capacity_used, radius2, grid,
+                                               candidates, candidates.index, size, step_list == 1,
+                                               capacity)
+    return best_index, best_d2, count
+
+
+@ti.func
+def scan_list(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32, capacity_used: ti.i32,
+              radius2, grid: ti.template(), candidates: ti.template(), index: ti.template(), size: ti.i32,
+              keep: ti.template(), capacity: ti.template()):
+    """:func:`scan_candidates` over ``index[r, i, 0:size]``, with the minimum image only for
+    an agent that is not :func:`interior`; where ``keep`` (compile-time), also
+    :func:`keep_step_list`."""
+    best_index = ti.Vector([-1] * capacity)
+    best_d2 = ti.Vector([0.0] * capacity)
+    count = 0
+    if interior(positions[buffer, r, i], grid):
         best_index, best_d2, count = scan_candidates(positions, buffer, r, i, capacity_used, radius2, grid,
-                                                     candidates, capacity, False)
+                                                     index, size, capacity, False)
+        if ti.static(keep):
+            keep_step_list(positions, buffer, r, i, best_d2, count, capacity_used, grid, candidates,
+                           capacity, False)
     else:
         best_index, best_d2, count = scan_candidates(positions, buffer, r, i, capacity_used, radius2, grid,
-                                                     candidates, capacity, True)
+                                                     index, size, capacity, True)
+        if ti.static(keep):
+            keep_step_list(positions, buffer, r, i, best_d2, count, capacity_used, grid, candidates,
+                           capacity, True)
     return best_index, best_d2, count
 
 
@@ -341,24 +392,67 @@ def interior(x, grid: ti.template()):
 
 
 @ti.func
+def list_displacement(xi, xj, grid: ti.template(), wrap: ti.template()):
+    """xi - xj, folded by the minimum image where ``wrap`` (compile-time; see :func:`interior`)."""
+    d = xi - xj
+    if ti.static(wrap):
+        d = minimum_image(d, grid)
+    return d
+
+
+@ti.func
 def scan_candidates(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32,
-                    capacity_used: ti.i32, radius2, grid: ti.template(), candidates: ti.template(),
-                    capacity: ti.template(), wrap: ti.template()):
-    """The nearest of i's Verlet list (see :func:`nearest_in_candidates`); ``wrap``
-    (compile-time): take the minimum image of each displacement (not needed, and skipped,
-    for an :func:`interior` agent)."""
+                    capacity_used: ti.i32, radius2, grid: ti.template(), index: ti.template(),
+                    size: ti.i32, capacity: ti.template(), wrap: ti.template()):
+    """The nearest of the agents ``index[r, i, 0:size]`` (see :func:`nearest_in_candidates`);
+    ``wrap`` (compile-time): take the minimum image of each displacement (not needed, and
+    skipped, for an :func:`interior` agent)."""
     slot_d2, slot_index = empty_slots(capacity)
     offered = 0
     xi = positions[buffer, r, i]
-    for a in range(candidates.size[r, i]):
-        j = candidates.index[r, i, a]
-        d = xi - positions[buffer, r, j]
-        if ti.static(wrap):
-            d = minimum_image(d, grid)
+    for a in range(size):
+        j = index[r, i, a]
+        d = list_displacement(xi, positions[buffer, r, j], grid, wrap)
         d2 = d.dot(d)
         slot_d2, slot_index, offered = offer_candidate(d2, j, d2 <= radius2, slot_d2, slot_index,
-                                                       offered, capacity_used, capacity)
+                                                       offered, capacity, True)
     return finish_slots(slot_d2, slot_index, offered, capacity_used, capacity)
+
+
+@ti.func
+def keep_step_list(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32, best_d2,
+                   count: ti.i32, capacity_used: ti.i32, grid: ti.template(), candidates: ti.template(),
+                   capacity: ti.template(), wrap: ti.template()):
+    """At stage 0: write to ``candidates.step_index[r, i]`` every agent of i's Verlet list
+    that can be in L_i at a later stage of this step (``step_size`` -1 where they overflow).
+
+    Within a step no stage input is S/4 or more from the start-of-step position (a step
+    where one is runs again in exact mode), so every distance |r_ij| changes by less than
+    S/2. Let D be the distance of the ``capacity_used``-th nearest at stage 0 (infinite if
+    fewer are within r_e). An agent j with |r_ij| > r_e + S/2 at stage 0 is beyond r_e at
+    every stage; one with |r_ij| > D + S has ``capacity_used`` agents strictly nearer at
+    every stage. Keeping the rest (plus a hair for rounding) keeps all that can be chosen.
+    """
+    reach = grid.step_list_reach
+    nth2 = 0.0
+    for s in ti.static(range(capacity)):
+        nth2 = ti.select(s == capacity_used - 1, best_d2[s], nth2)
+    if count >= capacity_used:
+        reach = ti.min(reach, ti.sqrt(nth2) + grid.skin)
+    reach += 1e-9
+    reach2 = reach * reach
+    xi = positions[buffer, r, i]
+    size = 0
+    for a in range(candidates.size[r, i]):
+        j = candidates.index[r, i, a]
+        d = list_displacement(xi, positions[buffer, r, j], grid, wrap)
+        if (d.dot(d) <= reach2) & (size >= 0):
+            if size < candidates.step_index.shape[2]:
+                candidates.step_index[r, i, size] = j
+                size += 1
+            else:
+                size = -1
+    candidates.step_size[r, i] = size
 
 
 @ti.func
@@ -368,8 +462,8 @@ def build_candidate_lists(positions: ti.template(), buffer: ti.i32, r: ti.i32, i
 
     Uses the cell list built from the same positions, row by row (z-rows of up to 3
     cells), skipping the neighbour cells that lie farther than the radius from xi
-    (about a quarter of the 27): the order of a list never matters, since L_i is
-    chosen from it by distance. ``candidates.index`` is
+    (about a quarter of the 27), then sorts it by index (which the scans of the list rely
+    on; L_i is still chosen by distance, ties to the smaller index). ``candidates.index`` is
     (R, N, C); a list that would exceed C is marked with size -1 and its
     agent scans cells instead (nothing is dropped).
     """
@@ -406,4 +500,13 @@ def build_candidate_lists(positions: ti.template(), buffer: ti.i32, r: ti.i32, i
                             size += 1
                         else:
                             size = -1
+    # In index order (an insertion sort of a dozen entries, at a rebuild only), so that
+    # the scans of the list need one comparison per slot (see insert_candidate).
+    for a in range(1, ti.max(size, 0)):
+        key = candidates.index[r, i, a]
+        b = a - 1
+        while b >= 0 and candidates.index[r, i, b] > key:
+            candidates.index[r, i, b + 1] = candidates.index[r, i, b]
+            b -= 1
+        candidates.index[r, i, b + 1] = key
     candidates.size[r, i] = size

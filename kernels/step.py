@@ -154,14 +154,23 @@ def rk4_stage_tasks(stage: ti.i32, step_index: ti.i32, state: ti.template(), wor
             exact = (replica.exact[r] != 0) & (stage > 0)
             neighbours = ti.Vector([-1] * capacity)
             count = 0
-            if exact:
-                neighbours, _, count = nearest_in_cells(work.positions, source, r, i,
-                                                        cell_coordinates(x, grid), N_u,
-                                                        model.r_e * model.r_e, grid, cells, capacity)
-            else:
+            if ti.static(with_cells):
+                if exact:
+                    neighbours, _, count = nearest_in_cells(work.positions, source, r, i,
+                                                            cell_coordinates(x, grid), N_u,
+                                                            model.r_e * model.r_e, grid, cells, capacity)
+                elif stage == 0:
+                    neighbours, _, count = nearest_in_candidates(work.positions, source, r, i, N_u,
+                                                                 model.r_e * model.r_e, grid, cells,
+                                                                 candidates, capacity, 1)
+                else:
+                    neighbours, _, count = nearest_in_candidates(work.positions, source, r, i, N_u,
+                                                                 model.r_e * model.r_e, grid, cells,
+                                                                 candidates, capacity, 0)
+            else:  # stages 1-3 of a step without exact replicas
                 neighbours, _, count = nearest_in_candidates(work.positions, source, r, i, N_u,
                                                              model.r_e * model.r_e, grid, cells,
-                                                             candidates, capacity)
+                                                             candidates, capacity, 2)
             alignment, repulsion = local_interactions(work.positions, work.velocities, source, r, i,
                                                       neighbours, count, grid, model, capacity)
             if stage == 0:

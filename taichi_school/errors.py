@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import errno as _errno
 
-__all__ = ["TaichiSchoolError", "UsageError", "RunError", "ConfigError", "OutputError"]
+__all__ = ["TaichiSchoolError", "UsageError", "RunError", "StaleSimulationError", "ConfigError", "OutputError"]
 
 
 class TaichiSchoolError(Exception):
@@ -24,6 +24,11 @@ class UsageError(TaichiSchoolError):
 class RunError(UsageError):
     """A mistake in how a run was asked for (existing folder, nothing to resume,
     another process in the folder ...): one line, exit code 2."""
+
+
+class StaleSimulationError(UsageError, RuntimeError):
+    """A Simulation was used after Taichi was initialised again for another one with
+    other backend settings (arch, precision or threads), which freed its fields."""
 
 
 class ConfigError(TaichiSchoolError, ValueError):

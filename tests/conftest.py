@@ -60,6 +60,7 @@ class SimHandle:
         self.cfg_dict = copy.deepcopy(cfg_dict)
         self.cfg = ts.load_config(copy.deepcopy(cfg_dict))
         self.sim = ts.Simulation(self.cfg)
+        self.generation = self.sim._taichi_generation
         self.params = params_for(cfg_dict)
         self.R = cfg_dict["ensemble"]["replicas"]
         self.N = cfg_dict["model"]["N"]
@@ -72,9 +73,12 @@ _CACHE: dict[str, SimHandle] = {}
 
 
 def get_sim(cfg_dict: dict) -> SimHandle:
-    """One shared SimHandle per distinct config (compiled once per session)."""
+    """One shared SimHandle per distinct config (compiled once per session), made again
+    when a test with other backend settings initialised Taichi again since (which frees
+    every field, and a stale Simulation refuses to run)."""
+    from taichi_school.engine import backend
     key = json.dumps(cfg_dict, sort_keys=True)
-    if key not in _CACHE:
+    if key not in _CACHE or _CACHE[key].generation != backend.generation():
         _CACHE[key] = SimHandle(cfg_dict)
     return _CACHE[key]
 
@@ -126,22 +130,24 @@ CFG_P = make_cfg(4, [3, 1], [9.0, 5.0], [0.0, 1.0], dt=0.01)
 CFG_P2 = make_cfg(4, [3, 1], [9.0, 5.0], [0.0, 1.0], dt=0.02)
 
 
-@pytest.fixture(scope="session")
+# Function-scoped: get_sim keeps one per config, and makes it again if Taichi was
+# initialised again since.
+@pytest.fixture
 def sim_a() -> SimHandle:
     return get_sim(CFG_A)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture
 def sim_b() -> SimHandle:
     return get_sim(CFG_B)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture
 def sim_p() -> SimHandle:
     return get_sim(CFG_P)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture
 def sim_p2() -> SimHandle:
     return get_sim(CFG_P2)
 

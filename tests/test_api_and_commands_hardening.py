@@ -126,7 +126,7 @@ def test_field_estimate_is_the_bytes_taichi_allocates():
     assert est["diagnostics"] == sum(f.to_numpy().nbytes for f in diag)
     assert est["total"] == sum(est[k] for k in ("state", "backup", "candidates", "work", "cells",
                                                 "attracted", "replica"))
-    assert field_bytes(1, 10**9, 4000, 20, 3, 64, "f64")["total"] // 10**9 == 596
+    assert field_bytes(1, 10**9, 4000, 20, 3, 64, "f64")["total"] // 10**9 == 664
 
 
 def _no_taichi(monkeypatch):
@@ -292,3 +292,26 @@ def test_threads_option_is_checked(checkpoint_run, capsys):
             cli.main([*argv, "--threads", "0"])
         err = capsys.readouterr().err
         assert exc.value.code == 2 and "argument --threads: 0 must be >= 1" in err, err
+
+
+# --------------------------------------------------------------------------- Taichi initialised again
+
+def test_a_simulation_refuses_to_run_after_taichi_was_initialised_again(tmp_path):
+    """Another Simulation with other threads initialises Taichi again, which frees the first
+    one's fields: using the first must raise a clear error, not touch freed memory (it
+    crashed the test process, or gave other numbers, before)."""
+    from taichi_school.errors import StaleSimulationError
+    cfg = tiny_config()
+    first = ts.Simulation(ts.load_config(cfg))
+    first.step(2)
+    settings = backend.current()
+    other_threads = 1 if settings.threads != 1 else 2
+    second = ts.Simulation(ts.load_config({**cfg, "backend": {**cfg.get("backend", {}),
+                                                             "threads": other_threads}}))
+    second.step(2)  # the new one runs
+    for use in (lambda: first.step(1), first.state, lambda: first.save_state(tmp_path / "never.npz")):
+        with pytest.raises(StaleSimulationError, match="Taichi was initialised again .* make this "
+                                                       "Simulation again"):
+            use()
+    assert not (tmp_path / "never.npz").exists()
+    assert isinstance(StaleSimulationError("x"), TaichiSchoolError)

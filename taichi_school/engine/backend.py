@@ -44,6 +44,9 @@ class BackendSettings:
 
 
 _current: BackendSettings | None = None
+#: How many times Taichi was initialised in this process: each (re)initialisation
+#: frees every field made before it (see :func:`generation`).
+_generation = 0
 
 
 def import_taichi():
@@ -123,6 +126,8 @@ def init_taichi(arch: str = "cpu", precision: str = "f64", threads: int | None =
             raise ValueError("backend.precision = 'f64': this Vulkan device has no float64 "
                              "(spirv_has_float64 = 0); use backend.precision = 'f32'")
     _quiet_init(ti, **kwargs)
+    global _generation
+    _generation += 1
     actual = ti.lang.impl.current_cfg().arch
     if arch != "cpu" and actual == ti.cpu:
         # Taichi silently falls back to the CPU when the device is missing;
@@ -132,6 +137,14 @@ def init_taichi(arch: str = "cpu", precision: str = "f64", threads: int | None =
                            "(it fell back to the CPU); choose backend.arch = 'cpu'")
     _current = wanted
     return _current
+
+
+def generation() -> int:
+    """The number of times :func:`init_taichi` initialised Taichi in this process. Taichi
+    frees every field when it is initialised again (other settings: arch, precision,
+    threads), so an object holding fields records this number and refuses to run once
+    it changed, instead of touching freed memory."""
+    return _generation
 
 
 def current() -> BackendSettings | None:

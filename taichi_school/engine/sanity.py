@@ -124,11 +124,12 @@ def _nonfinite_kernel():
 
 def field_bytes(n_replicas: int, n_agents: int, n_cells: int, n_slabs: int, capacity: int,
                 candidate_capacity: int, precision: str, n_parameters: int = 3,
-                attracted_capacity: int = 0, shell_blocks: int = 1) -> dict:
+                attracted_capacity: int = 0, shell_blocks: int = 1, step_capacity: int = 16) -> dict:
     """Bytes of the Taichi fields of :class:`~taichi_school.engine.state.SchoolState` for
     R = ``n_replicas`` x N = ``n_agents`` (the shapes there, in the same groups): ``state``
     and its ``backup`` (positions, velocities, Lambda_i, timer, images), ``candidates``
-    (Verlet lists of ``candidate_capacity``), ``work`` (RK4 stage buffers and sums, |L_i|),
+    (Verlet lists of ``candidate_capacity`` and their parts of ``step_capacity`` that the
+    later stages of a step scan), ``work`` (RK4 stage buffers and sums, |L_i|),
     ``cells`` (the cell list), ``attracted`` (the list of attracted agents and the shell
     sums of ``attracted_capacity`` of them in ``shell_blocks`` blocks), ``replica`` (the
     per-replica fields; an upper bound),
@@ -141,7 +142,7 @@ def field_bytes(n_replicas: int, n_agents: int, n_cells: int, n_slabs: int, capa
     agents = R * N
     out = {
         "state": agents * (2 * vec + 2 * real + ivec),
-        "candidates": agents * (C * i32 + i32 + vec),
+        "candidates": agents * ((C + int(step_capacity)) * i32 + 2 * i32 + vec),
         "work": agents * (6 * vec + i32),
         "cells": R * (2 * int(n_cells) + 1 + int(n_slabs)) * i32 + agents * 2 * i32,
         "attracted": i32 + agents * i32 + int(attracted_capacity) * int(shell_blocks) * (vec + i32),

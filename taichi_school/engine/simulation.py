@@ -21,6 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..errors import StaleSimulationError
 from ..files import atomic_write
 from . import backend
 from .geometry import wrap_positions
@@ -54,6 +55,7 @@ class Grid(NamedTuple):
     move_limit2: float
     shell_blocks: int
     interior_margin: float  # an agent this far from every face scans its list without wrapping
+    step_list_reach: float  # r_e + S/2: beyond it at stage 0, an agent is beyond r_e all step
     cpu: bool = True   # bin serially per replica (CPU) or in parallel passes (GPUs)
 
 
@@ -84,6 +86,9 @@ def _model_constants_type(names: tuple):
 NEIGHBOUR_SKIN = 0.2
 #: Verlet list length per agent; longer lists overflow to a cell scan.
 CANDIDATE_CAPACITY = 64
+#: Length of the part of a Verlet list that stages 1-3 of a step scan (kernels/neighbours.py,
+#: keep_step_list); a longer part overflows to the whole list.
+STEP_LIST_CAPACITY = 16
 #: Steps per replay unit of Simulation.step (see there).
 CHUNK_STEPS = 64
 
@@ -114,7 +119,7 @@ def make_grid(L, r_e: float, r_a: float, n_agents: int, skin: float = NEIGHBOUR_
                 slab=n[1] * n[2], reach=reach, full=full, n_agents=int(n_agents),
                 shell_scan_all=scan_all, skin=skin, candidate_radius2=(r_e + skin) ** 2,
                 move_limit2=(0.25 * skin) ** 2, shell_blocks=int(blocks),
-                interior_margin=r_e + 3 * skin)
+                interior_margin=r_e + 3 * skin, step_list_reach=r_e + 0.5 * skin)
 
 
 class Simulation:
@@ -156,15 +161,17 @@ class Simulation:
                                        self.grid.n[0], self.capacity, CANDIDATE_CAPACITY,
                                        b.precision, len(params),
                                        attracted_capacity(self.n_replicas, self.n_agents),
-                                       self.grid.shell_blocks)
+                                       self.grid.shell_blocks, STEP_LIST_CAPACITY)
         check_fields_fit(self.field_bytes, self.n_replicas, self.n_agents, b.arch)
         backend.init_taichi(b.arch, b.precision, b.threads)
+        self._taichi_generation = backend.generation()
         self.real_numpy = backend.numpy_real(b.precision)
         self.model = model_constants(m, params, self.dt)
         # One Taichi field per control parameter (state.replica_fields); kernels read replica.<name>[r].
-        self._school = SchoolState(self.n_replicas, self.n_agents, self.grid.n_cells,
+        self._fields = SchoolState(self.n_replicas, self.n_agents, self.grid.n_cells,
                                    self.grid.n[0], self.capacity, CANDIDATE_CAPACITY,
-                                   backend.real_dtype(b.precision), params, self.grid.shell_blocks)
+                                   backend.real_dtype(b.precision), params, self.grid.shell_blocks,
+                                   STEP_LIST_CAPACITY)
         school = self._school
         self._stage_kernels = step_kernels.bind_stage_kernels(
             school.fields, school.work, school.cells, school.candidates, school.replica,
@@ -290,6 +297,20 @@ class Simulation:
         self._school.replica.frozen.from_numpy(self.frozen.astype(np.int32))
 
     # ------------------------------------------------------------- dynamics
+    @property
+    def _school(self) -> SchoolState:
+        """This batch's fields; refuses once Taichi was initialised again (which freed them)."""
+        if backend.generation() != self._taichi_generation:
+            settings = backend.current()
+            raise StaleSimulationError(
+                "this Simulation can no longer run: Taichi was initialised again for another "
+                f"Simulation with other backend settings (now arch {settings.arch}, precision "
+                f"{settings.precision}, threads {settings.threads}), which freed this one's "
+                "fields; make this Simulation again (Simulation(cfg) or Simulation.from_state), "
+                "or give every Simulation of a process the same backend.arch, precision and "
+                "threads")
+        return self._fields
+
     def step(self, n: int = 1, check: bool | None = None):
         """Advance every replica by ``n`` RK4 steps of dt, with the attraction timer rule.
 

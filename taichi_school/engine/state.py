@@ -60,6 +60,8 @@ class CandidateFields(NamedTuple):
     index: object   # (R, N, C) i32
     size: object    # (R, N) i32; -1 where the list overflowed C (then cells are scanned)
     origin: object  # (R, N) vec3: wrapped position at the last build
+    step_index: object  # (R, N, C_step) i32: the part of the list that stages 1-3 of this step scan
+    step_size: object   # (R, N) i32; -1 where it overflowed C_step (then the whole list is scanned)
 
 
 class FieldTrees:
@@ -201,7 +203,7 @@ class SchoolState:
 
     def __init__(self, n_replicas: int, n_agents: int, n_cells: int, n_slabs: int,
                  capacity: int, candidate_capacity: int, real,
-                 parameters: Mapping[str, np.ndarray], shell_blocks: int = 1):
+                 parameters: Mapping[str, np.ndarray], shell_blocks: int = 1, step_capacity: int = 16):
         R, N = n_replicas, n_agents
         vec = ti.types.vector(3, real)
         ivec = ti.types.vector(3, ti.i32)
@@ -222,6 +224,8 @@ class SchoolState:
             index=trees.field(ti.i32, shape=(R, N, candidate_capacity)),
             size=trees.field(ti.i32, shape=(R, N)),
             origin=trees.field(vec, shape=(R, N)),
+            step_index=trees.field(ti.i32, shape=(R, N, step_capacity)),
+            step_size=trees.field(ti.i32, shape=(R, N)),
         )
         self.work = WorkFields(
             positions=trees.field(vec, shape=(2, R, N)),
