@@ -238,13 +238,13 @@ def insert_candidate(candidate_d2, candidate_j: ti.i32, best_d2, best_index, cap
     components are assigned under an ``if`` in memory, which made this the costliest part
     of a stage.
     """
-    took = False
+    took = 0  # an i32 like the comparisons (a bool would be narrowed on every assignment)
     incoming_d2 = candidate_d2
     incoming_j = candidate_j
     for s in ti.static(range(capacity)):
         held_d2 = best_d2[s]
         held_j = best_index[s]
-        nearer = candidate_d2 < held_d2
+        nearer = ti.cast(candidate_d2 < held_d2, ti.i32)
         if ti.static(not in_index_order):
             nearer = precedes(candidate_d2, candidate_j, held_d2, held_j)
         take = took | nearer
@@ -322,7 +322,7 @@ def nearest_in_candidates(positions: ti.template(), buffer: ti.i32, r: ti.i32, i
     the list was built); an agent whose list overflowed scans its 27 cells instead.
 
     ``step_list`` (compile-time): 0 scan the Verlet list; 1 (stage 0) scan it and keep the
-    agents that can be in L_i at a later stage of this step (:func:`keep_step_list`);
+    agents that can be in L_i at a later stage of this step (see :func:`scan_candidates`);
     2 (stages 1-3) scan that shorter list, or the Verlet list where it overflowed. Both
     hold every agent that the stage can choose, so L_i is the same either way."""
     best_index = ti.Vector([-1] * capacity)
@@ -355,23 +355,16 @@ def scan_list(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32, ca
               radius2, grid: ti.template(), candidates: ti.template(), index: ti.template(), size: ti.i32,
               keep: ti.template(), capacity: ti.template()):
     """:func:`scan_candidates` over ``index[r, i, 0:size]``, with the minimum image only for
-    an agent that is not :func:`interior`; where ``keep`` (compile-time), also
-    :func:`keep_step_list`."""
+    an agent that is not :func:`interior`; ``keep``: see there."""
     best_index = ti.Vector([-1] * capacity)
     best_d2 = ti.Vector([0.0] * capacity)
     count = 0
     if interior(positions[buffer, r, i], grid):
         best_index, best_d2, count = scan_candidates(positions, buffer, r, i, capacity_used, radius2, grid,
-                                                     index, size, capacity, False)
-        if ti.static(keep):
-            keep_step_list(positions, buffer, r, i, best_d2, count, capacity_used, grid, candidates,
-                           capacity, False)
+                                                     candidates, index, size, keep, capacity, False)
     else:
         best_index, best_d2, count = scan_candidates(positions, buffer, r, i, capacity_used, radius2, grid,
-                                                     index, size, capacity, True)
-        if ti.static(keep):
-            keep_step_list(positions, buffer, r, i, best_d2, count, capacity_used, grid, candidates,
-                           capacity, True)
+                                                     candidates, index, size, keep, capacity, True)
     return best_index, best_d2, count
 
 
@@ -402,13 +395,25 @@ def list_displacement(xi, xj, grid: ti.template(), wrap: ti.template()):
 
 @ti.func
 def scan_candidates(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32,
-                    capacity_used: ti.i32, radius2, grid: ti.template(), index: ti.template(),
-                    size: ti.i32, capacity: ti.template(), wrap: ti.template()):
+                    capacity_used: ti.i32, radius2, grid: ti.template(), candidates: ti.template(),
+                    index: ti.template(), size: ti.i32, keep: ti.template(), capacity: ti.template(),
+                    wrap: ti.template()):
     """The nearest of the agents ``index[r, i, 0:size]`` (see :func:`nearest_in_candidates`);
     ``wrap`` (compile-time): take the minimum image of each displacement (not needed, and
-    skipped, for an :func:`interior` agent)."""
+    skipped, for an :func:`interior` agent).
+
+    ``keep`` (compile-time, stage 0): also write to ``candidates.step_index[r, i]`` every
+    agent of the list that can be in L_i at a later stage of this step (``step_size`` -1
+    where they overflow). Within a step no stage input is S/4 or more from the
+    start-of-step position (a step where one is runs again in exact mode), so every
+    distance |r_ij| changes by less than S/2: an agent beyond r_e + S/2 now is beyond r_e
+    at every stage of the step. The others (plus a hair for rounding) are kept."""
     slot_d2, slot_index = empty_slots(capacity)
     offered = 0
+    kept = 0
+    reach = grid.step_list_reach + 1e-9
+    reach2 = reach * reach
+    last = candidates.step_index.shape[2] - 1
     xi = positions[buffer, r, i]
     for a in range(size):
         j = index[r, i, a]
@@ -416,43 +421,14 @@ def scan_candidates(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i
         d2 = d.dot(d)
         slot_d2, slot_index, offered = offer_candidate(d2, j, d2 <= radius2, slot_d2, slot_index,
                                                        offered, capacity, True)
+        if ti.static(keep):
+            # Stored at once and counted where kept (a branch per candidate mispredicts); the
+            # field has one slot more than a part may hold, written over once it is full.
+            candidates.step_index[r, i, ti.min(kept, last)] = j
+            kept += ti.select(d2 <= reach2, 1, 0)
+    if ti.static(keep):
+        candidates.step_size[r, i] = ti.select(kept <= last, kept, -1)
     return finish_slots(slot_d2, slot_index, offered, capacity_used, capacity)
-
-
-@ti.func
-def keep_step_list(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32, best_d2,
-                   count: ti.i32, capacity_used: ti.i32, grid: ti.template(), candidates: ti.template(),
-                   capacity: ti.template(), wrap: ti.template()):
-    """At stage 0: write to ``candidates.step_index[r, i]`` every agent of i's Verlet list
-    that can be in L_i at a later stage of this step (``step_size`` -1 where they overflow).
-
-    Within a step no stage input is S/4 or more from the start-of-step position (a step
-    where one is runs again in exact mode), so every distance |r_ij| changes by less than
-    S/2. Let D be the distance of the ``capacity_used``-th nearest at stage 0 (infinite if
-    fewer are within r_e). An agent j with |r_ij| > r_e + S/2 at stage 0 is beyond r_e at
-    every stage; one with |r_ij| > D + S has ``capacity_used`` agents strictly nearer at
-    every stage. Keeping the rest (plus a hair for rounding) keeps all that can be chosen.
-    """
-    reach = grid.step_list_reach
-    nth2 = 0.0
-    for s in ti.static(range(capacity)):
-        nth2 = ti.select(s == capacity_used - 1, best_d2[s], nth2)
-    if count >= capacity_used:
-        reach = ti.min(reach, ti.sqrt(nth2) + grid.skin)
-    reach += 1e-9
-    reach2 = reach * reach
-    xi = positions[buffer, r, i]
-    size = 0
-    for a in range(candidates.size[r, i]):
-        j = candidates.index[r, i, a]
-        d = list_displacement(xi, positions[buffer, r, j], grid, wrap)
-        if (d.dot(d) <= reach2) & (size >= 0):
-            if size < candidates.step_index.shape[2]:
-                candidates.step_index[r, i, size] = j
-                size += 1
-            else:
-                size = -1
-    candidates.step_size[r, i] = size
 
 
 @ti.func

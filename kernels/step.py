@@ -113,17 +113,19 @@ def rk4_stage_tasks(stage: ti.i32, step_index: ti.i32, state: ti.template(), wor
     2. (with cells, stage 0) rebuild the flagged replicas' Verlet lists;
     3. every agent: L_i, alignment, repulsion, the timer rule (stage 0); an agent with
        its attraction off is advanced at once; one with it on is appended to the
-       attracted list, its local terms kept in its target velocity slot;
-    4. every (attracted agent, block of cells): that block's shell sum;
-    5. every attracted agent: the blocks' sums in block order, then it is advanced.
+       attracted list, its local terms kept in its target velocity slot (stage 0 and
+       exact replicas), or (stages 1-3 of the other replicas, whose attracted agents are
+       those of stage 0, 1-2 %) sums its shell itself, block by block, and is advanced;
+    4. (with cells) every (attracted agent, block of cells): that block's shell sum;
+    5. (with cells) every attracted agent: the blocks' sums in block order, then it is
+       advanced. The sums of 3 and of 4-5 are the same bits (:func:`attraction_shell`).
     """
     source = stage % 2
     target = 1 - source
     R = state.positions.shape[0]
     N = state.positions.shape[1]
-    K = attracted.partial_sum.shape[0]
-    B = attracted.partial_sum.shape[1]
-    attracted.count[None] = 0
+    if ti.static(with_cells):
+        attracted.count[None] = 0
     if ti.static(with_cells and grid.cpu):
         for r in range(R):
             if (replica.frozen[r] == 0) & ((stage == 0) | (replica.exact[r] != 0)):
@@ -182,16 +184,46 @@ def rk4_stage_tasks(stage: ti.i32, step_index: ti.i32, state: ti.template(), wor
                 state.attraction[r, i] = strength
                 state.timer[r, i] = timer
             local = local_terms(self_propulsion(v, model), alignment, repulsion)
+            # Stages 1-3 of a replica not in exact mode (``fast``, or ``with_cells`` for the
+            # replicas beside an exact one: a replica's path must not depend on the others):
+            # its attracted agents, those of stage 0 (1-2 %), each sum their shell here,
+            # block by block as loops 4-5 do, which saves those two loops (each a wake of
+            # the thread pool).
+            shell_here = True
+            if ti.static(with_cells):
+                shell_here = (stage > 0) & (replica.exact[r] == 0)
             if state.attraction[r, i] != 0:
-                slot = ti.atomic_add(attracted.count[None], 1)
-                attracted.agents[slot] = r * N + i
-                work.velocities[target, r, i] = local  # read back by loop 5, which overwrites it
+                if not shell_here:
+                    slot = ti.atomic_add(attracted.count[None], 1)
+                    attracted.agents[slot] = r * N + i
+                    work.velocities[target, r, i] = local  # read back by loop 5, which overwrites it
+                else:
+                    query, query_radius = shell_query(stage, r, i, x, state, replica, grid, model)
+                    shell_sum, shell_size = attraction_shell(work.positions, work.velocities, source, r, i,
+                                                             query, query_radius, grid, model, cells)
+                    attraction = attraction_term(state.attraction[r, i], shell_sum, shell_size)
+                    acceleration = finish_acceleration(local, attraction, gravity(v, replica.zeta[r]), model)
+                    advance_agent(stage, step_index, r, i, acceleration, state, work, replica, grid, model)
             else:
                 acceleration = finish_acceleration(local, ti.Vector([0.0, 0.0, 0.0]),
                                                    gravity(v, replica.zeta[r]), model)
                 advance_agent(stage, step_index, r, i, acceleration, state, work, replica, grid, model)
         elif (stage == 0) & (i == 0):
             replica.rebuild[r] = 0  # a held replica never needs its lists again
+    if ti.static(with_cells):
+        attracted_shells(stage, step_index, state, work, cells, replica, attracted, grid, model)
+
+
+@ti.func
+def attracted_shells(stage: ti.i32, step_index: ti.i32, state: ti.template(), work: ti.template(),
+                     cells: ti.template(), replica: ti.template(), attracted: ti.template(),
+                     grid: ti.template(), model: ti.template()):
+    """Loops 4 and 5 of :func:`rk4_stage_tasks` (at kernel top level)."""
+    source = stage % 2
+    target = 1 - source
+    N = state.positions.shape[1]
+    K = attracted.partial_sum.shape[0]
+    B = attracted.partial_sum.shape[1]
     if ti.static(grid.cpu):
         ti.loop_config(block_dim=1)  # each item is long: hand them out one by one
     for item in range(ti.min(attracted.count[None], K) * B):

@@ -142,7 +142,7 @@ def field_bytes(n_replicas: int, n_agents: int, n_cells: int, n_slabs: int, capa
     agents = R * N
     out = {
         "state": agents * (2 * vec + 2 * real + ivec),
-        "candidates": agents * ((C + int(step_capacity)) * i32 + 2 * i32 + vec),
+        "candidates": agents * ((C + int(step_capacity) + 1) * i32 + 2 * i32 + vec),
         "work": agents * (6 * vec + i32),
         "cells": R * (2 * int(n_cells) + 1 + int(n_slabs)) * i32 + agents * 2 * i32,
         "attracted": i32 + agents * i32 + int(attracted_capacity) * int(shell_blocks) * (vec + i32),

@@ -87,7 +87,7 @@ NEIGHBOUR_SKIN = 0.2
 #: Verlet list length per agent; longer lists overflow to a cell scan.
 CANDIDATE_CAPACITY = 64
 #: Length of the part of a Verlet list that stages 1-3 of a step scan (kernels/neighbours.py,
-#: keep_step_list); a longer part overflows to the whole list.
+#: scan_candidates); a longer part overflows to the whole list.
 STEP_LIST_CAPACITY = 16
 #: Steps per replay unit of Simulation.step (see there).
 CHUNK_STEPS = 64

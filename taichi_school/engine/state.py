@@ -60,7 +60,7 @@ class CandidateFields(NamedTuple):
     index: object   # (R, N, C) i32
     size: object    # (R, N) i32; -1 where the list overflowed C (then cells are scanned)
     origin: object  # (R, N) vec3: wrapped position at the last build
-    step_index: object  # (R, N, C_step) i32: the part of the list that stages 1-3 of this step scan
+    step_index: object  # (R, N, C_step + 1) i32: the part of the list that stages 1-3 of this step scan
     step_size: object   # (R, N) i32; -1 where it overflowed C_step (then the whole list is scanned)
 
 
@@ -224,7 +224,7 @@ class SchoolState:
             index=trees.field(ti.i32, shape=(R, N, candidate_capacity)),
             size=trees.field(ti.i32, shape=(R, N)),
             origin=trees.field(vec, shape=(R, N)),
-            step_index=trees.field(ti.i32, shape=(R, N, step_capacity)),
+            step_index=trees.field(ti.i32, shape=(R, N, step_capacity + 1)),  # + a scratch slot
             step_size=trees.field(ti.i32, shape=(R, N)),
         )
         self.work = WorkFields(
