@@ -185,8 +185,7 @@ def attraction_shell(positions: ti.template(), velocities: ti.template(), buffer
     ``query`` (i's position when the cells were built; the radius is r_a plus
     the skin when positions have moved since). The sum is taken per block (an
     x-slab of cells, :func:`attraction_shell_block`) and the blocks' sums are added
-    in block order: the stepping kernels compute the blocks of all attracted agents
-    in parallel and add them in the same order, so both give the same bits.
+    in block order, a fixed order that does not depend on threads.
     """
     total = ti.Vector([0.0, 0.0, 0.0])
     size = 0

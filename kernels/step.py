@@ -25,8 +25,8 @@ split into calls or on the other replicas.
 import taichi as ti
 
 from .attraction_timer import attraction_timer_advance, attraction_timer_rule
-from .forces import (attraction_shell, attraction_shell_block, attraction_term,
-                     finish_acceleration, gravity, local_interactions, local_terms, self_propulsion)
+from .forces import (attraction_shell, attraction_term, finish_acceleration, gravity,
+                     local_interactions, local_terms, self_propulsion)
 from .integrator import rk4_stage
 from .neighbours import (bin_replica, build_candidate_lists, build_cell_list, cell_coordinates, minimum_image,
                          nearest_in_candidates, nearest_in_cells)
@@ -100,8 +100,8 @@ def advance_agent(stage: ti.i32, step_index: ti.i32, r: ti.i32, i: ti.i32, accel
 @ti.func
 def rk4_stage_tasks(stage: ti.i32, step_index: ti.i32, state: ti.template(), work: ti.template(),
                     cells: ti.template(), candidates: ti.template(), replica: ti.template(),
-                    attracted: ti.template(), grid: ti.template(), model: ti.template(),
-                    capacity: ti.template(), with_cells: ti.template()):
+                    grid: ti.template(), model: ti.template(), capacity: ti.template(),
+                    with_cells: ti.template()):
     """The top-level loops of stage ``stage`` (0..3) of one RK4 step, every replica and agent.
 
     ``with_cells`` (compile-time) must be true at stage 0 and at any stage where some
@@ -111,21 +111,18 @@ def rk4_stage_tasks(stage: ti.i32, step_index: ti.i32, state: ti.template(), wor
     1. (with cells) bin each replica that needs it, serially per replica; at stage 0
        first flag the replicas whose lists are stale (an agent moved skin/4 since);
     2. (with cells, stage 0) rebuild the flagged replicas' Verlet lists;
-    3. every agent: L_i, alignment, repulsion, the timer rule (stage 0); an agent with
-       its attraction off is advanced at once; one with it on is appended to the
-       attracted list, its local terms kept in its target velocity slot (stage 0 and
-       exact replicas), or (stages 1-3 of the other replicas, whose attracted agents are
-       those of stage 0, 1-2 %) sums its shell itself, block by block, and is advanced;
-    4. (with cells) every (attracted agent, block of cells): that block's shell sum;
-    5. (with cells) every attracted agent: the blocks' sums in block order, then it is
-       advanced. The sums of 3 and of 4-5 are the same bits (:func:`attraction_shell`).
+    3. every agent: L_i, alignment, repulsion, the timer rule (stage 0); an agent whose
+       attraction is on (1-2 % of them) also sums its shell A_i, block by block
+       (:func:`attraction_shell`); then it is advanced.
+
+    The attracted agents' shells are summed by their own threads in the main loop: the
+    range is handed out in chunks as threads free up, so a long item does not hold the
+    others back, and two more loops (each a wake of the thread pool: 60-80 us on two
+    threads) to sum them in parallel over (agent x block) measured slower (issue 11).
     """
     source = stage % 2
-    target = 1 - source
     R = state.positions.shape[0]
     N = state.positions.shape[1]
-    if ti.static(with_cells):
-        attracted.count[None] = 0
     if ti.static(with_cells and grid.cpu):
         for r in range(R):
             if (replica.frozen[r] == 0) & ((stage == 0) | (replica.exact[r] != 0)):
@@ -184,83 +181,19 @@ def rk4_stage_tasks(stage: ti.i32, step_index: ti.i32, state: ti.template(), wor
                 state.attraction[r, i] = strength
                 state.timer[r, i] = timer
             local = local_terms(self_propulsion(v, model), alignment, repulsion)
-            # Stages 1-3 of a replica not in exact mode (``fast``, or ``with_cells`` for the
-            # replicas beside an exact one: a replica's path must not depend on the others):
-            # its attracted agents, those of stage 0 (1-2 %), each sum their shell here,
-            # block by block as loops 4-5 do, which saves those two loops (each a wake of
-            # the thread pool).
-            shell_here = True
-            if ti.static(with_cells):
-                shell_here = (stage > 0) & (replica.exact[r] == 0)
+            attraction = ti.Vector([0.0, 0.0, 0.0])
             if state.attraction[r, i] != 0:
-                if not shell_here:
-                    slot = ti.atomic_add(attracted.count[None], 1)
-                    attracted.agents[slot] = r * N + i
-                    work.velocities[target, r, i] = local  # read back by loop 5, which overwrites it
-                else:
-                    query, query_radius = shell_query(stage, r, i, x, state, replica, grid, model)
-                    shell_sum, shell_size = attraction_shell(work.positions, work.velocities, source, r, i,
-                                                             query, query_radius, grid, model, cells)
-                    attraction = attraction_term(state.attraction[r, i], shell_sum, shell_size)
-                    acceleration = finish_acceleration(local, attraction, gravity(v, replica.zeta[r]), model)
-                    advance_agent(stage, step_index, r, i, acceleration, state, work, replica, grid, model)
-            else:
-                acceleration = finish_acceleration(local, ti.Vector([0.0, 0.0, 0.0]),
-                                                   gravity(v, replica.zeta[r]), model)
-                advance_agent(stage, step_index, r, i, acceleration, state, work, replica, grid, model)
+                query, query_radius = shell_query(stage, r, i, x, state, replica, grid, model)
+                shell_sum, shell_size = attraction_shell(work.positions, work.velocities, source, r, i,
+                                                         query, query_radius, grid, model, cells)
+                attraction = attraction_term(state.attraction[r, i], shell_sum, shell_size)
+            acceleration = finish_acceleration(local, attraction, gravity(v, replica.zeta[r]), model)
+            advance_agent(stage, step_index, r, i, acceleration, state, work, replica, grid, model)
         elif (stage == 0) & (i == 0):
             replica.rebuild[r] = 0  # a held replica never needs its lists again
-    if ti.static(with_cells):
-        attracted_shells(stage, step_index, state, work, cells, replica, attracted, grid, model)
 
 
-@ti.func
-def attracted_shells(stage: ti.i32, step_index: ti.i32, state: ti.template(), work: ti.template(),
-                     cells: ti.template(), replica: ti.template(), attracted: ti.template(),
-                     grid: ti.template(), model: ti.template()):
-    """Loops 4 and 5 of :func:`rk4_stage_tasks` (at kernel top level)."""
-    source = stage % 2
-    target = 1 - source
-    N = state.positions.shape[1]
-    K = attracted.partial_sum.shape[0]
-    B = attracted.partial_sum.shape[1]
-    if ti.static(grid.cpu):
-        ti.loop_config(block_dim=1)  # each item is long: hand them out one by one
-    for item in range(ti.min(attracted.count[None], K) * B):
-        e = item // B
-        block = item % B
-        r = attracted.agents[e] // N
-        i = attracted.agents[e] % N
-        query, query_radius = shell_query(stage, r, i, work.positions[source, r, i], state, replica,
-                                          grid, model)
-        part, size = attraction_shell_block(work.positions, work.velocities, source, r, i, query,
-                                            query_radius, block, grid, model, cells)
-        attracted.partial_sum[e, block] = part
-        attracted.partial_size[e, block] = size
-    if ti.static(grid.cpu):
-        ti.loop_config(block_dim=1)
-    for e in range(attracted.count[None]):
-        r = attracted.agents[e] // N
-        i = attracted.agents[e] % N
-        v = work.velocities[source, r, i]
-        shell_sum = ti.Vector([0.0, 0.0, 0.0])
-        shell_size = 0
-        if e < K:
-            for block in range(B):
-                shell_sum += attracted.partial_sum[e, block]
-                shell_size += attracted.partial_size[e, block]
-        else:  # beyond the kept blocks: the same sums, block by block, on this thread
-            query, query_radius = shell_query(stage, r, i, work.positions[source, r, i], state,
-                                              replica, grid, model)
-            shell_sum, shell_size = attraction_shell(work.positions, work.velocities, source, r, i,
-                                                     query, query_radius, grid, model, cells)
-        attraction = attraction_term(state.attraction[r, i], shell_sum, shell_size)
-        acceleration = finish_acceleration(work.velocities[target, r, i], attraction,
-                                           gravity(v, replica.zeta[r]), model)
-        advance_agent(stage, step_index, r, i, acceleration, state, work, replica, grid, model)
-
-
-def bind_stage_kernels(state, work, cells, candidates, replica, attracted, grid, model, capacity):
+def bind_stage_kernels(state, work, cells, candidates, replica, grid, model, capacity):
     """The two stage kernels for one batch's fields, bound once: ``fast(stage, step_index)``
     (stages 1-3 of a step without exact replicas) and ``with_cells(stage, step_index)``
     (stage 0, and every stage of a step with exact replicas; see :func:`rk4_stage_tasks`).
@@ -271,13 +204,13 @@ def bind_stage_kernels(state, work, cells, candidates, replica, attracted, grid,
 
     @ti.kernel
     def fast(stage: ti.i32, step_index: ti.i32):
-        rk4_stage_tasks(stage, step_index, state, work, cells, candidates, replica, attracted, grid,
-                        model, capacity, False)
+        rk4_stage_tasks(stage, step_index, state, work, cells, candidates, replica, grid, model,
+                        capacity, False)
 
     @ti.kernel
     def with_cells(stage: ti.i32, step_index: ti.i32):
-        rk4_stage_tasks(stage, step_index, state, work, cells, candidates, replica, attracted, grid,
-                        model, capacity, True)
+        rk4_stage_tasks(stage, step_index, state, work, cells, candidates, replica, grid, model,
+                        capacity, True)
 
     return fast, with_cells
 

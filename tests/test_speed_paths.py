@@ -1,18 +1,14 @@
 """The fast paths of the stepping kernels (issue 11) give the bits of the plain ones.
 
-- the attracted agents' shell sums, computed in parallel over (agent, block) and
-  added in block order, equal the same sums taken block by block by one thread
-  (the path of list entries beyond the kept capacity K);
 - a held (frozen) replica changes nothing in the others, with attraction on;
 - the kernel cache lives in a folder of its own, per Taichi version.
 """
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 import taichi_school as ts
-from taichi_school.engine import backend, state as state_module
+from taichi_school.engine import backend
 
 #: A small school whose edge agents switch their attraction on within a few steps.
 CFG = {
@@ -36,17 +32,6 @@ def _run(steps: int, freeze=None):
     return sim
 
 
-def test_shell_blocks_in_parallel_equal_one_thread(monkeypatch):
-    fast = _run(60)
-    st = fast.state()
-    assert (st["attraction"] > 0).any(), "the test needs attracted agents"
-    monkeypatch.setattr(state_module, "attracted_capacity", lambda R, N: 1)
-    serial = _run(60)
-    assert serial._school.attracted.partial_sum.shape[0] == 1
-    for key in ("positions", "velocities", "attraction", "timer"):
-        assert np.array_equal(st[key], serial.state()[key]), key
-
-
 def test_a_frozen_replica_leaves_the_others_bit_for_bit():
     clean = _run(40).state()
     held = _run(40, freeze=1).state()
@@ -62,10 +47,3 @@ def test_kernel_cache_folder(monkeypatch, tmp_path):
     assert backend.kernel_cache_dir("1.7.4") == str(tmp_path / "taichi-school" / "taichi-1.7.4")
     monkeypatch.setenv(backend.CACHE_VARIABLE, str(tmp_path / "mine"))
     assert backend.kernel_cache_dir("1.7.4") == str(tmp_path / "mine")
-
-
-@pytest.mark.parametrize("capacity", [1, 4096])
-def test_attracted_capacity_bounds(capacity):
-    assert state_module.attracted_capacity(1, capacity) == capacity
-    assert state_module.attracted_capacity(64, 3000) == 64 * 3000 // 8
-    assert state_module.attracted_capacity(10_000, 3000) == 1 << 17

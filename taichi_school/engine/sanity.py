@@ -124,14 +124,13 @@ def _nonfinite_kernel():
 
 def field_bytes(n_replicas: int, n_agents: int, n_cells: int, n_slabs: int, capacity: int,
                 candidate_capacity: int, precision: str, n_parameters: int = 3,
-                attracted_capacity: int = 0, shell_blocks: int = 1, step_capacity: int = 16) -> dict:
+                step_capacity: int = 16) -> dict:
     """Bytes of the Taichi fields of :class:`~taichi_school.engine.state.SchoolState` for
     R = ``n_replicas`` x N = ``n_agents`` (the shapes there, in the same groups): ``state``
     and its ``backup`` (positions, velocities, Lambda_i, timer, images), ``candidates``
     (Verlet lists of ``candidate_capacity`` and their parts of ``step_capacity`` that the
     later stages of a step scan), ``work`` (RK4 stage buffers and sums, |L_i|),
-    ``cells`` (the cell list), ``attracted`` (the list of attracted agents and the shell
-    sums of ``attracted_capacity`` of them in ``shell_blocks`` blocks), ``replica`` (the
+    ``cells`` (the cell list), ``replica`` (the
     per-replica fields; an upper bound),
     ``total`` (their sum), and ``diagnostics`` (allocated on the first
     ``acceleration()`` / ``neighbour_lists()``, not in ``total``). Render buffers are the
@@ -145,14 +144,12 @@ def field_bytes(n_replicas: int, n_agents: int, n_cells: int, n_slabs: int, capa
         "candidates": agents * ((C + int(step_capacity) + 1) * i32 + 2 * i32 + vec),
         "work": agents * (6 * vec + i32),
         "cells": R * (2 * int(n_cells) + 1 + int(n_slabs)) * i32 + agents * 2 * i32,
-        "attracted": i32 + agents * i32 + int(attracted_capacity) * int(shell_blocks) * (vec + i32),
         "replica": R * (int(n_parameters) + 4) * 8,
     }
     out["backup"] = out["state"]
     out["total"] = sum(out.values())
     out["diagnostics"] = agents * (5 * vec + K * i32 + 2 * i32)
-    out["largest_field"] = max(agents * C, agents * K, 5 * agents, R * (int(n_cells) + 1),
-                               int(attracted_capacity) * int(shell_blocks))
+    out["largest_field"] = max(agents * C, agents * K, 5 * agents, R * (int(n_cells) + 1))
     return out
 
 

@@ -32,7 +32,7 @@ from .sanity import (
     count_nonfinite,
     field_bytes,
 )
-from .state import SchoolState, attracted_capacity, replica_field_name
+from .state import SchoolState, replica_field_name
 from .statefile import read_state_file
 
 STATE_FORMAT = "taichi-school-state-1"
@@ -159,9 +159,7 @@ class Simulation:
         #: Bytes of the Taichi fields (engine.sanity.field_bytes), checked before any is allocated.
         self.field_bytes = field_bytes(self.n_replicas, self.n_agents, self.grid.n_cells,
                                        self.grid.n[0], self.capacity, CANDIDATE_CAPACITY,
-                                       b.precision, len(params),
-                                       attracted_capacity(self.n_replicas, self.n_agents),
-                                       self.grid.shell_blocks, STEP_LIST_CAPACITY)
+                                       b.precision, len(params), STEP_LIST_CAPACITY)
         check_fields_fit(self.field_bytes, self.n_replicas, self.n_agents, b.arch)
         backend.init_taichi(b.arch, b.precision, b.threads)
         self._taichi_generation = backend.generation()
@@ -170,12 +168,11 @@ class Simulation:
         # One Taichi field per control parameter (state.replica_fields); kernels read replica.<name>[r].
         self._fields = SchoolState(self.n_replicas, self.n_agents, self.grid.n_cells,
                                    self.grid.n[0], self.capacity, CANDIDATE_CAPACITY,
-                                   backend.real_dtype(b.precision), params, self.grid.shell_blocks,
-                                   STEP_LIST_CAPACITY)
+                                   backend.real_dtype(b.precision), params, STEP_LIST_CAPACITY)
         school = self._school
         self._stage_kernels = step_kernels.bind_stage_kernels(
             school.fields, school.work, school.cells, school.candidates, school.replica,
-            school.attracted, self.grid, self.model, self.capacity)
+            self.grid, self.model, self.capacity)
         self.step_count = 0
         #: What :meth:`step` does without ``check``: True (check the state); the run loop
         #: sets False, as it checks every stretch itself (speed included).

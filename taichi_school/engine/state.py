@@ -98,31 +98,6 @@ class FieldTrees:
         self._builders = {}
 
 
-class AttractedFields(NamedTuple):
-    """The agents whose attraction is on in the current RK4 stage, and their shell sums
-    per block (see kernels/step.py): the shell scans run in parallel over (agent, block)."""
-    count: object         # () i32: agents listed in this stage
-    agents: object        # (R N,) i32: r N + i, in no particular order
-    partial_sum: object   # (K, B) vec3: block b's sum for list entry e < K
-    partial_size: object  # (K, B) i32: block b's agent count
-
-
-def attracted_capacity(n_replicas: int, n_agents: int) -> int:
-    """K, the list entries whose shell blocks are kept (more are summed block by block by
-    their own thread, with the same bits): an eighth of the agents, at least 4096, at most 2^17."""
-    agents = int(n_replicas) * int(n_agents)
-    return max(1, min(agents, max(4096, min(agents // 8, 1 << 17))))
-
-
-def attracted_fields(n_replicas: int, n_agents: int, shell_blocks: int, vec,
-                     trees: FieldTrees) -> AttractedFields:
-    K, B = attracted_capacity(n_replicas, n_agents), int(shell_blocks)
-    return AttractedFields(count=trees.field(ti.i32, shape=()),
-                           agents=trees.field(ti.i32, shape=int(n_replicas) * int(n_agents)),
-                           partial_sum=trees.field(vec, shape=(K, B)),
-                           partial_size=trees.field(ti.i32, shape=(K, B)))
-
-
 #: Per-replica fields the engine keeps besides the control parameters: i32, shape (R,).
 #: ``exact``: 1 = bin at every stage this step (set by the host); ``violation``: first step
 #: of the chunk where an agent moved skin/4 or more; ``rebuild``: 1 = rebuild the Verlet
@@ -203,7 +178,7 @@ class SchoolState:
 
     def __init__(self, n_replicas: int, n_agents: int, n_cells: int, n_slabs: int,
                  capacity: int, candidate_capacity: int, real,
-                 parameters: Mapping[str, np.ndarray], shell_blocks: int = 1, step_capacity: int = 16):
+                 parameters: Mapping[str, np.ndarray], step_capacity: int = 16):
         R, N = n_replicas, n_agents
         vec = ti.types.vector(3, real)
         ivec = ti.types.vector(3, ti.i32)
@@ -241,7 +216,6 @@ class SchoolState:
             agent_cell=trees.field(ti.i32, shape=(R, N)),
             slab_offset=trees.field(ti.i32, shape=(R, n_slabs)),
         )
-        self.attracted = attracted_fields(R, N, shell_blocks, vec, trees)
         #: Control parameters (one field per entry of ``parameters``) and the engine's flags.
         fills = []
         self.replica = replica_fields(parameters, R, real, trees, fills)
