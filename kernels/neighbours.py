@@ -455,6 +455,7 @@ def build_candidate_lists(positions: ti.template(), buffer: ti.i32, r: ti.i32, i
         low2[k] = low * low
         high2[k] = high * high
     size = 0
+    list_capacity = candidates.index.shape[2] - 1  # C; slot C is scratch
     for k in range(9):
         ox = k // 3 - 1
         oy = k % 3 - 1
@@ -470,12 +471,13 @@ def build_candidate_lists(positions: ti.template(), buffer: ti.i32, r: ti.i32, i
                 for a in range(begin, end):
                     j = cells.agents[r, a]
                     d = minimum_image(xi - positions[buffer, r, j], grid)
-                    if (d.dot(d) <= radius2) & (j != i) & (size >= 0):
-                        if size < candidates.index.shape[2]:
-                            candidates.index[r, i, size] = j
-                            size += 1
-                        else:
-                            size = -1
+                    # Stored at once and counted where it belongs (a branch here mispredicts
+                    # on every other agent); the field has one slot more than a list may
+                    # hold, written over once the list is full.
+                    candidates.index[r, i, ti.min(size, list_capacity)] = j
+                    size += ti.select((d.dot(d) <= radius2) & (j != i), 1, 0)
+    if size > list_capacity:
+        size = -1
     # In index order (an insertion sort of a dozen entries, at a rebuild only), so that
     # the scans of the list need one comparison per slot (see insert_candidate).
     for a in range(1, ti.max(size, 0)):

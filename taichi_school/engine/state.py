@@ -57,7 +57,7 @@ class CellFields(NamedTuple):
 
 class CandidateFields(NamedTuple):
     """Verlet lists: every agent within r_e + skin of where the list was built."""
-    index: object   # (R, N, C) i32
+    index: object   # (R, N, C + 1) i32 (the last a scratch slot)
     size: object    # (R, N) i32; -1 where the list overflowed C (then cells are scanned)
     origin: object  # (R, N) vec3: wrapped position at the last build
     step_index: object  # (R, N, C_step + 1) i32: the part of the list that stages 1-3 of this step scan
@@ -196,7 +196,7 @@ class SchoolState:
         #: A copy of the state at the start of a chunk, to replay it (see Simulation.step).
         self.backup = state_fields()
         self.candidates = CandidateFields(
-            index=trees.field(ti.i32, shape=(R, N, candidate_capacity)),
+            index=trees.field(ti.i32, shape=(R, N, candidate_capacity + 1)),  # + a scratch slot
             size=trees.field(ti.i32, shape=(R, N)),
             origin=trees.field(vec, shape=(R, N)),
             step_index=trees.field(ti.i32, shape=(R, N, step_capacity + 1)),  # + a scratch slot
