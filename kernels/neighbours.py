@@ -322,9 +322,10 @@ def nearest_in_candidates(positions: ti.template(), buffer: ti.i32, r: ti.i32, i
     the list was built); an agent whose list overflowed scans its 27 cells instead.
 
     ``step_list`` (compile-time): 0 scan the Verlet list; 1 (stage 0) scan it and keep the
-    agents that can be in L_i at a later stage of this step (see :func:`scan_candidates`);
-    2 (stages 1-3) scan that shorter list, or the Verlet list where it overflowed. Both
-    hold every agent that the stage can choose, so L_i is the same either way."""
+    agents that can be in L_i at a later stage of this step (see :func:`scan_candidates`)
+    and L_i itself (``candidates.members``); 2 (stages 1-3) find L_i from that shorter
+    list (:func:`again_in_step_list`), or the Verlet list where it overflowed. Both hold
+    every agent that the stage can choose, so L_i is the same either way."""
     best_index = ti.Vector([-1] * capacity)
     best_d2 = ti.Vector([0.0] * capacity)
     count = 0
@@ -337,9 +338,8 @@ def nearest_in_candidates(positions: ti.template(), buffer: ti.i32, r: ti.i32, i
             candidates.step_size[r, i] = -1
     elif ti.static(step_list == 2):
         if candidates.step_size[r, i] >= 0:
-            best_index, best_d2, count = scan_list(positions, buffer, r, i, capacity_used, radius2, grid,
-                                                   candidates, candidates.step_index,
-                                                   candidates.step_size[r, i], False, capacity)
+            best_index, best_d2, count = again_in_step_list(positions, buffer, r, i, capacity_used, radius2,
+                                                            grid, candidates, capacity)
         else:
             best_index, best_d2, count = scan_list(positions, buffer, r, i, capacity_used, radius2, grid,
                                                    candidates, candidates.index, size, False, capacity)
@@ -347,7 +347,73 @@ def nearest_in_candidates(positions: ti.template(), buffer: ti.i32, r: ti.i32, i
         best_index, best_d2, count = scan_list(positions, buffer, r, i, capacity_used, radius2, grid,
                                                candidates, candidates.index, size, step_list == 1,
                                                capacity)
+    if ti.static(step_list == 1):
+        for s in ti.static(range(capacity)):
+            candidates.members[r, i, s] = best_index[s]
+        candidates.member_count[r, i] = count
     return best_index, best_d2, count
+
+
+@ti.func
+def again_in_step_list(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32,
+                       capacity_used: ti.i32, radius2, grid: ti.template(), candidates: ti.template(),
+                       capacity: ti.template()):
+    """L_i at stage 1-3 from i's step list (see :func:`nearest_in_candidates`), as
+    :func:`scan_list` gives it, with less work where L_i keeps its stage-0 members.
+
+    Let m be the largest squared distance of the ``capacity_used`` stage-0 members now.
+    If exactly ``capacity_used`` agents of the list (the members) lie within m, and
+    m <= ``radius2``, the members are the ``capacity_used`` nearest within r_e: any other
+    agent is farther than m, or beyond r_e (an agent outside the list is, or has that
+    many strictly nearer, which would be counted). Then they only need sorting by
+    (distance, index); counting costs one comparison a candidate instead of an insertion.
+    Otherwise (fewer members at stage 0, or the set changed) the list is scanned in full."""
+    best_index = ti.Vector([-1] * capacity)
+    best_d2 = ti.Vector([0.0] * capacity)
+    count = 0
+    if interior(positions[buffer, r, i], grid):
+        best_index, best_d2, count = again_in_step_list_at(positions, buffer, r, i, capacity_used, radius2,
+                                                           grid, candidates, capacity, False)
+    else:
+        best_index, best_d2, count = again_in_step_list_at(positions, buffer, r, i, capacity_used, radius2,
+                                                           grid, candidates, capacity, True)
+    return best_index, best_d2, count
+
+
+@ti.func
+def again_in_step_list_at(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32,
+                          capacity_used: ti.i32, radius2, grid: ti.template(), candidates: ti.template(),
+                          capacity: ti.template(), wrap: ti.template()):
+    """:func:`again_in_step_list`; ``wrap`` as in :func:`scan_candidates`."""
+    xi = positions[buffer, r, i]
+    slot_d2, slot_index = empty_slots(capacity)
+    largest = 0.0
+    for s in ti.static(range(capacity)):
+        member = s < capacity_used
+        j = ti.select(member, candidates.members[r, i, s], i)  # i: a safe index, not used
+        d = list_displacement(xi, positions[buffer, r, j], grid, wrap)
+        d2 = d.dot(d)
+        largest = ti.select(member, ti.max(largest, d2), largest)
+        slot_d2, slot_index = insert_candidate(ti.select(member, d2, EMPTY_D2),
+                                               ti.select(member, j, EMPTY_INDEX), slot_d2, slot_index,
+                                               capacity, False)
+    within = 0
+    size = candidates.step_size[r, i]
+    for a in range(size):
+        j = candidates.step_index[r, i, a]
+        d = list_displacement(xi, positions[buffer, r, j], grid, wrap)
+        within += ti.select(d.dot(d) <= largest, 1, 0)
+    offered = capacity_used
+    if (candidates.member_count[r, i] < capacity_used) | (within != capacity_used) | (largest > radius2):
+        slot_d2, slot_index = empty_slots(capacity)
+        offered = 0
+        for a in range(size):
+            j = candidates.step_index[r, i, a]
+            d = list_displacement(xi, positions[buffer, r, j], grid, wrap)
+            d2 = d.dot(d)
+            slot_d2, slot_index, offered = offer_candidate(d2, j, d2 <= radius2, slot_d2, slot_index,
+                                                           offered, capacity, True)
+    return finish_slots(slot_d2, slot_index, offered, capacity_used, capacity)
 
 
 @ti.func

@@ -126,7 +126,7 @@ def test_field_estimate_is_the_bytes_taichi_allocates():
     assert est["diagnostics"] == sum(f.to_numpy().nbytes for f in diag)
     assert est["total"] == sum(est[k] for k in ("state", "backup", "candidates", "work", "cells",
                                                 "replica"))
-    assert field_bytes(1, 10**9, 4000, 20, 3, 64, "f64")["total"] // 10**9 == 668
+    assert field_bytes(1, 10**9, 4000, 20, 3, 64, "f64")["total"] // 10**9 == 684
 
 
 def _no_taichi(monkeypatch):
@@ -145,8 +145,8 @@ def test_a_billion_agents_are_refused_before_taichi(monkeypatch):
     assert time.perf_counter() - t0 < 5
     e = err.value
     assert isinstance(e, ConfigError) and isinstance(e, TaichiSchoolError) and isinstance(e, MemoryError)
-    assert "668 GB" in str(e) and "1 x 1000000000 agents" in str(e) and "\n" not in str(e)
-    assert e.estimate // 10**9 == 668
+    assert "684 GB" in str(e) and "1 x 1000000000 agents" in str(e) and "\n" not in str(e)
+    assert e.estimate // 10**9 == 684
 
 
 def test_the_refusal_names_the_machine_memory(monkeypatch):
@@ -154,7 +154,7 @@ def test_the_refusal_names_the_machine_memory(monkeypatch):
     _no_taichi(monkeypatch)
     monkeypatch.setattr(sanity, "machine_memory", lambda: (8 * 10**9, 16 * 10**9))
     with pytest.raises(sanity.FieldsTooLargeError,
-                       match=r"need about 13.4 GB .* more than the 8 GB of memory available on "
+                       match=r"need about 13.7 GB .* more than the 8 GB of memory available on "
                              r"this machine \(16 GB physical\); lower model.N or ensemble.replicas"):
         ts.Simulation(ts.load_config(tiny_config(N=10**7, replicas=2)))
 
@@ -179,7 +179,7 @@ def test_run_command_refuses_a_billion_agents_in_one_line(tmp_path):
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert proc.returncode == 2, proc.stderr
     assert len(lines) == 1 and lines[0].startswith("taichi-school: error:"), proc.stderr
-    assert "668 GB" in lines[0] and "Virtual memory" not in proc.stderr
+    assert "684 GB" in lines[0] and "Virtual memory" not in proc.stderr
 
 
 # --------------------------------------------------------------------------- analyze

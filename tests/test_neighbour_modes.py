@@ -135,3 +135,27 @@ def test_no_exact_flag_survives_a_call():
             np.testing.assert_allclose(st["velocities"][r], v, rtol=0, atol=1e-9)
             np.testing.assert_allclose(st["positions"][r], x, rtol=0, atol=1e-9)
     assert counts[0] == counts[1] == counts[2] > 0
+
+
+def test_a_neighbour_that_overtakes_within_a_step_is_taken():
+    """Stages 1-3 reuse L_i of stage 0 when the list confirms it; an agent that comes
+    nearer than a stage-0 neighbour between stages (here within one step, slower than
+    the skin allows, so on the fast path) must replace it, at every N_u."""
+    for N_u in (1, 2, 3):
+        h = get_sim(make_cfg(5, N_u, 0.0, 0.0, R=1))
+        worst = 0.0
+        for gap in (0.002, 0.004, 0.008):
+            # Agent 0 at the centre; 1..3 still at 0.5, 0.6, 0.7; agent 4 at 0.5 + gap,
+            # closing at 2 r_e/tau0 (0.01 a stage input at dt = 0.01): it passes agent 1,
+            # and with it the others, during the step.
+            pos = np.array([[5.0, 5.0, 5.0], [5.5, 5.0, 5.0], [5.0, 5.6, 5.0], [5.0, 5.0, 5.7],
+                            [5.0, 5.0, 4.5 - gap]])
+            vel = np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 0.0, 0.0],
+                            [1.0, 0.0, 2.0]])
+            h.sim.set_state(pos, vel)
+            h.sim.step(3)
+            assert h.sim.exact_steps_taken == 0  # the fast path, not the exact replay
+            x, v, _, _ = ref.integrate(pos, vel, 0.0, 0.0, h.params[0], h.dt, 3)
+            st = h.sim.state()
+            worst = max(worst, np.abs(st["velocities"][0] - v).max(), np.abs(st["positions"][0] - x).max())
+        assert worst < 1e-12, (N_u, worst)

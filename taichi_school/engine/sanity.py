@@ -141,7 +141,7 @@ def field_bytes(n_replicas: int, n_agents: int, n_cells: int, n_slabs: int, capa
     agents = R * N
     out = {
         "state": agents * (2 * vec + 2 * real + ivec),
-        "candidates": agents * ((C + 1 + int(step_capacity) + 1) * i32 + 2 * i32 + vec),
+        "candidates": agents * ((C + 1 + int(step_capacity) + 1 + K) * i32 + 3 * i32 + vec),
         "work": agents * (6 * vec + i32),
         "cells": R * (2 * int(n_cells) + 1 + int(n_slabs)) * i32 + agents * 2 * i32,
         "replica": R * (int(n_parameters) + 4) * 8,

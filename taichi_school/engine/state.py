@@ -62,6 +62,8 @@ class CandidateFields(NamedTuple):
     origin: object  # (R, N) vec3: wrapped position at the last build
     step_index: object  # (R, N, C_step + 1) i32: the part of the list that stages 1-3 of this step scan
     step_size: object   # (R, N) i32; -1 where it overflowed C_step (then the whole list is scanned)
+    members: object     # (R, N, K) i32: L_i at stage 0 of this step (-1 in unused slots)
+    member_count: object  # (R, N) i32: |L_i| at stage 0
 
 
 class FieldTrees:
@@ -201,6 +203,8 @@ class SchoolState:
             origin=trees.field(vec, shape=(R, N)),
             step_index=trees.field(ti.i32, shape=(R, N, step_capacity + 1)),  # + a scratch slot
             step_size=trees.field(ti.i32, shape=(R, N)),
+            members=trees.field(ti.i32, shape=(R, N, capacity)),
+            member_count=trees.field(ti.i32, shape=(R, N)),
         )
         self.work = WorkFields(
             positions=trees.field(vec, shape=(2, R, N)),
