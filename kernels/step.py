@@ -28,6 +28,10 @@ from .attraction_timer import attraction_timer_advance, attraction_timer_rule
 from .forces import (attraction_shell, attraction_term, finish_acceleration, gravity,
                      local_interactions, local_terms, self_propulsion)
 from .integrator import rk4_stage
+
+#: Items per replica of the CPU binning loop (see rk4_stage_tasks): measured on Taichi
+#: 1.7.4, a loop of 8 long items ran on one of two threads, and of 8 x 160 or more on both.
+BIN_LANES = 512
 from .neighbours import (bin_replica, build_candidate_lists, build_cell_list, cell_coordinates, minimum_image,
                          nearest_in_candidates, nearest_in_cells)
 
@@ -124,8 +128,11 @@ def rk4_stage_tasks(stage: ti.i32, step_index: ti.i32, state: ti.template(), wor
     R = state.positions.shape[0]
     N = state.positions.shape[1]
     if ti.static(with_cells and grid.cpu):
-        for r in range(R):
-            if (replica.frozen[r] == 0) & ((stage == 0) | (replica.exact[r] != 0)):
+        # Taichi's CPU loops hand out their items to threads in chunks of some hundreds, so
+        # a loop over the R replicas ran on one thread: each replica gets BIN_LANES items,
+        # of which the first bins it, and the replicas spread over the threads.
+        for r, lane in ti.ndrange(R, BIN_LANES):
+            if (lane == 0) & (replica.frozen[r] == 0) & ((stage == 0) | (replica.exact[r] != 0)):
                 if stage == 0:
                     for i in range(N):
                         moved = minimum_image(work.positions[0, r, i] - candidates.origin[r, i], grid)
