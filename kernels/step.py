@@ -127,11 +127,17 @@ def rk4_stage_tasks(stage: ti.i32, step_index: ti.i32, state: ti.template(), wor
     source = stage % 2
     R = state.positions.shape[0]
     N = state.positions.shape[1]
+    # grid.serial: every loop on the launching thread (one CPU thread asked for, or a batch
+    # too small for Taichi to split): no wake of the thread pool, 60-80 us a loop here.
+    serial = ti.static(grid.serial)
+    lanes = ti.static(1 if serial else BIN_LANES)
     if ti.static(with_cells and grid.cpu):
+        if ti.static(serial):
+            ti.loop_config(serialize=True)
         # Taichi's CPU loops hand out their items to threads in chunks of some hundreds, so
         # a loop over the R replicas ran on one thread: each replica gets BIN_LANES items,
         # of which the first bins it, and the replicas spread over the threads.
-        for r, lane in ti.ndrange(R, BIN_LANES):
+        for r, lane in ti.ndrange(R, lanes):
             if (lane == 0) & (replica.frozen[r] == 0) & ((stage == 0) | (replica.exact[r] != 0)):
                 if stage == 0:
                     for i in range(N):
@@ -147,57 +153,86 @@ def rk4_stage_tasks(stage: ti.i32, step_index: ti.i32, state: ti.template(), wor
                     ti.atomic_max(replica.rebuild[r], 1)
         build_cell_list(work.positions, source, grid, cells, replica.exact, stage == 0)
     if ti.static(with_cells):
-        for r, i in candidates.size:
-            if (stage == 0) & (replica.rebuild[r] != 0) & (replica.frozen[r] == 0):
-                build_candidate_lists(work.positions, source, r, i, grid.candidate_radius2, grid,
-                                      cells, candidates)
-                candidates.origin[r, i] = work.positions[0, r, i]
-    for r, i in state.positions:
-        if replica.frozen[r] == 0:  # a failed replica is held where it was
-            N_u = replica.N_u[r]
-            x = work.positions[source, r, i]
-            v = work.velocities[source, r, i]
-            exact = (replica.exact[r] != 0) & (stage > 0)
-            neighbours = ti.Vector([-1] * capacity)
-            count = 0
-            if ti.static(with_cells):
-                if exact:
-                    neighbours, _, count = nearest_in_cells(work.positions, source, r, i,
-                                                            cell_coordinates(x, grid), N_u,
-                                                            model.r_e * model.r_e, grid, cells, capacity)
-                elif stage == 0:
-                    neighbours, _, count = nearest_in_candidates(work.positions, source, r, i, N_u,
-                                                                 model.r_e * model.r_e, grid, cells,
-                                                                 candidates, capacity, 1)
-                else:
-                    neighbours, _, count = nearest_in_candidates(work.positions, source, r, i, N_u,
-                                                                 model.r_e * model.r_e, grid, cells,
-                                                                 candidates, capacity, 0)
-            else:  # stages 1-3 of a step without exact replicas
+        if ti.static(serial):
+            ti.loop_config(serialize=True)
+            for r, i in ti.ndrange(R, N):
+                rebuild_agent_list(stage, r, i, work, cells, candidates, replica, grid)
+        else:
+            for r, i in candidates.size:
+                rebuild_agent_list(stage, r, i, work, cells, candidates, replica, grid)
+    if ti.static(serial):
+        ti.loop_config(serialize=True)
+        for r, i in ti.ndrange(R, N):
+            agent_stage(stage, step_index, r, i, state, work, cells, candidates, replica, grid, model,
+                        capacity, with_cells)
+    else:
+        for r, i in state.positions:
+            agent_stage(stage, step_index, r, i, state, work, cells, candidates, replica, grid, model,
+                        capacity, with_cells)
+
+
+@ti.func
+def rebuild_agent_list(stage: ti.i32, r: ti.i32, i: ti.i32, work: ti.template(), cells: ti.template(),
+                       candidates: ti.template(), replica: ti.template(), grid: ti.template()):
+    """Loop 2 of :func:`rk4_stage_tasks` for agent i of replica r."""
+    if (stage == 0) & (replica.rebuild[r] != 0) & (replica.frozen[r] == 0):
+        build_candidate_lists(work.positions, stage % 2, r, i, grid.candidate_radius2, grid, cells,
+                              candidates)
+        candidates.origin[r, i] = work.positions[0, r, i]
+
+
+@ti.func
+def agent_stage(stage: ti.i32, step_index: ti.i32, r: ti.i32, i: ti.i32, state: ti.template(),
+                work: ti.template(), cells: ti.template(), candidates: ti.template(),
+                replica: ti.template(), grid: ti.template(), model: ti.template(),
+                capacity: ti.template(), with_cells: ti.template()):
+    """Loop 3 of :func:`rk4_stage_tasks` for agent i of replica r."""
+    source = stage % 2
+    if replica.frozen[r] == 0:  # a failed replica is held where it was
+        N_u = replica.N_u[r]
+        x = work.positions[source, r, i]
+        v = work.velocities[source, r, i]
+        exact = (replica.exact[r] != 0) & (stage > 0)
+        neighbours = ti.Vector([-1] * capacity)
+        count = 0
+        if ti.static(with_cells):
+            if exact:
+                neighbours, _, count = nearest_in_cells(work.positions, source, r, i,
+                                                        cell_coordinates(x, grid), N_u,
+                                                        model.r_e * model.r_e, grid, cells, capacity)
+            elif stage == 0:
                 neighbours, _, count = nearest_in_candidates(work.positions, source, r, i, N_u,
                                                              model.r_e * model.r_e, grid, cells,
-                                                             candidates, capacity, 2)
-            alignment, repulsion = local_interactions(work.positions, work.velocities, source, r, i,
-                                                      neighbours, count, grid, model, capacity)
-            if stage == 0:
-                if i == 0:
-                    replica.rebuild[r] = 0  # the lists are fresh; nobody reads the flag in this loop
-                work.neighbour_count[r, i] = count
-                strength, timer = attraction_timer_rule(count, N_u, replica.lambda_[r],
-                                                        state.attraction[r, i], state.timer[r, i], model)
-                state.attraction[r, i] = strength
-                state.timer[r, i] = timer
-            local = local_terms(self_propulsion(v, model), alignment, repulsion)
-            attraction = ti.Vector([0.0, 0.0, 0.0])
-            if state.attraction[r, i] != 0:
-                query, query_radius = shell_query(stage, r, i, x, state, replica, grid, model)
-                shell_sum, shell_size = attraction_shell(work.positions, work.velocities, source, r, i,
-                                                         query, query_radius, grid, model, cells)
-                attraction = attraction_term(state.attraction[r, i], shell_sum, shell_size)
-            acceleration = finish_acceleration(local, attraction, gravity(v, replica.zeta[r]), model)
-            advance_agent(stage, step_index, r, i, acceleration, state, work, replica, grid, model)
-        elif (stage == 0) & (i == 0):
-            replica.rebuild[r] = 0  # a held replica never needs its lists again
+                                                             candidates, capacity, 1)
+            else:
+                neighbours, _, count = nearest_in_candidates(work.positions, source, r, i, N_u,
+                                                             model.r_e * model.r_e, grid, cells,
+                                                             candidates, capacity, 0)
+        else:  # stages 1-3 of a step without exact replicas
+            neighbours, _, count = nearest_in_candidates(work.positions, source, r, i, N_u,
+                                                         model.r_e * model.r_e, grid, cells,
+                                                         candidates, capacity, 2)
+        alignment, repulsion = local_interactions(work.positions, work.velocities, source, r, i,
+                                                  neighbours, count, grid, model, capacity)
+        if stage == 0:
+            if i == 0:
+                replica.rebuild[r] = 0  # the lists are fresh; nobody reads the flag in this loop
+            work.neighbour_count[r, i] = count
+            strength, timer = attraction_timer_rule(count, N_u, replica.lambda_[r],
+                                                    state.attraction[r, i], state.timer[r, i], model)
+            state.attraction[r, i] = strength
+            state.timer[r, i] = timer
+        local = local_terms(self_propulsion(v, model), alignment, repulsion)
+        attraction = ti.Vector([0.0, 0.0, 0.0])
+        if state.attraction[r, i] != 0:
+            query, query_radius = shell_query(stage, r, i, x, state, replica, grid, model)
+            shell_sum, shell_size = attraction_shell(work.positions, work.velocities, source, r, i,
+                                                     query, query_radius, grid, model, cells)
+            attraction = attraction_term(state.attraction[r, i], shell_sum, shell_size)
+        acceleration = finish_acceleration(local, attraction, gravity(v, replica.zeta[r]), model)
+        advance_agent(stage, step_index, r, i, acceleration, state, work, replica, grid, model)
+    elif (stage == 0) & (i == 0):
+        replica.rebuild[r] = 0  # a held replica never needs its lists again
 
 
 def bind_stage_kernels(state, work, cells, candidates, replica, grid, model, capacity):

@@ -147,18 +147,22 @@ _THREAD_SCRIPT = textwrap.dedent(
     acc = sim.acceleration()
     sim.step(30)
     st = sim.state()
-    np.savez(sys.argv[1], acc=acc, **{{k: st[k] for k in {keys!r}}})
+    np.savez(sys.argv[1], acc=acc, serial=sim.grid.serial, **{{k: st[k] for k in {keys!r}}})
     """
 )
 
 
-def test_results_independent_of_thread_count(tmp_path):
+@pytest.mark.parametrize("N", [128, 1100])
+def test_results_independent_of_thread_count(tmp_path, N):
+    """One thread and two give the same bits; at N = 1100 (2 x 1100 agents, above
+    SERIAL_BELOW) one thread runs every loop on the launching thread, two on the pool."""
+    from taichi_school.engine.simulation import SERIAL_BELOW
     tests = os.path.dirname(os.path.abspath(__file__))
     outs, procs = [], []
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([os.path.dirname(tests), env.get("PYTHONPATH", "")])
     for threads in (1, 2):
-        cfg = make_cfg(128, [3, 1], [9.0, 5.0], [1.0, 0.2], threads=threads)
+        cfg = make_cfg(N, [3, 1], [9.0, 5.0], [1.0, 0.2], threads=threads)
         script = _THREAD_SCRIPT.format(tests=tests, cfg=json.dumps(cfg), keys=KEYS)
         out = tmp_path / f"threads{threads}.npz"
         outs.append(out)
@@ -168,5 +172,6 @@ def test_results_independent_of_thread_count(tmp_path):
         log, _ = p.communicate(timeout=600)
         assert p.returncode == 0, log.decode(errors="replace")[-4000:]
     a, b = (np.load(o) for o in outs)
+    assert bool(a["serial"]) and bool(b["serial"]) == (2 * N < SERIAL_BELOW)
     for key in ("acc",) + KEYS:
         assert np.array_equal(a[key], b[key]), key

@@ -57,6 +57,7 @@ class Grid(NamedTuple):
     interior_margin: float  # an agent this far from every face scans its list without wrapping
     step_list_reach: float  # r_e + S/2: beyond it at stage 0, an agent is beyond r_e all step
     cpu: bool = True   # bin serially per replica (CPU) or in parallel passes (GPUs)
+    serial: bool = False  # CPU: run every loop on the launching thread (see SERIAL_BELOW)
 
 
 def model_constants(model, per_replica, dt: float):
@@ -91,6 +92,11 @@ CANDIDATE_CAPACITY = 64
 STEP_LIST_CAPACITY = 16
 #: Steps per replay unit of Simulation.step (see there).
 CHUNK_STEPS = 64
+#: On the CPU a batch of fewer agents (R x N) than this, or any batch with backend.threads
+#: = 1, runs every loop of a step on the launching thread: Taichi 1.7.4 hands out a loop's
+#: items to its thread pool in chunks of some hundreds, so such a loop ran on one pool
+#: thread anyway, after waking it (60-80 us a loop on the development machine).
+SERIAL_BELOW = 2048
 
 
 def make_grid(L, r_e: float, r_a: float, n_agents: int, skin: float = NEIGHBOUR_SKIN) -> Grid:
@@ -154,7 +160,9 @@ class Simulation:
         self.n_replicas = int(cfg.n_replicas)
         self.box = np.asarray(cfg.box.L, dtype=np.float64)
         self.dt = float(cfg.integrator.dt)
-        self.grid = make_grid(tuple(self.box), m.r_e, m.r_a, self.n_agents)._replace(cpu=b.arch == "cpu")
+        serial = b.arch == "cpu" and (b.threads == 1 or self.n_replicas * self.n_agents < SERIAL_BELOW)
+        self.grid = make_grid(tuple(self.box), m.r_e, m.r_a, self.n_agents)._replace(cpu=b.arch == "cpu",
+                                                                                      serial=serial)
         self.capacity = int(np.max(params["N_u"]))
         #: Bytes of the Taichi fields (engine.sanity.field_bytes), checked before any is allocated.
         self.field_bytes = field_bytes(self.n_replicas, self.n_agents, self.grid.n_cells,
@@ -173,6 +181,7 @@ class Simulation:
         self._stage_kernels = step_kernels.bind_stage_kernels(
             school.fields, school.work, school.cells, school.candidates, school.replica,
             self.grid, self.model, self.capacity)
+        self._step_graph = self._build_step_graph()
         self.step_count = 0
         #: What :meth:`step` does without ``check``: True (check the state); the run loop
         #: sets False, as it checks every stretch itself (speed included).
@@ -385,6 +394,24 @@ class Simulation:
             kernels.load_stage_buffer(school.fields, school.work)
         self.step_count += steps
 
+    def _build_step_graph(self):
+        """A step without exact replicas (its four stage launches) as a Taichi compute graph,
+        dispatched from C++ (CPU only; GPUs launch asynchronously anyway): a launch from
+        Python costs about 0.1 ms on the development machine, which was the better part of
+        a small school's step. Returns (graph, args) or None; ``args["step"]`` is the step's
+        index in the chunk, as for the kernels."""
+        import taichi as ti
+        if self.cfg.backend.arch != "cpu":
+            return None
+        fast, with_cells = self._stage_kernels
+        stages = [ti.graph.Arg(ti.graph.ArgKind.SCALAR, f"stage{s}", ti.i32) for s in range(4)]
+        step = ti.graph.Arg(ti.graph.ArgKind.SCALAR, "step", ti.i32)
+        builder = ti.graph.GraphBuilder()
+        builder.dispatch(with_cells, stages[0], step)
+        for s in (1, 2, 3):
+            builder.dispatch(fast, stages[s], step)
+        return builder.compile(), {**{f"stage{s}": s for s in range(4)}, "step": 0}
+
     def _run_steps(self, steps: int, exact_steps: dict):
         school = self._school
         fast, with_cells = self._stage_kernels
@@ -396,10 +423,15 @@ class Simulation:
                 flags[sorted(exact)] = 1
                 school.replica.exact.from_numpy(flags)
                 flagged = exact
-            with_cells(0, k)
-            later = with_cells if exact else fast
-            for stage in (1, 2, 3):
-                later(stage, k)
+            if not exact and self._step_graph is not None:
+                graph, args = self._step_graph
+                args["step"] = k
+                graph.run(args)
+            else:
+                with_cells(0, k)
+                later = with_cells if exact else fast
+                for stage in (1, 2, 3):
+                    later(stage, k)
         if flagged:
             # Never leave a flag behind: the next call must start from the fast path.
             school.replica.exact.fill(0)
