@@ -80,6 +80,10 @@ def measure(state: str | None, N: int, replicas: int, threads, precision: str, a
     """One measurement (runs inside a child process). ``state`` None: a fresh sphere."""
     import numpy as np
     import taichi_school as ts
+    from taichi_school.engine import simulation
+    # The step graph from the first step, as a long run has it (a Simulation makes it once
+    # GRAPH_AFTER_STEPS steps have run; its making is counted in first_step_s).
+    simulation.GRAPH_AFTER_STEPS = 0
     t0 = time.perf_counter()
     cfg = bench_config(state, N, replicas, threads, precision, arch)
     sim = ts.Simulation(cfg)

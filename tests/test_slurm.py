@@ -121,8 +121,9 @@ def _running_with_checkpoint(folder: Path):
 
 
 def test_a_requeued_job_resumes_and_equals_an_uninterrupted_one(slurm, tmp_path):
+    # t_end = 120: about 20 s of stepping, long enough to catch the job running.
     path = _write(tmp_path, "long", grid={}, samples=1, replicas_per_job=1,
-                  set={"integrator.t_end": 30.0, "model.N": 60, "output.checkpoint_every": 1})
+                  set={"integrator.t_end": 120.0, "model.N": 60, "output.checkpoint_every": 1})
     p = _cli("sweep", str(path), "--out", "local", "--progress", "log", cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     p = _cli("sweep", str(path), "--out", "cluster", "--executor", "slurm", cwd=tmp_path)
@@ -146,9 +147,11 @@ def test_a_requeued_job_resumes_and_equals_an_uninterrupted_one(slurm, tmp_path)
 
 def test_the_time_limit_warning_checkpoints_and_requeues(slurm, tmp_path):
     """time_min = 1 with the warning 20 s before: SLURM signals between 10 and 40 s into the
-    job; the run checkpoints, submitit requeues it, and it completes on its next start."""
+    job; the run checkpoints, submitit requeues it, and it completes on a later start. The
+    run must outlast the warning: t_end = 480 takes about 75 s on one core of the 2-core
+    development machine (t_end = 120 took 21 s once small schools stepped 5x faster)."""
     path = _write(tmp_path, "limit", grid={}, samples=1, replicas_per_job=1,
-                  set={"integrator.t_end": 120.0, "model.N": 60, "output.checkpoint_every": 2},
+                  set={"integrator.t_end": 480.0, "model.N": 60, "output.checkpoint_every": 2},
                   slurm={"partition": "debug", "time_min": 1, "cpus_per_task": 1, "mem_gb": 0.5,
                          "signal_delay_s": 20})
     p = _cli("sweep", str(path), "--out", "cluster", "--executor", "slurm", "--wait", cwd=tmp_path,
@@ -159,4 +162,4 @@ def test_the_time_limit_warning_checkpoints_and_requeues(slurm, tmp_path):
     assert p.returncode == 0, (p.stderr, meta.get("reason"), meta.get("sessions"))
     sessions = [s["status"] for s in meta["sessions"]]
     assert sessions[-1] == "completed" and sessions.count("interrupted") >= 1, sessions
-    assert meta["t"] == pytest.approx(120.0)
+    assert meta["t"] == pytest.approx(480.0)

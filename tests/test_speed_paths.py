@@ -47,3 +47,24 @@ def test_kernel_cache_folder(monkeypatch, tmp_path):
     assert backend.kernel_cache_dir("1.7.4") == str(tmp_path / "taichi-school" / "taichi-1.7.4")
     monkeypatch.setenv(backend.CACHE_VARIABLE, str(tmp_path / "mine"))
     assert backend.kernel_cache_dir("1.7.4") == str(tmp_path / "mine")
+
+
+def test_the_step_graph_gives_the_bits_of_python_launches(monkeypatch):
+    """On the CPU a long run switches to a Taichi compute graph of the four stage launches:
+    the same kernels, so the same bits as launching them from Python, with and without
+    steps replayed in exact mode (a fast agent)."""
+    from taichi_school.engine import simulation as simulation_module
+    results = {}
+    for after in (0, 10**9):
+        monkeypatch.setattr(simulation_module, "GRAPH_AFTER_STEPS", after)
+        sim = ts.Simulation(ts.load_config(CFG))
+        st = sim.state()
+        velocities = st["velocities"].copy()
+        velocities[1, 0] *= 40.0 / np.linalg.norm(velocities[1, 0])  # outruns the skin: exact mode
+        sim.set_state(st["positions"], velocities, attraction=st["attraction"], timer=st["timer"])
+        sim.step(70)
+        assert bool(sim._step_graph) == (after == 0)
+        assert sim.exact_steps_taken > 0
+        results[after] = sim.state()
+    for key in ("positions", "velocities", "attraction", "timer", "images"):
+        assert np.array_equal(results[0][key], results[10**9][key]), key

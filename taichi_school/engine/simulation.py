@@ -14,10 +14,8 @@ from __future__ import annotations
 import collections
 import functools
 import json
-import math
 import numbers
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 
@@ -25,6 +23,8 @@ from ..errors import StaleSimulationError
 from ..files import atomic_write
 from . import backend
 from .geometry import wrap_positions
+from .grid import (CANDIDATE_CAPACITY, NEIGHBOUR_SKIN, SERIAL_BELOW, STEP_LIST_CAPACITY,  # noqa: F401
+                   Grid, make_grid)
 from .sanity import (
     NonFiniteStateError,
     check_fields_fit,
@@ -37,27 +37,6 @@ from .statefile import read_state_file
 
 STATE_FORMAT = "taichi-school-state-1"
 TERM_NAMES = ("self_propulsion", "alignment", "repulsion", "attraction", "gravity")
-
-
-class Grid(NamedTuple):
-    """Compile-time geometry of the periodic box and its cell list (see kernels/neighbours.py)."""
-    L: tuple
-    n: tuple
-    h: tuple
-    n_cells: int
-    slab: int
-    reach: tuple
-    full: tuple
-    n_agents: int
-    shell_scan_all: bool
-    skin: float
-    candidate_radius2: float
-    move_limit2: float
-    shell_blocks: int
-    interior_margin: float  # an agent this far from every face scans its list without wrapping
-    step_list_reach: float  # r_e + S/2: beyond it at stage 0, an agent is beyond r_e all step
-    cpu: bool = True   # bin serially per replica (CPU) or in parallel passes (GPUs)
-    serial: bool = False  # CPU: run every loop on the launching thread (see SERIAL_BELOW)
 
 
 def model_constants(model, per_replica, dt: float):
@@ -78,54 +57,11 @@ def _model_constants_type(names: tuple):
     return collections.namedtuple("ModelConstants", names)
 
 
-#: Neighbour skin S, in r_e. Cells are at least r_e + S wide and Verlet lists hold
-#: every agent within r_e + S of where they were built (a scan of the 27 cells
-#: around the agent then finds them all). A replica's lists are rebuilt at a
-#: step start once one of its agents has moved S/4 since the build, and a step
-#: in which an agent moves S/4 or more from its start-of-step position is
-#: replayed in exact mode; together no agent is ever S/2 from the list origin.
-NEIGHBOUR_SKIN = 0.2
-#: Verlet list length per agent; longer lists overflow to a cell scan.
-CANDIDATE_CAPACITY = 64
-#: Length of the part of a Verlet list that stages 1-3 of a step scan (kernels/neighbours.py,
-#: scan_candidates); a longer part overflows to the whole list.
-STEP_LIST_CAPACITY = 16
 #: Steps per replay unit of Simulation.step (see there).
 CHUNK_STEPS = 64
-#: On the CPU a batch of fewer agents (R x N) than this, or any batch with backend.threads
-#: = 1, runs every loop of a step on the launching thread: Taichi 1.7.4 hands out a loop's
-#: items to its thread pool in chunks of some hundreds, so such a loop ran on one pool
-#: thread anyway, after waking it (60-80 us a loop on the development machine).
-SERIAL_BELOW = 2048
-
-
-def make_grid(L, r_e: float, r_a: float, n_agents: int, skin: float = NEIGHBOUR_SKIN) -> Grid:
-    """Cells of size h_k = L_k / floor(L_k / (r_e + skin)) >= r_e + skin.
-
-    The skin actually used is S = min(h_k) - r_e (at least the one asked for);
-    a box too small for 3 such cells falls back to cells of r_e and S = 0,
-    where every step runs in exact mode.
-    """
-    n = tuple(int(math.floor(Lk / (r_e + skin) * (1 + 1e-12))) for Lk in L)
-    if min(n) < 3:
-        n = tuple(int(math.floor(Lk / r_e * (1 + 1e-12))) for Lk in L)
-    if min(n) < 3:
-        raise ValueError(f"box.L = {list(L)} holds fewer than 3 cells of size r_e = {r_e} on some axis")
-    h = tuple(Lk / nk for Lk, nk in zip(L, n))
-    skin = max(min(h) - r_e, 0.0)
-    reach = tuple(int(math.ceil((r_a + skin) / hk - 1e-12)) for hk in h)
-    # One cell more than the ball needs, for the search margin.
-    full = tuple(2 * m + 2 >= nk for m, nk in zip(reach, n))
-    window = tuple(nk if f else 2 * m + 1 for m, nk, f in zip(reach, n, full))
-    scan_all = window[0] * window[1] * window[2] > n_agents
-    # Blocks of an attraction shell sum (kernels/forces.py): the x-slabs of the window
-    # (one more than the ball can meet), or runs of agents where every agent is scanned.
-    blocks = max(1, min(16, int(n_agents))) if scan_all else (n[0] if full[0] else 2 * reach[0] + 2)
-    return Grid(L=tuple(float(x) for x in L), n=n, h=h, n_cells=n[0] * n[1] * n[2],
-                slab=n[1] * n[2], reach=reach, full=full, n_agents=int(n_agents),
-                shell_scan_all=scan_all, skin=skin, candidate_radius2=(r_e + skin) ** 2,
-                move_limit2=(0.25 * skin) ** 2, shell_blocks=int(blocks),
-                interior_margin=r_e + 3 * skin, step_list_reach=r_e + 0.5 * skin)
+#: Steps launched from Python before a Simulation makes its step graph (CPU; about 0.4 ms
+#: of launches a step against about a second to make the graph).
+GRAPH_AFTER_STEPS = 2048
 
 
 class Simulation:
@@ -181,7 +117,10 @@ class Simulation:
         self._stage_kernels = step_kernels.bind_stage_kernels(
             school.fields, school.work, school.cells, school.candidates, school.replica,
             self.grid, self.model, self.capacity)
-        self._step_graph = self._build_step_graph()
+        #: The step as a compute graph (see _build_step_graph), made once GRAPH_AFTER_STEPS
+        #: steps have run: making it costs about a second, which few steps would not repay.
+        self._step_graph = None
+        self._python_steps = 0
         self.step_count = 0
         #: What :meth:`step` does without ``check``: True (check the state); the run loop
         #: sets False, as it checks every stretch itself (speed included).
@@ -399,7 +338,8 @@ class Simulation:
         dispatched from C++ (CPU only; GPUs launch asynchronously anyway): a launch from
         Python costs about 0.1 ms on the development machine, which was the better part of
         a small school's step. Returns (graph, args) or None; ``args["step"]`` is the step's
-        index in the chunk, as for the kernels."""
+        index in the chunk, as for the kernels. The graph runs the same compiled kernels, so
+        the results are the same bits either way (tested)."""
         import taichi as ti
         if self.cfg.backend.arch != "cpu":
             return None
@@ -423,7 +363,9 @@ class Simulation:
                 flags[sorted(exact)] = 1
                 school.replica.exact.from_numpy(flags)
                 flagged = exact
-            if not exact and self._step_graph is not None:
+            if self._step_graph is None and self._python_steps >= GRAPH_AFTER_STEPS:
+                self._step_graph = self._build_step_graph() or False
+            if not exact and self._step_graph:
                 graph, args = self._step_graph
                 args["step"] = k
                 graph.run(args)
@@ -432,6 +374,7 @@ class Simulation:
                 later = with_cells if exact else fast
                 for stage in (1, 2, 3):
                     later(stage, k)
+                self._python_steps += 1
         if flagged:
             # Never leave a flag behind: the next call must start from the fast path.
             school.replica.exact.fill(0)
