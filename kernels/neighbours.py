@@ -403,17 +403,12 @@ def again_in_step_list_at(positions: ti.template(), buffer: ti.i32, r: ti.i32, i
         j = candidates.step_index[r, i, a]
         d = list_displacement(xi, positions[buffer, r, j], grid, wrap)
         within += ti.select(d.dot(d) <= largest, 1, 0)
-    offered = capacity_used
+    best_index, best_d2, count = finish_slots(slot_d2, slot_index, capacity_used, capacity_used, capacity)
     if (candidates.member_count[r, i] < capacity_used) | (within != capacity_used) | (largest > radius2):
-        slot_d2, slot_index = empty_slots(capacity)
-        offered = 0
-        for a in range(size):
-            j = candidates.step_index[r, i, a]
-            d = list_displacement(xi, positions[buffer, r, j], grid, wrap)
-            d2 = d.dot(d)
-            slot_d2, slot_index, offered = offer_candidate(d2, j, d2 <= radius2, slot_d2, slot_index,
-                                                           offered, capacity, True)
-    return finish_slots(slot_d2, slot_index, offered, capacity_used, capacity)
+        best_index, best_d2, count = scan_candidates(positions, buffer, r, i, capacity_used, radius2, grid,
+                                                     candidates, candidates.step_index, size, False,
+                                                     capacity, wrap)
+    return best_index, best_d2, count
 
 
 @ti.func
