@@ -56,9 +56,18 @@ def repulsion_pair(g, r_ij, v_i, model: ti.template()):
 
 
 @ti.func
-def attraction_pair(r_ij, v_i, model: ti.template()):
-    """v_a r_ji/|r_ji| - v_i: pulls i towards j."""
-    return model.v_a * unit_or_zero(-r_ij) - v_i
+def shell_direction(r_ij, d2, in_shell):
+    """r_ij/|r_ij| (d2 = |r_ij|^2 > 0) where ``in_shell``, else the zero vector: one term of
+    the direction sum of :func:`attraction_sum`."""
+    inverse = 1.0 / ti.sqrt(ti.select(in_shell, d2, 1.0))
+    return ti.select(in_shell, r_ij * inverse, 0.0)
+
+
+@ti.func
+def attraction_sum(direction_sum, shell_size, v_i, model: ti.template()):
+    """sum_{j in A_i} (v_a r_ji/|r_ji| - v_i) = -v_a sum_{j in A_i} r_ij/|r_ij| - |A_i| v_i,
+    from the sum of the unit vectors r_ij/|r_ij| (``direction_sum``) and |A_i|."""
+    return -model.v_a * direction_sum - shell_size * v_i
 
 
 @ti.func
@@ -123,8 +132,8 @@ def gap_to_cell(x, q: ti.i32, k: ti.template(), grid: ti.template()):
 def attraction_shell_block(positions: ti.template(), velocities: ti.template(), buffer: ti.i32,
                            r: ti.i32, i: ti.i32, query, query_radius, block: ti.i32,
                            grid: ti.template(), model: ti.template(), cells: ti.template()):
-    """Block ``block`` (0 .. grid.shell_blocks - 1) of the sum over A_i of
-    (v_a r_ji/|r_ji| - v_i), and its number of agents (see :func:`attraction_shell`).
+    """Block ``block`` (0 .. grid.shell_blocks - 1) of the sum over A_i of r_ij/|r_ij|,
+    and its number of agents (see :func:`attraction_shell`).
 
     Block b is the x-slab of cells ``first + b`` of the window that meets the ball of
     ``query_radius`` about ``query`` (nothing where the window has fewer slabs), the
@@ -133,7 +142,6 @@ def attraction_shell_block(positions: ti.template(), velocities: ti.template(), 
     school has agents (``grid.shell_scan_all``) block b is the b-th run of agent indices.
     """
     xi = positions[buffer, r, i]
-    vi = velocities[buffer, r, i]
     total = ti.Vector([0.0, 0.0, 0.0])
     size = 0
     inner2 = model.r_e * model.r_e
@@ -143,9 +151,9 @@ def attraction_shell_block(positions: ti.template(), velocities: ti.template(), 
         for j in range(block * run, ti.min((block + 1) * run, grid.n_agents)):
             r_ij = minimum_image(xi - positions[buffer, r, j], grid)
             d2 = r_ij.dot(r_ij)
-            if (d2 > inner2) & (d2 <= outer2):
-                total += attraction_pair(r_ij, vi, model)
-                size += 1
+            in_shell = (d2 > inner2) & (d2 <= outer2)
+            total += shell_direction(r_ij, d2, in_shell)
+            size += ti.select(in_shell, 1, 0)
     else:
         reach2 = query_radius * query_radius
         x_first, x_last = axis_cell_range(query[0], query_radius, 0, grid)
@@ -169,9 +177,12 @@ def attraction_shell_block(positions: ti.template(), velocities: ti.template(), 
                         j = cells.agents[r, a]
                         r_ij = minimum_image(xi - positions[buffer, r, j], grid)
                         d2 = r_ij.dot(r_ij)
-                        if (d2 > inner2) & (d2 <= outer2):
-                            total += attraction_pair(r_ij, vi, model)
-                            size += 1
+                        # Selects, not a branch: about half the agents of the cells scanned
+                        # are in A_i, so a branch mispredicted often, and without one LLVM
+                        # vectorises the loop (8 agents an iteration with AVX-512).
+                        in_shell = (d2 > inner2) & (d2 <= outer2)
+                        total += shell_direction(r_ij, d2, in_shell)
+                        size += ti.select(in_shell, 1, 0)
     return total, size
 
 
@@ -185,16 +196,18 @@ def attraction_shell(positions: ti.template(), velocities: ti.template(), buffer
     ``query`` (i's position when the cells were built; the radius is r_a plus
     the skin when positions have moved since). The sum is taken per block (an
     x-slab of cells, :func:`attraction_shell_block`) and the blocks' sums are added
-    in block order, a fixed order that does not depend on threads.
+    in block order, a fixed order that does not depend on threads. What is summed is
+    r_ij/|r_ij| (:func:`attraction_sum` makes the sum of Eq. (1) of it once): fewer
+    operations a pair than the term itself, and other last bits (README).
     """
-    total = ti.Vector([0.0, 0.0, 0.0])
+    directions = ti.Vector([0.0, 0.0, 0.0])
     size = 0
     for block in range(grid.shell_blocks):
         part, count = attraction_shell_block(positions, velocities, buffer, r, i, query, query_radius,
                                              block, grid, model, cells)
-        total += part
+        directions += part
         size += count
-    return total, size
+    return attraction_sum(directions, size, velocities[buffer, r, i], model), size
 
 
 @ti.func
