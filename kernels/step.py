@@ -114,10 +114,14 @@ def rk4_stage_tasks(stage: ti.i32, step_index: ti.i32, state: ti.template(), wor
 
     1. (with cells) bin each replica that needs it, serially per replica; at stage 0
        first flag the replicas whose lists are stale (an agent moved skin/4 since);
-    2. (with cells, stage 0) rebuild the flagged replicas' Verlet lists;
-    3. every agent: L_i, alignment, repulsion, the timer rule (stage 0); an agent whose
-       attraction is on (1-2 % of them) also sums its shell A_i, block by block
+    2. every agent: (stage 0, a flagged replica) its Verlet list, rebuilt from the cells;
+       L_i, alignment, repulsion, the timer rule (stage 0); an agent whose attraction is
+       on (1-2 % of them) also sums its shell A_i, block by block
        (:func:`attraction_shell`); then it is advanced.
+
+    An agent's list is read only by its own thread, so it is rebuilt in the main loop,
+    just before it is scanned (still in cache), not in a loop of its own (one wake of the
+    thread pool and one barrier fewer).
 
     The attracted agents' shells are summed by their own threads in the main loop: the
     range is handed out in chunks as threads free up, so a long item does not hold the
@@ -152,14 +156,6 @@ def rk4_stage_tasks(stage: ti.i32, step_index: ti.i32, state: ti.template(), wor
                 if moved.dot(moved) >= grid.move_limit2:
                     ti.atomic_max(replica.rebuild[r], 1)
         build_cell_list(work.positions, source, grid, cells, replica.exact, stage == 0)
-    if ti.static(with_cells):
-        if ti.static(serial):
-            ti.loop_config(serialize=True)
-            for r, i in ti.ndrange(R, N):
-                rebuild_agent_list(stage, r, i, work, cells, candidates, replica, grid)
-        else:
-            for r, i in candidates.size:
-                rebuild_agent_list(stage, r, i, work, cells, candidates, replica, grid)
     if ti.static(serial):
         ti.loop_config(serialize=True)
         for r, i in ti.ndrange(R, N):
@@ -174,7 +170,7 @@ def rk4_stage_tasks(stage: ti.i32, step_index: ti.i32, state: ti.template(), wor
 @ti.func
 def rebuild_agent_list(stage: ti.i32, r: ti.i32, i: ti.i32, work: ti.template(), cells: ti.template(),
                        candidates: ti.template(), replica: ti.template(), grid: ti.template()):
-    """Loop 2 of :func:`rk4_stage_tasks` for agent i of replica r."""
+    """Agent i's Verlet list at stage 0 of a step where replica r's lists are stale."""
     if (stage == 0) & (replica.rebuild[r] != 0) & (replica.frozen[r] == 0):
         build_candidate_lists(work.positions, stage % 2, r, i, grid.candidate_radius2, grid, cells,
                               candidates)
@@ -186,9 +182,13 @@ def agent_stage(stage: ti.i32, step_index: ti.i32, r: ti.i32, i: ti.i32, state: 
                 work: ti.template(), cells: ti.template(), candidates: ti.template(),
                 replica: ti.template(), grid: ti.template(), model: ti.template(),
                 capacity: ti.template(), with_cells: ti.template()):
-    """Loop 3 of :func:`rk4_stage_tasks` for agent i of replica r."""
+    """Loop 2 of :func:`rk4_stage_tasks` for agent i of replica r."""
     source = stage % 2
+    if (stage == 1) & (i == 0):
+        replica.rebuild[r] = 0  # the lists are fresh (or, held, never needed); stage 0 read the flag
     if replica.frozen[r] == 0:  # a failed replica is held where it was
+        if ti.static(with_cells):
+            rebuild_agent_list(stage, r, i, work, cells, candidates, replica, grid)
         N_u = replica.N_u[r]
         x = work.positions[source, r, i]
         v = work.velocities[source, r, i]
@@ -215,8 +215,6 @@ def agent_stage(stage: ti.i32, step_index: ti.i32, r: ti.i32, i: ti.i32, state: 
         alignment, repulsion = local_interactions(work.positions, work.velocities, source, r, i,
                                                   neighbours, count, grid, model, capacity)
         if stage == 0:
-            if i == 0:
-                replica.rebuild[r] = 0  # the lists are fresh; nobody reads the flag in this loop
             work.neighbour_count[r, i] = count
             strength, timer = attraction_timer_rule(count, N_u, replica.lambda_[r],
                                                     state.attraction[r, i], state.timer[r, i], model)
@@ -231,8 +229,6 @@ def agent_stage(stage: ti.i32, step_index: ti.i32, r: ti.i32, i: ti.i32, state: 
             attraction = attraction_term(state.attraction[r, i], shell_sum, shell_size)
         acceleration = finish_acceleration(local, attraction, gravity(v, replica.zeta[r]), model)
         advance_agent(stage, step_index, r, i, acceleration, state, work, replica, grid, model)
-    elif (stage == 0) & (i == 0):
-        replica.rebuild[r] = 0  # a held replica never needs its lists again
 
 
 def bind_stage_kernels(state, work, cells, candidates, replica, grid, model, capacity):
