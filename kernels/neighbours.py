@@ -323,9 +323,10 @@ def nearest_in_candidates(positions: ti.template(), buffer: ti.i32, r: ti.i32, i
 
     ``step_list`` (compile-time): 0 scan the Verlet list; 1 (stage 0) scan it and keep the
     agents that can be in L_i at a later stage of this step (see :func:`scan_candidates`)
-    and L_i itself (``candidates.members``); 2 (stages 1-3) find L_i from that shorter
-    list (:func:`again_in_step_list`), or the Verlet list where it overflowed. Both hold
-    every agent that the stage can choose, so L_i is the same either way."""
+    and L_i itself (``candidates.members``), confirming the previous step's L_i where it
+    still holds (:func:`again_in_list`); 2 (stages 1-3) find L_i from that shorter list
+    (:func:`again_in_list`, confirming stage 0's), or the Verlet list where it overflowed.
+    Both hold every agent that the stage can choose, so L_i is the same either way."""
     best_index = ti.Vector([-1] * capacity)
     best_d2 = ti.Vector([0.0] * capacity)
     count = 0
@@ -338,11 +339,15 @@ def nearest_in_candidates(positions: ti.template(), buffer: ti.i32, r: ti.i32, i
             candidates.step_size[r, i] = -1
     elif ti.static(step_list == 2):
         if candidates.step_size[r, i] >= 0:
-            best_index, best_d2, count = again_in_step_list(positions, buffer, r, i, capacity_used, radius2,
-                                                            grid, candidates, capacity)
+            best_index, best_d2, count = again_in_list(positions, buffer, r, i, capacity_used, radius2, grid,
+                                                       candidates, candidates.step_index,
+                                                       candidates.step_size[r, i], False, capacity)
         else:
             best_index, best_d2, count = scan_list(positions, buffer, r, i, capacity_used, radius2, grid,
                                                    candidates, candidates.index, size, False, capacity)
+    elif ti.static(step_list == 1):
+        best_index, best_d2, count = again_in_list(positions, buffer, r, i, capacity_used, radius2, grid,
+                                                   candidates, candidates.index, size, True, capacity)
     else:
         best_index, best_d2, count = scan_list(positions, buffer, r, i, capacity_used, radius2, grid,
                                                candidates, candidates.index, size, step_list == 1,
@@ -354,60 +359,89 @@ def nearest_in_candidates(positions: ti.template(), buffer: ti.i32, r: ti.i32, i
     return best_index, best_d2, count
 
 
-@ti.func
-def again_in_step_list(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32,
-                       capacity_used: ti.i32, radius2, grid: ti.template(), candidates: ti.template(),
-                       capacity: ti.template()):
-    """L_i at stage 1-3 from i's step list (see :func:`nearest_in_candidates`), as
-    :func:`scan_list` gives it, with less work where L_i keeps its stage-0 members.
+#: Relative margin on squared distances of :func:`again_in_list`: LLVM's fast math may fuse
+#: a dot product into FMAs differently at two places in the code, so one |r_ij|^2 can differ
+#: in its last bits between them (seen: a member of L_i 1 ulp beyond itself); 1e-6 is far
+#: above that in f64 and f32, and a near-tie within it is settled by the full scan.
+TIE_MARGIN = 1e-6
 
-    Let m be the largest squared distance of the ``capacity_used`` stage-0 members now.
-    If exactly ``capacity_used`` agents of the list (the members) lie within m, and
-    m <= ``radius2``, the members are the ``capacity_used`` nearest within r_e: any other
-    agent is farther than m, or beyond r_e (an agent outside the list is, or has that
-    many strictly nearer, which would be counted). Then they only need sorting by
-    (distance, index); counting costs one comparison a candidate instead of an insertion.
-    Otherwise (fewer members at stage 0, or the set changed) the list is scanned in full."""
+
+@ti.func
+def again_in_list(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32, capacity_used: ti.i32,
+                  radius2, grid: ti.template(), candidates: ti.template(), index: ti.template(), size: ti.i32,
+                  keep: ti.template(), capacity: ti.template()):
+    """L_i from the agents ``index[r, i, 0:size]`` (a list holding every agent the stage can
+    choose), as :func:`scan_candidates` gives it, with less work where L_i keeps the members
+    of the last search (``candidates.members``: stage 0's at stages 1-3, the previous
+    step's at stage 0); ``keep`` as in :func:`scan_candidates`.
+
+    Let m be the largest squared distance of the ``capacity_used`` members now, and
+    m' = m (1 + :data:`TIE_MARGIN`). If exactly ``capacity_used`` agents of the list lie
+    within m', m' is inside r_e and no two members tie, then the members are the
+    ``capacity_used`` nearest within r_e, in the order a full scan gives: the members are
+    among those counted (each within m, however its last bits round here), so every other
+    agent of the list is beyond m', and an agent outside the list is beyond r_e (a member
+    outside it would put m beyond r_e). Every comparison holds with the margin to spare,
+    so the last bits of a distance (computed here and again in the full scan) cannot
+    decide it. The members then only need sorting by distance, and a candidate costs a
+    comparison instead of an insertion. Otherwise (fewer members last time, a changed set,
+    a near-tie) the list is scanned in full, so the result never depends on what the last
+    search found."""
     best_index = ti.Vector([-1] * capacity)
     best_d2 = ti.Vector([0.0] * capacity)
     count = 0
     if interior(positions[buffer, r, i], grid):
-        best_index, best_d2, count = again_in_step_list_at(positions, buffer, r, i, capacity_used, radius2,
-                                                           grid, candidates, capacity, False)
+        best_index, best_d2, count = again_in_list_at(positions, buffer, r, i, capacity_used, radius2, grid,
+                                                      candidates, index, size, keep, capacity, False)
     else:
-        best_index, best_d2, count = again_in_step_list_at(positions, buffer, r, i, capacity_used, radius2,
-                                                           grid, candidates, capacity, True)
+        best_index, best_d2, count = again_in_list_at(positions, buffer, r, i, capacity_used, radius2, grid,
+                                                      candidates, index, size, keep, capacity, True)
     return best_index, best_d2, count
 
 
 @ti.func
-def again_in_step_list_at(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32,
-                          capacity_used: ti.i32, radius2, grid: ti.template(), candidates: ti.template(),
-                          capacity: ti.template(), wrap: ti.template()):
-    """:func:`again_in_step_list`; ``wrap`` as in :func:`scan_candidates`."""
+def again_in_list_at(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32, capacity_used: ti.i32,
+                     radius2, grid: ti.template(), candidates: ti.template(), index: ti.template(),
+                     size: ti.i32, keep: ti.template(), capacity: ti.template(), wrap: ti.template()):
+    """:func:`again_in_list`; ``wrap`` as in :func:`scan_candidates`."""
     xi = positions[buffer, r, i]
     slot_d2, slot_index = empty_slots(capacity)
-    largest = 0.0
     for s in ti.static(range(capacity)):
         member = s < capacity_used
         j = ti.select(member, candidates.members[r, i, s], i)  # i: a safe index, not used
         d = list_displacement(xi, positions[buffer, r, j], grid, wrap)
-        d2 = d.dot(d)
-        largest = ti.select(member, ti.max(largest, d2), largest)
-        slot_d2, slot_index = insert_candidate(ti.select(member, d2, EMPTY_D2),
+        slot_d2, slot_index = insert_candidate(ti.select(member, d.dot(d), EMPTY_D2),
                                                ti.select(member, j, EMPTY_INDEX), slot_d2, slot_index,
                                                capacity, False)
+    largest = 0.0
+    separated = True
+    for s in ti.static(range(capacity)):
+        member = s < capacity_used
+        largest = ti.select(member, slot_d2[s], largest)
+        if ti.static(s > 0):
+            separated = separated & ((not member) | (slot_d2[s] > slot_d2[s - 1] * (1.0 + TIE_MARGIN)))
+    bound = largest * (1.0 + TIE_MARGIN)
     within = 0
-    size = candidates.step_size[r, i]
+    kept = 0
+    reach = grid.step_list_reach + 1e-9
+    reach2 = reach * reach
+    last = candidates.step_index.shape[2] - 1
     for a in range(size):
-        j = candidates.step_index[r, i, a]
+        j = index[r, i, a]
         d = list_displacement(xi, positions[buffer, r, j], grid, wrap)
-        within += ti.select(d.dot(d) <= largest, 1, 0)
+        d2 = d.dot(d)
+        within += ti.select(d2 <= bound, 1, 0)
+        if ti.static(keep):  # as in scan_candidates
+            candidates.step_index[r, i, ti.min(kept, last)] = j
+            kept += ti.select(d2 <= reach2, 1, 0)
     best_index, best_d2, count = finish_slots(slot_d2, slot_index, capacity_used, capacity_used, capacity)
-    if (candidates.member_count[r, i] < capacity_used) | (within != capacity_used) | (largest > radius2):
+    confirmed = (candidates.member_count[r, i] >= capacity_used) & (within == capacity_used) & separated \
+        & (bound <= radius2 * (1.0 - TIE_MARGIN))
+    if not confirmed:
         best_index, best_d2, count = scan_candidates(positions, buffer, r, i, capacity_used, radius2, grid,
-                                                     candidates, candidates.step_index, size, False,
-                                                     capacity, wrap)
+                                                     candidates, index, size, keep, capacity, wrap)
+    elif ti.static(keep):
+        candidates.step_size[r, i] = ti.select(kept <= last, kept, -1)
     return best_index, best_d2, count
 
 

@@ -159,3 +159,28 @@ def test_a_neighbour_that_overtakes_within_a_step_is_taken():
             st = h.sim.state()
             worst = max(worst, np.abs(st["velocities"][0] - v).max(), np.abs(st["positions"][0] - x).max())
         assert worst < 1e-12, (N_u, worst)
+
+
+def test_the_last_steps_neighbours_are_only_a_guess():
+    """Stage 0 keeps the previous step's L_i where the Verlet list confirms it. A
+    Simulation whose state was replaced (its remembered L_i now name agents elsewhere)
+    must step bit for bit as a new one from the same state, which remembers nothing."""
+    import taichi_school as ts
+    cfg = make_cfg(400, 3, 9.0, 0.5, R=2, L=(12.0, 12.0, 12.0))
+    rng = np.random.default_rng(5)
+    used = get_sim(cfg)
+    used.sim.set_state(6.0 + rng.normal(scale=1.5, size=(400, 3)), rng.normal(size=(400, 3)))
+    used.sim.step(20)
+    # Each agent moved a little: its remembered neighbours are still near, but often no
+    # longer its N_u nearest.
+    before = used.sim.state()
+    pos = before["wrapped_positions"][1] + rng.normal(scale=0.05, size=(400, 3))
+    vel = before["velocities"][1]
+    used.sim.set_state(pos, vel)
+    used.sim.step(20)
+    fresh = ts.Simulation(ts.load_config(cfg))
+    fresh.set_state(pos, vel)
+    fresh.step(20)
+    a, b = used.sim.state(), fresh.state()
+    for key in ("positions", "velocities", "attraction", "timer", "neighbour_count"):
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
