@@ -323,10 +323,11 @@ def nearest_in_candidates(positions: ti.template(), buffer: ti.i32, r: ti.i32, i
 
     ``step_list`` (compile-time): 0 scan the Verlet list; 1 (stage 0) scan it and keep the
     agents that can be in L_i at a later stage of this step (see :func:`scan_candidates`)
-    and L_i itself (``candidates.members``), confirming the previous step's L_i where it
-    still holds (:func:`again_in_list`); 2 (stages 1-3) find L_i from that shorter list
-    (:func:`again_in_list`, confirming stage 0's), or the Verlet list where it overflowed.
-    Both hold every agent that the stage can choose, so L_i is the same either way."""
+    and L_i itself (``candidates.members``); 2 (stages 1-3) find L_i from that shorter
+    list (:func:`again_in_list`, confirming stage 0's), or the Verlet list where it
+    overflowed. Both hold every agent that the stage can choose, so L_i is the same either
+    way. (Confirming the previous step's L_i at stage 0 the same way measured no faster
+    and made the kernel compile 2 s longer.)"""
     best_index = ti.Vector([-1] * capacity)
     best_d2 = ti.Vector([0.0] * capacity)
     count = 0
@@ -341,13 +342,10 @@ def nearest_in_candidates(positions: ti.template(), buffer: ti.i32, r: ti.i32, i
         if candidates.step_size[r, i] >= 0:
             best_index, best_d2, count = again_in_list(positions, buffer, r, i, capacity_used, radius2, grid,
                                                        candidates, candidates.step_index,
-                                                       candidates.step_size[r, i], False, capacity)
+                                                       candidates.step_size[r, i], capacity)
         else:
             best_index, best_d2, count = scan_list(positions, buffer, r, i, capacity_used, radius2, grid,
                                                    candidates, candidates.index, size, False, capacity)
-    elif ti.static(step_list == 1):
-        best_index, best_d2, count = again_in_list(positions, buffer, r, i, capacity_used, radius2, grid,
-                                                   candidates, candidates.index, size, True, capacity)
     else:
         best_index, best_d2, count = scan_list(positions, buffer, r, i, capacity_used, radius2, grid,
                                                candidates, candidates.index, size, step_list == 1,
@@ -369,40 +367,40 @@ TIE_MARGIN = 1e-6
 @ti.func
 def again_in_list(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32, capacity_used: ti.i32,
                   radius2, grid: ti.template(), candidates: ti.template(), index: ti.template(), size: ti.i32,
-                  keep: ti.template(), capacity: ti.template()):
+                  capacity: ti.template()):
     """L_i from the agents ``index[r, i, 0:size]`` (a list holding every agent the stage can
     choose), as :func:`scan_candidates` gives it, with less work where L_i keeps the members
-    of the last search (``candidates.members``: stage 0's at stages 1-3, the previous
-    step's at stage 0); ``keep`` as in :func:`scan_candidates`.
+    of the last search (``candidates.members``, stage 0's).
 
     Let m be the largest squared distance of the ``capacity_used`` members now, and
     m' = m (1 + :data:`TIE_MARGIN`). If exactly ``capacity_used`` agents of the list lie
     within m', m' is inside r_e and no two members tie, then the members are the
     ``capacity_used`` nearest within r_e, in the order a full scan gives: the members are
-    among those counted (each within m, however its last bits round here), so every other
+    among those counted (each is within m, so within m' however its last bits round here,
+    m being taken from its own distance), so every other
     agent of the list is beyond m', and an agent outside the list is beyond r_e (a member
     outside it would put m beyond r_e). Every comparison holds with the margin to spare,
     so the last bits of a distance (computed here and again in the full scan) cannot
     decide it. The members then only need sorting by distance, and a candidate costs a
-    comparison instead of an insertion. Otherwise (fewer members last time, a changed set,
-    a near-tie) the list is scanned in full, so the result never depends on what the last
-    search found."""
+    comparison instead of an insertion. Otherwise (fewer members at stage 0, a changed set,
+    a near-tie) the list is scanned in full, so the result never depends on which path
+    gave it."""
     best_index = ti.Vector([-1] * capacity)
     best_d2 = ti.Vector([0.0] * capacity)
     count = 0
     if interior(positions[buffer, r, i], grid):
         best_index, best_d2, count = again_in_list_at(positions, buffer, r, i, capacity_used, radius2, grid,
-                                                      candidates, index, size, keep, capacity, False)
+                                                      candidates, index, size, capacity, False)
     else:
         best_index, best_d2, count = again_in_list_at(positions, buffer, r, i, capacity_used, radius2, grid,
-                                                      candidates, index, size, keep, capacity, True)
+                                                      candidates, index, size, capacity, True)
     return best_index, best_d2, count
 
 
 @ti.func
 def again_in_list_at(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32, capacity_used: ti.i32,
                      radius2, grid: ti.template(), candidates: ti.template(), index: ti.template(),
-                     size: ti.i32, keep: ti.template(), capacity: ti.template(), wrap: ti.template()):
+                     size: ti.i32, capacity: ti.template(), wrap: ti.template()):
     """:func:`again_in_list`; ``wrap`` as in :func:`scan_candidates`."""
     xi = positions[buffer, r, i]
     slot_d2, slot_index = empty_slots(capacity)
@@ -422,26 +420,16 @@ def again_in_list_at(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.
             separated = separated & ((not member) | (slot_d2[s] > slot_d2[s - 1] * (1.0 + TIE_MARGIN)))
     bound = largest * (1.0 + TIE_MARGIN)
     within = 0
-    kept = 0
-    reach = grid.step_list_reach + 1e-9
-    reach2 = reach * reach
-    last = candidates.step_index.shape[2] - 1
     for a in range(size):
         j = index[r, i, a]
         d = list_displacement(xi, positions[buffer, r, j], grid, wrap)
-        d2 = d.dot(d)
-        within += ti.select(d2 <= bound, 1, 0)
-        if ti.static(keep):  # as in scan_candidates
-            candidates.step_index[r, i, ti.min(kept, last)] = j
-            kept += ti.select(d2 <= reach2, 1, 0)
+        within += ti.select(d.dot(d) <= bound, 1, 0)
     best_index, best_d2, count = finish_slots(slot_d2, slot_index, capacity_used, capacity_used, capacity)
     confirmed = (candidates.member_count[r, i] >= capacity_used) & (within == capacity_used) & separated \
         & (bound <= radius2 * (1.0 - TIE_MARGIN))
     if not confirmed:
         best_index, best_d2, count = scan_candidates(positions, buffer, r, i, capacity_used, radius2, grid,
-                                                     candidates, index, size, keep, capacity, wrap)
-    elif ti.static(keep):
-        candidates.step_size[r, i] = ti.select(kept <= last, kept, -1)
+                                                     candidates, index, size, False, capacity, wrap)
     return best_index, best_d2, count
 
 

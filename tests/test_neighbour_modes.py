@@ -162,9 +162,10 @@ def test_a_neighbour_that_overtakes_within_a_step_is_taken():
 
 
 def test_the_last_steps_neighbours_are_only_a_guess():
-    """Stage 0 keeps the previous step's L_i where the Verlet list confirms it. A
-    Simulation whose state was replaced (its remembered L_i now name agents elsewhere)
-    must step bit for bit as a new one from the same state, which remembers nothing."""
+    """Nothing a Simulation remembers from earlier steps (lists, step lists, the L_i that
+    stages 1-3 confirm) may change a result: one whose state was replaced by a slightly
+    moved copy (its remembered neighbours still near, often no longer the nearest) must
+    step bit for bit as a new one from the same state, which remembers nothing."""
     import taichi_school as ts
     cfg = make_cfg(400, 3, 9.0, 0.5, R=2, L=(12.0, 12.0, 12.0))
     rng = np.random.default_rng(5)

@@ -62,8 +62,8 @@ class CandidateFields(NamedTuple):
     origin: object  # (R, N) vec3: wrapped position at the last build
     step_index: object  # (R, N, C_step + 1) i32: the part of the list that stages 1-3 of this step scan
     step_size: object   # (R, N) i32; -1 where it overflowed C_step (then the whole list is scanned)
-    members: object     # (R, N, K) i32: L_i at stage 0 of the last step (-1 in unused slots)
-    member_count: object  # (R, N) i32: |L_i| at stage 0 of the last step (0 in new fields)
+    members: object     # (R, N, K) i32: L_i at stage 0 of this step (-1 in unused slots)
+    member_count: object  # (R, N) i32: |L_i| at stage 0
 
 
 class FieldTrees:
