@@ -56,11 +56,18 @@ def repulsion_pair(g, r_ij, v_i, model: ti.template()):
 
 
 @ti.func
-def shell_direction(r_ij, d2, in_shell):
-    """r_ij/|r_ij| (d2 = |r_ij|^2 > 0) where ``in_shell``, else the zero vector: one term of
-    the direction sum of :func:`attraction_sum`."""
+def shell_direction(xi, xj, grid: ti.template(), model: ti.template()):
+    """(r_ij/|r_ij|, 1) for j in i's attraction shell (r_e < |r_ij| <= r_a), else (0, 0): one
+    term of the direction sum of :func:`attraction_sum` and of |A_i|.
+
+    Selects, not a branch: about half the agents of the cells scanned are in A_i, so a
+    branch mispredicted often, and without one LLVM vectorises the loops that call this
+    (8 agents an iteration with AVX-512)."""
+    r_ij = minimum_image(xi - xj, grid)
+    d2 = r_ij.dot(r_ij)
+    in_shell = (d2 > model.r_e * model.r_e) & (d2 <= model.r_a * model.r_a)
     inverse = 1.0 / ti.sqrt(ti.select(in_shell, d2, 1.0))
-    return ti.select(in_shell, r_ij * inverse, 0.0)
+    return ti.select(in_shell, r_ij * inverse, 0.0), ti.select(in_shell, 1, 0)
 
 
 @ti.func
@@ -144,16 +151,12 @@ def attraction_shell_block(positions: ti.template(), velocities: ti.template(), 
     xi = positions[buffer, r, i]
     total = ti.Vector([0.0, 0.0, 0.0])
     size = 0
-    inner2 = model.r_e * model.r_e
-    outer2 = model.r_a * model.r_a
     if ti.static(grid.shell_scan_all):
         run = (grid.n_agents + grid.shell_blocks - 1) // grid.shell_blocks
         for j in range(block * run, ti.min((block + 1) * run, grid.n_agents)):
-            r_ij = minimum_image(xi - positions[buffer, r, j], grid)
-            d2 = r_ij.dot(r_ij)
-            in_shell = (d2 > inner2) & (d2 <= outer2)
-            total += shell_direction(r_ij, d2, in_shell)
-            size += ti.select(in_shell, 1, 0)
+            direction, counted = shell_direction(xi, positions[buffer, r, j], grid, model)
+            total += direction
+            size += counted
     else:
         reach2 = query_radius * query_radius
         x_first, x_last = axis_cell_range(query[0], query_radius, 0, grid)
@@ -174,15 +177,10 @@ def attraction_shell_block(positions: ti.template(), velocities: ti.template(), 
                 for piece in range(2):
                     begin, end = piece_range(cells, r, row, f0, l0, f1, l1, piece)
                     for a in range(begin, end):
-                        j = cells.agents[r, a]
-                        r_ij = minimum_image(xi - positions[buffer, r, j], grid)
-                        d2 = r_ij.dot(r_ij)
-                        # Selects, not a branch: about half the agents of the cells scanned
-                        # are in A_i, so a branch mispredicted often, and without one LLVM
-                        # vectorises the loop (8 agents an iteration with AVX-512).
-                        in_shell = (d2 > inner2) & (d2 <= outer2)
-                        total += shell_direction(r_ij, d2, in_shell)
-                        size += ti.select(in_shell, 1, 0)
+                        direction, counted = shell_direction(xi, positions[buffer, r, cells.agents[r, a]],
+                                                             grid, model)
+                        total += direction
+                        size += counted
     return total, size
 
 

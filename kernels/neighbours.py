@@ -324,7 +324,7 @@ def nearest_in_candidates(positions: ti.template(), buffer: ti.i32, r: ti.i32, i
     ``step_list`` (compile-time): 0 scan the Verlet list; 1 (stage 0) scan it and keep the
     agents that can be in L_i at a later stage of this step (see :func:`scan_candidates`)
     and L_i itself (``candidates.members``); 2 (stages 1-3) find L_i from that shorter
-    list (:func:`again_in_list`, confirming stage 0's), or the Verlet list where it
+    list (:func:`again_in_step_list`, confirming stage 0's), or the Verlet list where it
     overflowed. Both hold every agent that the stage can choose, so L_i is the same either
     way. (Confirming the previous step's L_i at stage 0 the same way measured no faster
     and made the kernel compile 2 s longer.)"""
@@ -340,9 +340,8 @@ def nearest_in_candidates(positions: ti.template(), buffer: ti.i32, r: ti.i32, i
             candidates.step_size[r, i] = -1
     elif ti.static(step_list == 2):
         if candidates.step_size[r, i] >= 0:
-            best_index, best_d2, count = again_in_list(positions, buffer, r, i, capacity_used, radius2, grid,
-                                                       candidates, candidates.step_index,
-                                                       candidates.step_size[r, i], capacity)
+            best_index, best_d2, count = again_in_step_list(positions, buffer, r, i, capacity_used, radius2,
+                                                            grid, candidates, capacity)
         else:
             best_index, best_d2, count = scan_list(positions, buffer, r, i, capacity_used, radius2, grid,
                                                    candidates, candidates.index, size, False, capacity)
@@ -357,7 +356,7 @@ def nearest_in_candidates(positions: ti.template(), buffer: ti.i32, r: ti.i32, i
     return best_index, best_d2, count
 
 
-#: Relative margin on squared distances of :func:`again_in_list`: LLVM's fast math may fuse
+#: Relative margin on squared distances of :func:`again_in_step_list`: LLVM's fast math may fuse
 #: a dot product into FMAs differently at two places in the code, so one |r_ij|^2 can differ
 #: in its last bits between them (seen: a member of L_i 1 ulp beyond itself); 1e-6 is far
 #: above that in f64 and f32, and a near-tie within it is settled by the full scan.
@@ -365,12 +364,12 @@ TIE_MARGIN = 1e-6
 
 
 @ti.func
-def again_in_list(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32, capacity_used: ti.i32,
-                  radius2, grid: ti.template(), candidates: ti.template(), index: ti.template(), size: ti.i32,
-                  capacity: ti.template()):
-    """L_i from the agents ``index[r, i, 0:size]`` (a list holding every agent the stage can
-    choose), as :func:`scan_candidates` gives it, with less work where L_i keeps the members
-    of the last search (``candidates.members``, stage 0's).
+def again_in_step_list(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32,
+                       capacity_used: ti.i32, radius2, grid: ti.template(), candidates: ti.template(),
+                       capacity: ti.template()):
+    """L_i at stage 1-3 from i's step list (see :func:`nearest_in_candidates`), as
+    :func:`scan_candidates` gives it, with less work where L_i keeps its stage-0 members
+    (``candidates.members``).
 
     Let m be the largest squared distance of the ``capacity_used`` members now, and
     m' = m (1 + :data:`TIE_MARGIN`). If exactly ``capacity_used`` agents of the list lie
@@ -389,19 +388,19 @@ def again_in_list(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32
     best_d2 = ti.Vector([0.0] * capacity)
     count = 0
     if interior(positions[buffer, r, i], grid):
-        best_index, best_d2, count = again_in_list_at(positions, buffer, r, i, capacity_used, radius2, grid,
-                                                      candidates, index, size, capacity, False)
+        best_index, best_d2, count = again_in_step_list_at(positions, buffer, r, i, capacity_used, radius2,
+                                                           grid, candidates, capacity, False)
     else:
-        best_index, best_d2, count = again_in_list_at(positions, buffer, r, i, capacity_used, radius2, grid,
-                                                      candidates, index, size, capacity, True)
+        best_index, best_d2, count = again_in_step_list_at(positions, buffer, r, i, capacity_used, radius2,
+                                                           grid, candidates, capacity, True)
     return best_index, best_d2, count
 
 
 @ti.func
-def again_in_list_at(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32, capacity_used: ti.i32,
-                     radius2, grid: ti.template(), candidates: ti.template(), index: ti.template(),
-                     size: ti.i32, capacity: ti.template(), wrap: ti.template()):
-    """:func:`again_in_list`; ``wrap`` as in :func:`scan_candidates`."""
+def again_in_step_list_at(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.i32,
+                          capacity_used: ti.i32, radius2, grid: ti.template(), candidates: ti.template(),
+                          capacity: ti.template(), wrap: ti.template()):
+    """:func:`again_in_step_list`; ``wrap`` as in :func:`scan_candidates`."""
     xi = positions[buffer, r, i]
     slot_d2, slot_index = empty_slots(capacity)
     for s in ti.static(range(capacity)):
@@ -420,8 +419,9 @@ def again_in_list_at(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.
             separated = separated & ((not member) | (slot_d2[s] > slot_d2[s - 1] * (1.0 + TIE_MARGIN)))
     bound = largest * (1.0 + TIE_MARGIN)
     within = 0
+    size = candidates.step_size[r, i]
     for a in range(size):
-        j = index[r, i, a]
+        j = candidates.step_index[r, i, a]
         d = list_displacement(xi, positions[buffer, r, j], grid, wrap)
         within += ti.select(d.dot(d) <= bound, 1, 0)
     best_index, best_d2, count = finish_slots(slot_d2, slot_index, capacity_used, capacity_used, capacity)
@@ -429,7 +429,8 @@ def again_in_list_at(positions: ti.template(), buffer: ti.i32, r: ti.i32, i: ti.
         & (bound <= radius2 * (1.0 - TIE_MARGIN))
     if not confirmed:
         best_index, best_d2, count = scan_candidates(positions, buffer, r, i, capacity_used, radius2, grid,
-                                                     candidates, index, size, False, capacity, wrap)
+                                                     candidates, candidates.step_index, size, False,
+                                                     capacity, wrap)
     return best_index, best_d2, count
 
 
