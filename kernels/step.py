@@ -1,4 +1,6 @@
-"""Kernels that advance the school: one launch per RK4 stage, all replicas at once.
+"""Kernels that advance the school, all replicas at once: one launch per RK4 stage with the
+agents spread over the threads (:func:`rk4_stage_tasks`), or, on the CPU, whole steps with
+a thread per replica (:func:`replica_steps_tasks`); the same per-agent code, the same bits.
 
 Stage s reads the stage buffer s % 2 and writes the other one; buffer 0 holds
 the state at the start of each step. The RK4 bookkeeping is in
@@ -22,6 +24,8 @@ of the two modes agree up to the order of summation over A_i, and which mode
 a step uses depends only on the state at that step, never on how the run is
 split into calls or on the other replicas.
 """
+from typing import NamedTuple
+
 import taichi as ti
 
 from .attraction_timer import attraction_timer_advance, attraction_timer_rule
@@ -142,13 +146,8 @@ def rk4_stage_tasks(stage: ti.i32, step_index: ti.i32, state: ti.template(), wor
         # a loop over the R replicas ran on one thread: each replica gets BIN_LANES items,
         # of which the first bins it, and the replicas spread over the threads.
         for r, lane in ti.ndrange(R, lanes):
-            if (lane == 0) & (replica.frozen[r] == 0) & ((stage == 0) | (replica.exact[r] != 0)):
-                if stage == 0:
-                    for i in range(N):
-                        moved = minimum_image(work.positions[0, r, i] - candidates.origin[r, i], grid)
-                        if moved.dot(moved) >= grid.move_limit2:
-                            replica.rebuild[r] = 1
-                bin_replica(work.positions, source, r, grid, cells)
+            if lane == 0:
+                bin_replica_for_stage(stage, r, work, cells, candidates, replica, grid)
     if ti.static(with_cells and not grid.cpu):  # GPUs: parallel passes, the same cells
         for r, i in candidates.size:
             if stage == 0:
@@ -165,6 +164,71 @@ def rk4_stage_tasks(stage: ti.i32, step_index: ti.i32, state: ti.template(), wor
         for r, i in state.positions:
             agent_stage(stage, step_index, r, i, state, work, cells, candidates, replica, grid, model,
                         capacity, with_cells)
+
+
+@ti.func
+def bin_replica_for_stage(stage: ti.i32, r: ti.i32, work: ti.template(), cells: ti.template(),
+                          candidates: ti.template(), replica: ti.template(), grid: ti.template()):
+    """(CPU, serially) Replica r's cells from its positions at this stage, where the stage
+    needs them (stage 0, or a replica in exact mode; a held replica never); at stage 0
+    first flag its Verlet lists stale (``replica.rebuild``) once an agent has moved
+    skin/4 since they were built."""
+    if (replica.frozen[r] == 0) & ((stage == 0) | (replica.exact[r] != 0)):
+        if stage == 0:
+            for i in range(work.positions.shape[2]):  # N
+                moved = minimum_image(work.positions[0, r, i] - candidates.origin[r, i], grid)
+                if moved.dot(moved) >= grid.move_limit2:
+                    replica.rebuild[r] = 1
+        bin_replica(work.positions, stage % 2, r, grid, cells)
+
+
+@ti.func
+def replica_stage(stage: ti.i32, step_index: ti.i32, r: ti.i32, state: ti.template(), work: ti.template(),
+                  cells: ti.template(), candidates: ti.template(), replica: ti.template(),
+                  grid: ti.template(), model: ti.template(), capacity: ti.template(),
+                  with_cells: ti.template()):
+    """Stage ``stage`` of one RK4 step of replica r alone, serially on the calling thread:
+    the two loops of :func:`rk4_stage_tasks` restricted to r (``with_cells`` as there)."""
+    if ti.static(with_cells):
+        bin_replica_for_stage(stage, r, work, cells, candidates, replica, grid)
+    for i in range(work.positions.shape[2]):  # N
+        agent_stage(stage, step_index, r, i, state, work, cells, candidates, replica, grid, model,
+                    capacity, with_cells)
+
+
+@ti.func
+def replica_steps_tasks(first_step: ti.i32, steps: ti.i32, stage_zero: ti.i32, state: ti.template(),
+                        work: ti.template(), cells: ti.template(), candidates: ti.template(),
+                        replica: ti.template(), grid: ti.template(), model: ti.template(),
+                        capacity: ti.template()):
+    """Steps ``first_step .. first_step + steps - 1`` of the chunk (none with an exact
+    replica), every replica on one thread from start to end: the CPU's path for a batch of
+    at least as many replicas as threads (see engine.grid.parallel_over).
+
+    Replicas are independent, so a thread that owns a replica needs no barrier between its
+    stages: one launch runs many steps, and the replica's fields (about 2 MB at N = 3000)
+    stay in the core's cache from stage to stage. Measured at N = 3000 on 2 cores (issue
+    11): the settled school at R = 8 1.7x the speed of a launch per stage with the agents
+    spread over the threads, and even at R = 1 (one thread working) 1.6x.
+
+    ``stage_zero`` must be 0. The stage numbers are computed from it, not written as
+    literals: with literals the compiler specialises :func:`agent_stage` for each stage,
+    and its fast-math rounding then differed from the stage kernels' in the last bit (10 %
+    of velocities after 100 steps); computed from an argument, the code and so the bits
+    are those of :func:`rk4_stage_tasks` (tested)."""
+    R = state.positions.shape[0]
+    # BIN_LANES items a replica, as for the binning loop of rk4_stage_tasks, so that the
+    # replicas spread over the threads; also for grid.serial, where the pool's one wake a
+    # launch is spread over many steps. (Serialised, with the replica index a loop counter
+    # whose range the compiler knows, a batch of 3 replicas rounded differently from one.)
+    for r, lane in ti.ndrange(R, BIN_LANES):
+        if lane == 0:
+            for k in range(first_step, first_step + steps):
+                replica_stage(stage_zero, k, r, state, work, cells, candidates, replica, grid, model,
+                              capacity, True)
+                for s in range(1, 4):
+                    replica_stage(stage_zero + s, k, r, state, work, cells, candidates, replica, grid,
+                                  model, capacity, False)
 
 
 @ti.func
@@ -231,10 +295,19 @@ def agent_stage(stage: ti.i32, step_index: ti.i32, r: ti.i32, i: ti.i32, state: 
         advance_agent(stage, step_index, r, i, acceleration, state, work, replica, grid, model)
 
 
-def bind_stage_kernels(state, work, cells, candidates, replica, grid, model, capacity):
-    """The two stage kernels for one batch's fields, bound once: ``fast(stage, step_index)``
+class StageKernels(NamedTuple):
+    """One batch's stepping kernels (see :func:`bind_stage_kernels`)."""
+    fast: object
+    with_cells: object
+    replica_steps: object
+
+
+def bind_stage_kernels(state, work, cells, candidates, replica, grid, model, capacity) -> StageKernels:
+    """The stepping kernels for one batch's fields, bound once: ``fast(stage, step_index)``
     (stages 1-3 of a step without exact replicas) and ``with_cells(stage, step_index)``
-    (stage 0, and every stage of a step with exact replicas; see :func:`rk4_stage_tasks`).
+    (stage 0, and every stage of a step with exact replicas; see :func:`rk4_stage_tasks`),
+    and ``replica_steps(first_step, steps, 0)`` (whole steps without exact replicas, a
+    thread per replica, CPU only; see :func:`replica_steps_tasks`).
 
     Binding the fields, geometry and constants in a closure instead of passing them as
     ``ti.template()`` arguments saves Taichi's per-call walk of the template arguments
@@ -250,7 +323,12 @@ def bind_stage_kernels(state, work, cells, candidates, replica, grid, model, cap
         rk4_stage_tasks(stage, step_index, state, work, cells, candidates, replica, grid, model,
                         capacity, True)
 
-    return fast, with_cells
+    @ti.kernel
+    def replica_steps(first_step: ti.i32, steps: ti.i32, stage_zero: ti.i32):
+        replica_steps_tasks(first_step, steps, stage_zero, state, work, cells, candidates, replica, grid,
+                            model, capacity)
+
+    return StageKernels(fast, with_cells, replica_steps)
 
 
 @ti.kernel

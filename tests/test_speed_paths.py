@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 import taichi_school as ts
 from taichi_school.engine import backend
@@ -58,6 +59,7 @@ def test_the_step_graph_gives_the_bits_of_python_launches(monkeypatch):
     for after in (0, 10**9):
         monkeypatch.setattr(simulation_module, "GRAPH_AFTER_STEPS", after)
         sim = ts.Simulation(ts.load_config(CFG))
+        sim.parallel_over = "agents"  # the graph is that path's
         st = sim.state()
         velocities = st["velocities"].copy()
         velocities[1, 0] *= 40.0 / np.linalg.norm(velocities[1, 0])  # outruns the skin: exact mode
@@ -68,3 +70,42 @@ def test_the_step_graph_gives_the_bits_of_python_launches(monkeypatch):
         results[after] = sim.state()
     for key in ("positions", "velocities", "attraction", "timer", "images"):
         assert np.array_equal(results[0][key], results[10**9][key]), key
+
+
+def test_whole_steps_per_replica_give_the_bits_of_launches_per_stage():
+    """A thread per replica running whole steps (the CPU's path for R >= threads) gives the
+    bits of a launch per RK4 stage with the agents spread over the threads: with attraction
+    on, a replica outrunning the skin (its steps replayed in exact mode, between runs of
+    whole steps), a held replica, and steps split over calls."""
+    results = {}
+    for path in ("replicas", "agents"):
+        sim = ts.Simulation(ts.load_config(CFG))
+        assert sim.parallel_over == "replicas"  # 3 replicas, 2 threads
+        sim.parallel_over = path
+        st = sim.state()
+        velocities = st["velocities"].copy()
+        velocities[1, 0] *= 40.0 / np.linalg.norm(velocities[1, 0])  # outruns the skin: exact mode
+        sim.set_state(st["positions"], velocities, attraction=st["attraction"], timer=st["timer"])
+        sim.step(30)
+        sim.freeze_replicas([2])
+        sim.step(17)
+        sim.step(53)
+        assert sim.exact_steps_taken > 0
+        results[path] = sim.state()
+        assert results[path]["attraction"].any()
+    for key in ("positions", "velocities", "attraction", "timer", "images", "frozen"):
+        assert np.array_equal(results["replicas"][key], results["agents"][key]), key
+
+
+def test_how_steps_spread_over_threads():
+    from taichi_school.engine.grid import AGENTS_PARALLEL_FROM, parallel_over
+    assert parallel_over("cpu", 8, 3000, 2) == "replicas"
+    assert parallel_over("cpu", 2, 10**6, 2) == "replicas"
+    assert parallel_over("cpu", 1, AGENTS_PARALLEL_FROM - 1, 2) == "replicas"
+    assert parallel_over("cpu", 1, AGENTS_PARALLEL_FROM, 2) == "agents"
+    assert parallel_over("cpu", 1, 10**6, 1) == "replicas"
+    assert parallel_over("cuda", 64, 3000, None) == "agents"
+    assert parallel_over("vulkan", 1, 300, None) == "agents"
+    sim = ts.Simulation(ts.load_config(CFG))
+    with pytest.raises(ValueError, match="'replicas', 'agents'"):
+        sim.parallel_over = "threads"

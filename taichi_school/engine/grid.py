@@ -3,6 +3,7 @@ engine's neighbour-search constants (see kernels/neighbours.py and kernels/step.
 from __future__ import annotations
 
 import math
+import os
 from typing import NamedTuple
 
 
@@ -44,6 +45,28 @@ STEP_LIST_CAPACITY = 16
 #: items to its thread pool in chunks of some hundreds, so such a loop ran on one pool
 #: thread anyway, after waking it (60-80 us a loop on the development machine).
 SERIAL_BELOW = 2048
+#: On the CPU a batch of fewer replicas than threads spreads its agents over the threads
+#: (a launch per RK4 stage) from this many agents per replica, and below it runs each
+#: replica's whole steps on one thread (see :func:`parallel_over`). Measured on 2 cores,
+#: R = 1: one thread's whole steps were 1.6x the speed of both threads' stages at N = 3000
+#: and 0.85x at N = 30000.
+AGENTS_PARALLEL_FROM = 10000
+
+
+def parallel_over(arch: str, n_replicas: int, n_agents: int, threads: int | None) -> str:
+    """How a batch's steps are spread over the CPU's threads: ``"replicas"`` (each replica's
+    whole steps on one thread, kernels/step.py ``replica_steps_tasks``) or ``"agents"`` (a
+    launch per RK4 stage, its agents spread over the threads; always on GPUs).
+
+    Replicas where there are at least as many as threads (``threads`` None: every core, as
+    Taichi takes), or fewer than :data:`AGENTS_PARALLEL_FROM` agents each; both give the
+    same bits."""
+    if arch != "cpu":
+        return "agents"
+    threads = threads or os.cpu_count() or 1
+    if n_replicas >= threads or n_agents < AGENTS_PARALLEL_FROM:
+        return "replicas"
+    return "agents"
 
 
 def make_grid(L, r_e: float, r_a: float, n_agents: int, skin: float = NEIGHBOUR_SKIN) -> Grid:

@@ -24,7 +24,7 @@ from ..files import atomic_write
 from . import backend
 from .geometry import wrap_positions
 from .grid import (CANDIDATE_CAPACITY, NEIGHBOUR_SKIN, SERIAL_BELOW, STEP_LIST_CAPACITY,  # noqa: F401
-                   Grid, make_grid)
+                   Grid, make_grid, parallel_over)
 from .sanity import (
     NonFiniteStateError,
     check_fields_fit,
@@ -117,6 +117,7 @@ class Simulation:
         self._stage_kernels = step_kernels.bind_stage_kernels(
             school.fields, school.work, school.cells, school.candidates, school.replica,
             self.grid, self.model, self.capacity)
+        self._parallel_over = parallel_over(b.arch, self.n_replicas, self.n_agents, b.threads)
         #: The step as a compute graph (see _build_step_graph), made once GRAPH_AFTER_STEPS
         #: steps have run: making it costs about a second, which few steps would not repay.
         self._step_graph = None
@@ -139,6 +140,23 @@ class Simulation:
             self.set_state(np.zeros((self.n_agents, 3)), np.zeros((self.n_agents, 3)))
 
     # ------------------------------------------------------------------ state
+    @property
+    def parallel_over(self) -> str:
+        """How steps without exact replicas spread over the CPU's threads: ``"replicas"``
+        (each replica's whole steps on one thread) or ``"agents"`` (a launch per RK4 stage,
+        the only way on GPUs); chosen by :func:`engine.grid.parallel_over
+        <taichi_school.engine.grid.parallel_over>`. Both give the same bits; it may be set
+        between steps."""
+        return self._parallel_over
+
+    @parallel_over.setter
+    def parallel_over(self, value: str) -> None:
+        allowed = ("replicas", "agents") if self.cfg.backend.arch == "cpu" else ("agents",)
+        if value not in allowed:
+            raise ValueError(f"Simulation.parallel_over = {value!r} is not one of "
+                             f"{', '.join(map(repr, allowed))} (backend.arch = {self.cfg.backend.arch!r})")
+        self._parallel_over = value
+
     def _per_replica(self, name: str, value, trailing: tuple) -> np.ndarray:
         """``value`` broadcast to (R, N) + trailing, with a clear error otherwise."""
         R, N = self.n_replicas, self.n_agents
@@ -343,7 +361,7 @@ class Simulation:
         import taichi as ti
         if self.cfg.backend.arch != "cpu":
             return None
-        fast, with_cells = self._stage_kernels
+        fast, with_cells = self._stage_kernels.fast, self._stage_kernels.with_cells
         stages = [ti.graph.Arg(ti.graph.ArgKind.SCALAR, f"stage{s}", ti.i32) for s in range(4)]
         step = ti.graph.Arg(ti.graph.ArgKind.SCALAR, "step", ti.i32)
         builder = ti.graph.GraphBuilder()
@@ -353,10 +371,28 @@ class Simulation:
         return builder.compile(), {**{f"stage{s}": s for s in range(4)}, "step": 0}
 
     def _run_steps(self, steps: int, exact_steps: dict):
+        """Steps 0 .. steps - 1 of a chunk; ``exact_steps``: step -> replicas in exact mode."""
+        if self.parallel_over != "replicas":
+            self._run_stage_launches(range(steps), exact_steps)
+            return
+        k = 0
+        while k < steps:  # runs of steps without exact replicas, each one launch
+            end = k
+            while end < steps and not exact_steps.get(end):
+                end += 1
+            if end > k:
+                self._stage_kernels.replica_steps(k, end - k, 0)
+            if end < steps:
+                self._run_stage_launches([end], exact_steps)
+            k = end + 1
+
+    def _run_stage_launches(self, step_indices, exact_steps: dict):
+        """The given steps of a chunk, a launch per RK4 stage (every step with an exact replica,
+        and every step of the "agents" path)."""
         school = self._school
-        fast, with_cells = self._stage_kernels
+        fast, with_cells = self._stage_kernels.fast, self._stage_kernels.with_cells
         flagged = None  # replicas whose exact flag is set on the device; None = unknown
-        for k in range(steps):
+        for k in step_indices:
             exact = exact_steps.get(k, set())
             if exact != flagged:
                 flags = np.zeros(self.n_replicas, dtype=np.int32)
