@@ -45,8 +45,8 @@ def main():
             return init(*a, **kw)
         ti.init = profiled_init
     import taichi_school as ts
-    from taichi_school.engine import simulation
-    simulation.GRAPH_AFTER_STEPS = 0  # the step graph from the first step, as a long run has it
+    from taichi_school.engine import launches
+    launches.GRAPH_AFTER_STEPS = 0  # (the "agents" way) the step graph from the first step, as a long run has it
     cfg = bench.bench_config(args.state, 3000, args.replicas, args.threads, args.precision)
     if args.lambda_ is not None:
         cfg = ts.load_config(cfg.model_dump(by_alias=True), overrides={"model.lambda": args.lambda_})

@@ -80,10 +80,11 @@ def measure(state: str | None, N: int, replicas: int, threads, precision: str, a
     """One measurement (runs inside a child process). ``state`` None: a fresh sphere."""
     import numpy as np
     import taichi_school as ts
-    from taichi_school.engine import simulation
-    # The step graph from the first step, as a long run has it (a Simulation makes it once
-    # GRAPH_AFTER_STEPS steps have run; its making is counted in first_step_s).
-    simulation.GRAPH_AFTER_STEPS = 0
+    from taichi_school.engine import launches
+    # (The "agents" way) the step graph from the first step, as a long run has it (a
+    # Simulation makes it once GRAPH_AFTER_STEPS steps have run; its making is counted in
+    # first_step_s).
+    launches.GRAPH_AFTER_STEPS = 0
     t0 = time.perf_counter()
     cfg = bench_config(state, N, replicas, threads, precision, arch)
     sim = ts.Simulation(cfg)
@@ -105,7 +106,7 @@ def measure(state: str | None, N: int, replicas: int, threads, precision: str, a
     return {"state": state or "sphere", "N": N, "R": replicas, "threads": threads, "precision": precision,
             "arch": arch, "steps": steps, "wall_s": wall, "agent_steps_per_s": replicas * N * steps / wall,
             "ms_per_step": 1e3 * wall / steps, "first_step_s": first_step,
-            "attraction_on": float((st["attraction"] > 0).mean())}
+            "attraction_on": float((st["attraction"] > 0).mean()), "parallel_over": sim.parallel_over}
 
 
 def machine() -> str:
@@ -191,7 +192,8 @@ def main():
             state, N, R, precision = row
             results[row].append(run_child({"state": state, "N": N, "replicas": R, "threads": threads,
                                            "precision": precision, "arch": args.arch}, args))
-    header = f"{'state':<17} {'N':>6} {'R':>3} {'prec':>4} {'agent-RK4-steps/s':>40} {'ms/step':>14} {'attr on':>7} {'1st step s':>10}"
+    header = (f"{'state':<17} {'N':>6} {'R':>3} {'prec':>4} {'agent-RK4-steps/s':>40} {'ms/step':>14} "
+              f"{'attr on':>7} {'1st step s':>10}  parallel over")
     print(header)
     for row in rows:
         state, N, R, precision = row
@@ -206,8 +208,9 @@ def main():
             ms = f"{min(m['ms_per_step'] for m in good):.2f}-{max(m['ms_per_step'] for m in good):.2f}"
         attraction = statistics.median(m["attraction_on"] for m in good)
         first = statistics.median(m["first_step_s"] for m in good)
-        print(f"{label:<17} {N:>6} {R:>3} {precision:>4} {rate:>40} {ms:>14} {attraction:>7.3f} {first:>10.1f}",
-              flush=True)
+        way = "/".join(sorted({m.get("parallel_over", "agents") for m in good}))
+        print(f"{label:<17} {N:>6} {R:>3} {precision:>4} {rate:>40} {ms:>14} {attraction:>7.3f} {first:>10.1f}"
+              f"  {way}", flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps({" ".join(map(str, k)): v for k, v in results.items()}, indent=1))
 

@@ -208,8 +208,9 @@ def replica_steps_tasks(first_step: ti.i32, steps: ti.i32, stage_zero: ti.i32, s
     Replicas are independent, so a thread that owns a replica needs no barrier between its
     stages: one launch runs many steps, and the replica's fields (about 2 MB at N = 3000)
     stay in the core's cache from stage to stage. Measured at N = 3000 on 2 cores (issue
-    11): the settled school at R = 8 1.7x the speed of a launch per stage with the agents
-    spread over the threads, and even at R = 1 (one thread working) 1.6x.
+    11, benchmarks/step.py, medians): the settled states at R = 8 1.4-1.7x the speed of a
+    launch per stage with the agents spread over the threads, and at R = 1 (one thread
+    working, one idle) 1.15-1.5x; with one thread (no idle one) about the same speed.
 
     ``stage_zero`` must be 0. The stage numbers are computed from it, not written as
     literals: with literals the compiler specialises :func:`agent_stage` for each stage,
@@ -218,9 +219,12 @@ def replica_steps_tasks(first_step: ti.i32, steps: ti.i32, stage_zero: ti.i32, s
     are those of :func:`rk4_stage_tasks` (tested)."""
     R = state.positions.shape[0]
     # BIN_LANES items a replica, as for the binning loop of rk4_stage_tasks, so that the
-    # replicas spread over the threads; also for grid.serial, where the pool's one wake a
-    # launch is spread over many steps. (Serialised, with the replica index a loop counter
-    # whose range the compiler knows, a batch of 3 replicas rounded differently from one.)
+    # replicas spread over the threads; also where the loop is serialised (grid.serial: on
+    # the launching thread, as the stage kernels' loops), because a loop of R items there
+    # made a batch of 3 replicas round differently from single ones (the compiler knew the
+    # replica counter's range).
+    if ti.static(grid.serial):
+        ti.loop_config(serialize=True)
     for r, lane in ti.ndrange(R, BIN_LANES):
         if lane == 0:
             for k in range(first_step, first_step + steps):

@@ -54,10 +54,10 @@ def test_the_step_graph_gives_the_bits_of_python_launches(monkeypatch):
     """On the CPU a long run switches to a Taichi compute graph of the four stage launches:
     the same kernels, so the same bits as launching them from Python, with and without
     steps replayed in exact mode (a fast agent)."""
-    from taichi_school.engine import simulation as simulation_module
+    from taichi_school.engine import launches
     results = {}
     for after in (0, 10**9):
-        monkeypatch.setattr(simulation_module, "GRAPH_AFTER_STEPS", after)
+        monkeypatch.setattr(launches, "GRAPH_AFTER_STEPS", after)
         sim = ts.Simulation(ts.load_config(CFG))
         sim.parallel_over = "agents"  # the graph is that path's
         st = sim.state()
@@ -65,7 +65,7 @@ def test_the_step_graph_gives_the_bits_of_python_launches(monkeypatch):
         velocities[1, 0] *= 40.0 / np.linalg.norm(velocities[1, 0])  # outruns the skin: exact mode
         sim.set_state(st["positions"], velocities, attraction=st["attraction"], timer=st["timer"])
         sim.step(70)
-        assert bool(sim._step_graph) == (after == 0)
+        assert bool(sim._launches.graph) == (after == 0)
         assert sim.exact_steps_taken > 0
         results[after] = sim.state()
     for key in ("positions", "velocities", "attraction", "timer", "images"):

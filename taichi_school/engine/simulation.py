@@ -24,7 +24,8 @@ from ..files import atomic_write
 from . import backend
 from .geometry import wrap_positions
 from .grid import (CANDIDATE_CAPACITY, NEIGHBOUR_SKIN, SERIAL_BELOW, STEP_LIST_CAPACITY,  # noqa: F401
-                   Grid, make_grid, parallel_over)
+                   Grid, make_grid)
+from .launches import StepLaunches
 from .sanity import (
     NonFiniteStateError,
     check_fields_fit,
@@ -59,9 +60,6 @@ def _model_constants_type(names: tuple):
 
 #: Steps per replay unit of Simulation.step (see there).
 CHUNK_STEPS = 64
-#: Steps launched from Python before a Simulation makes its step graph (CPU; about 0.4 ms
-#: of launches a step against about a second to make the graph).
-GRAPH_AFTER_STEPS = 2048
 
 
 class Simulation:
@@ -114,14 +112,10 @@ class Simulation:
                                    self.grid.n[0], self.capacity, CANDIDATE_CAPACITY,
                                    backend.real_dtype(b.precision), params, STEP_LIST_CAPACITY)
         school = self._school
-        self._stage_kernels = step_kernels.bind_stage_kernels(
-            school.fields, school.work, school.cells, school.candidates, school.replica,
-            self.grid, self.model, self.capacity)
-        self._parallel_over = parallel_over(b.arch, self.n_replicas, self.n_agents, b.threads)
-        #: The step as a compute graph (see _build_step_graph), made once GRAPH_AFTER_STEPS
-        #: steps have run: making it costs about a second, which few steps would not repay.
-        self._step_graph = None
-        self._python_steps = 0
+        self._launches = StepLaunches(
+            step_kernels.bind_stage_kernels(school.fields, school.work, school.cells, school.candidates,
+                                            school.replica, self.grid, self.model, self.capacity),
+            b.arch, b.threads, self.n_replicas, self.n_agents)
         self.step_count = 0
         #: What :meth:`step` does without ``check``: True (check the state); the run loop
         #: sets False, as it checks every stretch itself (speed included).
@@ -142,20 +136,16 @@ class Simulation:
     # ------------------------------------------------------------------ state
     @property
     def parallel_over(self) -> str:
-        """How steps without exact replicas spread over the CPU's threads: ``"replicas"``
-        (each replica's whole steps on one thread) or ``"agents"`` (a launch per RK4 stage,
-        the only way on GPUs); chosen by :func:`engine.grid.parallel_over
-        <taichi_school.engine.grid.parallel_over>`. Both give the same bits; it may be set
-        between steps."""
-        return self._parallel_over
+        """How steps without exact replicas spread over the threads: ``"replicas"`` (CPU:
+        each replica's whole steps on one thread) or ``"agents"`` (a launch per RK4 stage,
+        the only way on GPUs); see :mod:`engine.launches <taichi_school.engine.launches>`.
+        Both give the same bits; it may be set between steps (a ValueError names the
+        allowed values)."""
+        return self._launches.way
 
     @parallel_over.setter
     def parallel_over(self, value: str) -> None:
-        allowed = ("replicas", "agents") if self.cfg.backend.arch == "cpu" else ("agents",)
-        if value not in allowed:
-            raise ValueError(f"Simulation.parallel_over = {value!r} is not one of "
-                             f"{', '.join(map(repr, allowed))} (backend.arch = {self.cfg.backend.arch!r})")
-        self._parallel_over = value
+        self._launches.way = value
 
     def _per_replica(self, name: str, value, trailing: tuple) -> np.ndarray:
         """``value`` broadcast to (R, N) + trailing, with a clear error otherwise."""
@@ -339,7 +329,7 @@ class Simulation:
         kernels.copy_state(school.fields, school.backup)
         while True:
             replica.violation.fill(never)
-            self._run_steps(steps, exact_steps)
+            self._launches.run(replica, steps, exact_steps)
             violation = replica.violation.to_numpy()
             late = [(int(k), r) for r, k in enumerate(violation) if k != never]
             if not late:
@@ -350,70 +340,6 @@ class Simulation:
             kernels.copy_state(school.backup, school.fields)
             kernels.load_stage_buffer(school.fields, school.work)
         self.step_count += steps
-
-    def _build_step_graph(self):
-        """A step without exact replicas (its four stage launches) as a Taichi compute graph,
-        dispatched from C++ (CPU only; GPUs launch asynchronously anyway): a launch from
-        Python costs about 0.1 ms on the development machine, which was the better part of
-        a small school's step. Returns (graph, args) or None; ``args["step"]`` is the step's
-        index in the chunk, as for the kernels. The graph runs the same compiled kernels, so
-        the results are the same bits either way (tested)."""
-        import taichi as ti
-        if self.cfg.backend.arch != "cpu":
-            return None
-        fast, with_cells = self._stage_kernels.fast, self._stage_kernels.with_cells
-        stages = [ti.graph.Arg(ti.graph.ArgKind.SCALAR, f"stage{s}", ti.i32) for s in range(4)]
-        step = ti.graph.Arg(ti.graph.ArgKind.SCALAR, "step", ti.i32)
-        builder = ti.graph.GraphBuilder()
-        builder.dispatch(with_cells, stages[0], step)
-        for s in (1, 2, 3):
-            builder.dispatch(fast, stages[s], step)
-        return builder.compile(), {**{f"stage{s}": s for s in range(4)}, "step": 0}
-
-    def _run_steps(self, steps: int, exact_steps: dict):
-        """Steps 0 .. steps - 1 of a chunk; ``exact_steps``: step -> replicas in exact mode."""
-        if self.parallel_over != "replicas":
-            self._run_stage_launches(range(steps), exact_steps)
-            return
-        k = 0
-        while k < steps:  # runs of steps without exact replicas, each one launch
-            end = k
-            while end < steps and not exact_steps.get(end):
-                end += 1
-            if end > k:
-                self._stage_kernels.replica_steps(k, end - k, 0)
-            if end < steps:
-                self._run_stage_launches([end], exact_steps)
-            k = end + 1
-
-    def _run_stage_launches(self, step_indices, exact_steps: dict):
-        """The given steps of a chunk, a launch per RK4 stage (every step with an exact replica,
-        and every step of the "agents" path)."""
-        school = self._school
-        fast, with_cells = self._stage_kernels.fast, self._stage_kernels.with_cells
-        flagged = None  # replicas whose exact flag is set on the device; None = unknown
-        for k in step_indices:
-            exact = exact_steps.get(k, set())
-            if exact != flagged:
-                flags = np.zeros(self.n_replicas, dtype=np.int32)
-                flags[sorted(exact)] = 1
-                school.replica.exact.from_numpy(flags)
-                flagged = exact
-            if self._step_graph is None and self._python_steps >= GRAPH_AFTER_STEPS:
-                self._step_graph = self._build_step_graph() or False
-            if not exact and self._step_graph:
-                graph, args = self._step_graph
-                args["step"] = k
-                graph.run(args)
-            else:
-                with_cells(0, k)
-                later = with_cells if exact else fast
-                for stage in (1, 2, 3):
-                    later(stage, k)
-                self._python_steps += 1
-        if flagged:
-            # Never leave a flag behind: the next call must start from the fast path.
-            school.replica.exact.fill(0)
 
     def _diagnose(self):
         school = self._school
