@@ -197,7 +197,7 @@ def replica_stage(stage: ti.i32, step_index: ti.i32, r: ti.i32, state: ti.templa
 
 
 @ti.func
-def replica_steps_tasks(first_step: ti.i32, steps: ti.i32, stage_zero: ti.i32, state: ti.template(),
+def replica_steps_tasks(first_step: ti.i32, steps: ti.i32, stages: ti.i32, state: ti.template(),
                         work: ti.template(), cells: ti.template(), candidates: ti.template(),
                         replica: ti.template(), grid: ti.template(), model: ti.template(),
                         capacity: ti.template()):
@@ -212,11 +212,12 @@ def replica_steps_tasks(first_step: ti.i32, steps: ti.i32, stage_zero: ti.i32, s
     launch per stage with the agents spread over the threads, and at R = 1 (one thread
     working, one idle) 1.15-1.5x; with one thread (no idle one) about the same speed.
 
-    ``stage_zero`` must be 0. The stage numbers are computed from it, not written as
-    literals: with literals the compiler specialises :func:`agent_stage` for each stage,
-    and its fast-math rounding then differed from the stage kernels' in the last bit (10 %
-    of velocities after 100 steps); computed from an argument, the code and so the bits
-    are those of :func:`rk4_stage_tasks` (tested)."""
+    ``stages`` must be 4, the stages of an RK4 step. The stage numbers are computed from
+    it, not written as literals: with literals the compiler specialised :func:`agent_stage`
+    for each stage, and its fast-math rounding then differed from the stage kernels' in
+    the last bit (10 % of velocities after 100 steps), and it unrolled stages 1-3, which
+    doubled the compile time (12 s instead of 6 for a new grid); computed from an argument,
+    the code and so the bits are those of :func:`rk4_stage_tasks` (tested)."""
     R = state.positions.shape[0]
     # BIN_LANES items a replica, as for the binning loop of rk4_stage_tasks, so that the
     # replicas spread over the threads; also where the loop is serialised (grid.serial: on
@@ -228,10 +229,10 @@ def replica_steps_tasks(first_step: ti.i32, steps: ti.i32, stage_zero: ti.i32, s
     for r, lane in ti.ndrange(R, BIN_LANES):
         if lane == 0:
             for k in range(first_step, first_step + steps):
-                replica_stage(stage_zero, k, r, state, work, cells, candidates, replica, grid, model,
+                replica_stage(stages - 4, k, r, state, work, cells, candidates, replica, grid, model,
                               capacity, True)
-                for s in range(1, 4):
-                    replica_stage(stage_zero + s, k, r, state, work, cells, candidates, replica, grid,
+                for stage in range(stages - 3, stages):
+                    replica_stage(stage, k, r, state, work, cells, candidates, replica, grid,
                                   model, capacity, False)
 
 
@@ -310,7 +311,7 @@ def bind_stage_kernels(state, work, cells, candidates, replica, grid, model, cap
     """The stepping kernels for one batch's fields, bound once: ``fast(stage, step_index)``
     (stages 1-3 of a step without exact replicas) and ``with_cells(stage, step_index)``
     (stage 0, and every stage of a step with exact replicas; see :func:`rk4_stage_tasks`),
-    and ``replica_steps(first_step, steps, 0)`` (whole steps without exact replicas, a
+    and ``replica_steps(first_step, steps, 4)`` (whole steps without exact replicas, a
     thread per replica, CPU only; see :func:`replica_steps_tasks`).
 
     Binding the fields, geometry and constants in a closure instead of passing them as
@@ -328,8 +329,8 @@ def bind_stage_kernels(state, work, cells, candidates, replica, grid, model, cap
                         capacity, True)
 
     @ti.kernel
-    def replica_steps(first_step: ti.i32, steps: ti.i32, stage_zero: ti.i32):
-        replica_steps_tasks(first_step, steps, stage_zero, state, work, cells, candidates, replica, grid,
+    def replica_steps(first_step: ti.i32, steps: ti.i32, stages: ti.i32):
+        replica_steps_tasks(first_step, steps, stages, state, work, cells, candidates, replica, grid,
                             model, capacity)
 
     return StageKernels(fast, with_cells, replica_steps)

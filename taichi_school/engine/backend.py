@@ -111,10 +111,17 @@ def init_taichi(arch: str = "cpu", precision: str = "f64", threads: int | None =
         debug=debug,
         log_level=ti.WARN,
         offline_cache=True,
-        offline_cache_file_path=kernel_cache_dir(".".join(map(str, ti.__version__))),
     )
+    if not os.environ.get(CACHE_VARIABLE):  # (where it is set, Taichi reads it, and warns if told again)
+        kwargs["offline_cache_file_path"] = kernel_cache_dir(".".join(map(str, ti.__version__)))
     if threads is not None and arch == "cpu":
         kwargs["cpu_max_num_threads"] = int(threads)
+    if arch == "cpu":
+        # Taichi's own CFG passes (store-to-load forwarding, dead stores) took 6.5 of the 12 s
+        # that the CPU stepping kernel of a new grid compiled in, and grow faster than the
+        # kernel; without them it compiles in 5 s, the steps run as fast (LLVM does that work
+        # too) and give the same bits (measured, issue 11). GPUs keep Taichi's default.
+        kwargs["cfg_optimization"] = False
     if precision == "f64" and arch == "metal":
         # Metal has no float64 at all; fail here rather than deep inside a kernel compile.
         raise ValueError("backend.precision = 'f64' is not supported on arch 'metal'; use 'f32'")

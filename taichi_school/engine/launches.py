@@ -68,7 +68,7 @@ class StepLaunches:
             while end < steps and not exact_steps.get(end):
                 end += 1
             if end > k:
-                self.kernels.replica_steps(k, end - k, 0)
+                self.kernels.replica_steps(k, end - k, 4)  # 4 RK4 stages
             if end < steps:
                 self._stage_launches(replica, [end], exact_steps)
             k = end + 1
