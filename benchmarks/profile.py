@@ -31,6 +31,8 @@ def main():
     parser.add_argument("--no-profiler", action="store_true", help="wall clock only")
     parser.add_argument("--lambda", dest="lambda_", type=float, help="override lambda (0: attraction never on)")
     parser.add_argument("--full", action="store_true", help="also Taichi's own table")
+    parser.add_argument("--parallel-over", choices=("replicas", "agents"),
+                        help="how steps spread over the threads (default: the engine's choice)")
     args = parser.parse_args()
 
     import os
@@ -51,6 +53,8 @@ def main():
     if args.lambda_ is not None:
         cfg = ts.load_config(cfg.model_dump(by_alias=True), overrides={"model.lambda": args.lambda_})
     sim = ts.Simulation(cfg)
+    if args.parallel_over:
+        sim.parallel_over = args.parallel_over
     with np.load(bench.settled_path(args.state, args.settle)) as data:
         attraction = data["attraction"][0] * (0 if args.lambda_ == 0 else 1)
         sim.set_state(data["wrapped_positions"][0], data["velocities"][0], attraction,
@@ -64,7 +68,8 @@ def main():
     sim.state()
     wall = time.perf_counter() - start
     st = sim.state()
-    print(f"{args.state}: R = {args.replicas}, {args.precision}, {args.threads} threads, {args.steps} steps: "
+    print(f"{args.state}: R = {args.replicas}, {args.precision}, {args.threads} threads, over {sim.parallel_over}, "
+          f"{args.steps} steps: "
           f"{1e3 * wall / args.steps:.2f} ms/step wall, "
           f"{args.replicas * 3000 * args.steps / wall:,.0f} agent-RK4-steps/s, "
           f"attraction on {float((st['attraction'] > 0).mean()):.3f}, exact steps {sim.exact_steps_taken}")

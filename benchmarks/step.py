@@ -76,8 +76,9 @@ def settle(state: str, t_settle: float, threads) -> None:
 
 
 def measure(state: str | None, N: int, replicas: int, threads, precision: str, arch: str,
-            seconds: float, t_settle: float) -> dict:
-    """One measurement (runs inside a child process). ``state`` None: a fresh sphere."""
+            seconds: float, t_settle: float, parallel_over: str | None = None) -> dict:
+    """One measurement (runs inside a child process). ``state`` None: a fresh sphere;
+    ``parallel_over`` None: the engine's choice (Simulation.parallel_over)."""
     import numpy as np
     import taichi_school as ts
     from taichi_school.engine import launches
@@ -88,6 +89,8 @@ def measure(state: str | None, N: int, replicas: int, threads, precision: str, a
     t0 = time.perf_counter()
     cfg = bench_config(state, N, replicas, threads, precision, arch)
     sim = ts.Simulation(cfg)
+    if parallel_over:
+        sim.parallel_over = parallel_over
     if state is not None:
         with np.load(settled_path(state, t_settle)) as data:
             sim.set_state(data["wrapped_positions"][0], data["velocities"][0], data["attraction"][0],
@@ -106,7 +109,8 @@ def measure(state: str | None, N: int, replicas: int, threads, precision: str, a
     return {"state": state or "sphere", "N": N, "R": replicas, "threads": threads, "precision": precision,
             "arch": arch, "steps": steps, "wall_s": wall, "agent_steps_per_s": replicas * N * steps / wall,
             "ms_per_step": 1e3 * wall / steps, "first_step_s": first_step,
-            "attraction_on": float((st["attraction"] > 0).mean()), "parallel_over": sim.parallel_over}
+            "attraction_on": float((st["attraction"] > 0).mean()), "parallel_over": sim.parallel_over,
+            "exact_steps": sim.exact_steps_taken}
 
 
 def machine() -> str:
@@ -160,6 +164,8 @@ def main():
     parser.add_argument("--repeat", type=int, default=1, help="measurements per row, interleaved (default 1)")
     parser.add_argument("--quick", action="store_true", help="only R = 1, f64")
     parser.add_argument("--scaling", action="store_true", help="also N = 300 and 30000 from a fresh sphere")
+    parser.add_argument("--parallel-over", choices=("replicas", "agents"),
+                        help="how steps spread over the threads (default: the engine's choice per row)")
     parser.add_argument("--json", help="also write every measurement to this JSON file")
     parser.add_argument("--child", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -191,7 +197,8 @@ def main():
         for row in rows:
             state, N, R, precision = row
             results[row].append(run_child({"state": state, "N": N, "replicas": R, "threads": threads,
-                                           "precision": precision, "arch": args.arch}, args))
+                                           "precision": precision, "arch": args.arch,
+                                           "parallel_over": args.parallel_over}, args))
     header = (f"{'state':<17} {'N':>6} {'R':>3} {'prec':>4} {'agent-RK4-steps/s':>40} {'ms/step':>14} "
               f"{'attr on':>7} {'1st step s':>10}  parallel over")
     print(header)

@@ -202,8 +202,8 @@ def replica_steps_tasks(first_step: ti.i32, steps: ti.i32, stages: ti.i32, state
                         replica: ti.template(), grid: ti.template(), model: ti.template(),
                         capacity: ti.template()):
     """Steps ``first_step .. first_step + steps - 1`` of the chunk (none with an exact
-    replica), every replica on one thread from start to end: the CPU's path for a batch of
-    at least as many replicas as threads (see engine.grid.parallel_over).
+    replica), every replica on one thread from start to end: the CPU's way for a batch of
+    at least as many replicas as threads, or of small replicas (engine.grid.parallel_over).
 
     Replicas are independent, so a thread that owns a replica needs no barrier between its
     stages: one launch runs many steps, and the replica's fields (about 2 MB at N = 3000)
@@ -220,11 +220,11 @@ def replica_steps_tasks(first_step: ti.i32, steps: ti.i32, stages: ti.i32, state
     the code and so the bits are those of :func:`rk4_stage_tasks` (tested)."""
     R = state.positions.shape[0]
     # BIN_LANES items a replica, as for the binning loop of rk4_stage_tasks, so that the
-    # replicas spread over the threads; also where the loop is serialised (grid.serial: on
-    # the launching thread, as the stage kernels' loops), because a loop of R items there
-    # made a batch of 3 replicas round differently from single ones (the compiler knew the
-    # replica counter's range).
-    if ti.static(grid.serial):
+    # replicas spread over the threads; also where the loop is serialised (on the launching
+    # thread: grid.serial, as the stage kernels' loops, or a single replica, which one pool
+    # thread would run alone), because a loop of R items there made a batch of 3 replicas
+    # round differently from single ones (the compiler knew the replica counter's range).
+    if ti.static(grid.serial or state.positions.shape[0] == 1):
         ti.loop_config(serialize=True)
     for r, lane in ti.ndrange(R, BIN_LANES):
         if lane == 0:
@@ -251,7 +251,7 @@ def agent_stage(stage: ti.i32, step_index: ti.i32, r: ti.i32, i: ti.i32, state: 
                 work: ti.template(), cells: ti.template(), candidates: ti.template(),
                 replica: ti.template(), grid: ti.template(), model: ti.template(),
                 capacity: ti.template(), with_cells: ti.template()):
-    """Loop 2 of :func:`rk4_stage_tasks` for agent i of replica r."""
+    """Loop 2 of :func:`rk4_stage_tasks` (and of :func:`replica_stage`) for agent i of replica r."""
     source = stage % 2
     if (stage == 1) & (i == 0):
         replica.rebuild[r] = 0  # the lists are fresh (or, held, never needed); stage 0 read the flag

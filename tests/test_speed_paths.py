@@ -72,14 +72,20 @@ def test_the_step_graph_gives_the_bits_of_python_launches(monkeypatch):
         assert np.array_equal(results[0][key], results[10**9][key]), key
 
 
-def test_whole_steps_per_replica_give_the_bits_of_launches_per_stage():
-    """A thread per replica running whole steps (the CPU's path for R >= threads) gives the
+@pytest.mark.parametrize("N", [120, 800])
+def test_whole_steps_per_replica_give_the_bits_of_launches_per_stage(N):
+    """A thread per replica running whole steps (the CPU's way for R >= threads) gives the
     bits of a launch per RK4 stage with the agents spread over the threads: with attraction
     on, a replica outrunning the skin (its steps replayed in exact mode, between runs of
-    whole steps), a held replica, and steps split over calls."""
+    whole steps), a held replica, and steps split over calls; at N = 120 every loop on the
+    launching thread (3 x 120 agents, below SERIAL_BELOW), at N = 800 on the pool."""
+    from taichi_school.engine.grid import SERIAL_BELOW
+    cfg = {**CFG, "model": {**CFG["model"], "N": N},
+           "initial": {"kind": "sphere", "radius": 3.0 * (N / 120) ** (1 / 3)}}
     results = {}
     for path in ("replicas", "agents"):
-        sim = ts.Simulation(ts.load_config(CFG))
+        sim = ts.Simulation(ts.load_config(cfg))
+        assert sim.grid.serial == (3 * N < SERIAL_BELOW)
         assert sim.parallel_over == "replicas"  # 3 replicas, 2 threads
         sim.parallel_over = path
         st = sim.state()
@@ -104,6 +110,8 @@ def test_how_steps_spread_over_threads():
     assert parallel_over("cpu", 1, AGENTS_PARALLEL_FROM - 1, 2) == "replicas"
     assert parallel_over("cpu", 1, AGENTS_PARALLEL_FROM, 2) == "agents"
     assert parallel_over("cpu", 1, 10**6, 1) == "replicas"
+    assert parallel_over("cpu", 2, 3000, 16) == "agents"  # the bound falls with more threads
+    assert parallel_over("cpu", 2, 1000, 16) == "replicas"
     assert parallel_over("cuda", 64, 3000, None) == "agents"
     assert parallel_over("vulkan", 1, 300, None) == "agents"
     sim = ts.Simulation(ts.load_config(CFG))

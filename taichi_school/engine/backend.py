@@ -120,7 +120,9 @@ def init_taichi(arch: str = "cpu", precision: str = "f64", threads: int | None =
         # Taichi's own CFG passes (store-to-load forwarding, dead stores) took 6.5 of the 12 s
         # that the CPU stepping kernel of a new grid compiled in, and grow faster than the
         # kernel; without them it compiles in 5 s, the steps run as fast (LLVM does that work
-        # too) and give the same bits (measured, issue 11). GPUs keep Taichi's default.
+        # too) and give the same bits, and the rasteriser's kernel too runs as fast
+        # (benchmarks/render.py, two paired rounds; measured, issue 11). GPUs keep Taichi's
+        # default.
         kwargs["cfg_optimization"] = False
     if precision == "f64" and arch == "metal":
         # Metal has no float64 at all; fail here rather than deep inside a kernel compile.

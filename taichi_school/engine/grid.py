@@ -45,11 +45,12 @@ STEP_LIST_CAPACITY = 16
 #: items to its thread pool in chunks of some hundreds, so such a loop ran on one pool
 #: thread anyway, after waking it (60-80 us a loop on the development machine).
 SERIAL_BELOW = 2048
-#: On the CPU a batch of fewer replicas than threads spreads its agents over the threads
-#: (a launch per RK4 stage) from this many agents per replica, and below it runs each
-#: replica's whole steps on one thread (see :func:`parallel_over`). Measured on 2 cores,
-#: R = 1: one thread's whole steps were 1.6x the speed of both threads' stages at N = 3000
-#: and 0.85x at N = 30000.
+#: On 2 CPU threads a batch of fewer replicas than threads spreads its agents over the
+#: threads (a launch per RK4 stage) from this many agents per replica, and below it runs
+#: each replica's whole steps on one thread (see :func:`parallel_over`; with more threads
+#: the bound falls in proportion). Measured on 2 cores, R = 1: one thread's whole steps
+#: were 1.15-1.5x the speed of both threads' stages at N = 3000 (benchmarks/step.py
+#: medians) and 0.85x at N = 30000.
 AGENTS_PARALLEL_FROM = 10000
 
 
@@ -59,12 +60,13 @@ def parallel_over(arch: str, n_replicas: int, n_agents: int, threads: int | None
     launch per RK4 stage, its agents spread over the threads; always on GPUs).
 
     Replicas where there are at least as many as threads (``threads`` None: every core, as
-    Taichi takes), or fewer than :data:`AGENTS_PARALLEL_FROM` agents each; both give the
-    same bits."""
+    Taichi takes), or fewer than :data:`AGENTS_PARALLEL_FROM` x 2 / threads agents each
+    (measured on 2 threads; that the agents' way gains with more threads, and so should
+    take smaller schools there, is an assumption); both give the same bits."""
     if arch != "cpu":
         return "agents"
     threads = threads or os.cpu_count() or 1
-    if n_replicas >= threads or n_agents < AGENTS_PARALLEL_FROM:
+    if n_replicas >= threads or n_agents * threads < 2 * AGENTS_PARALLEL_FROM:
         return "replicas"
     return "agents"
 

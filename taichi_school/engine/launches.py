@@ -22,7 +22,10 @@ from .grid import parallel_over
 #: Steps launched from Python before a batch makes its step graph (CPU, the "agents" way;
 #: about 0.4 ms of launches a step against about a second to make the graph).
 GRAPH_AFTER_STEPS = 2048
+#: The ways a batch's steps can spread over the threads (see the module).
 WAYS = ("replicas", "agents")
+#: Stages of an RK4 step, as the replica kernel is told them (kernels/step.py).
+RK4_STAGES = 4
 
 
 class StepLaunches:
@@ -68,37 +71,41 @@ class StepLaunches:
             while end < steps and not exact_steps.get(end):
                 end += 1
             if end > k:
-                self.kernels.replica_steps(k, end - k, 4)  # 4 RK4 stages
+                self.kernels.replica_steps(k, end - k, RK4_STAGES)
             if end < steps:
                 self._stage_launches(replica, [end], exact_steps)
             k = end + 1
 
     def _stage_launches(self, replica, step_indices, exact_steps: dict) -> None:
-        """The given steps of a chunk, a launch per RK4 stage."""
+        """The given steps of a chunk, a launch per RK4 stage. The graph is made only on the
+        "agents" way, whose steps it runs (on the other, only exact steps come here)."""
         fast, with_cells = self.kernels.fast, self.kernels.with_cells
         flagged = None  # replicas whose exact flag is set on the device; None = unknown
-        for k in step_indices:
-            exact = exact_steps.get(k, set())
-            if exact != flagged:
-                flags = np.zeros(self.n_replicas, dtype=np.int32)
-                flags[sorted(exact)] = 1
-                replica.exact.from_numpy(flags)
-                flagged = exact
-            if self.graph is None and self.python_steps >= GRAPH_AFTER_STEPS:
-                self.graph = self._build_graph() or False
-            if not exact and self.graph:
-                graph, args = self.graph
-                args["step"] = k
-                graph.run(args)
-            else:
-                with_cells(0, k)
-                later = with_cells if exact else fast
-                for stage in (1, 2, 3):
-                    later(stage, k)
-                self.python_steps += 1
-        if flagged:
-            # Never leave a flag behind: the next call must start from the fast path.
-            replica.exact.fill(0)
+        try:
+            for k in step_indices:
+                exact = exact_steps.get(k, set())
+                if exact != flagged:
+                    flags = np.zeros(self.n_replicas, dtype=np.int32)
+                    flags[sorted(exact)] = 1
+                    replica.exact.from_numpy(flags)
+                    flagged = exact
+                if self.graph is None and self._way == "agents" and self.python_steps >= GRAPH_AFTER_STEPS:
+                    self.graph = self._build_graph() or False
+                if not exact and self.graph:
+                    graph, args = self.graph
+                    args["step"] = k
+                    graph.run(args)
+                else:
+                    with_cells(0, k)
+                    later = with_cells if exact else fast
+                    for stage in (1, 2, 3):
+                        later(stage, k)
+                    self.python_steps += 1
+        finally:
+            if flagged:
+                # Never leave a flag behind, not even after an error or Ctrl-C: the replica
+                # kernel and the next call take every replica to be on the fast path.
+                replica.exact.fill(0)
 
     def _build_graph(self):
         """A step without exact replicas (its four stage launches) as a Taichi compute graph,
