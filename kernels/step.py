@@ -150,10 +150,8 @@ def rk4_stage_tasks(stage: ti.i32, step_index: ti.i32, state: ti.template(), wor
                 bin_replica_for_stage(stage, r, work, cells, candidates, replica, grid)
     if ti.static(with_cells and not grid.cpu):  # GPUs: parallel passes, the same cells
         for r, i in candidates.size:
-            if stage == 0:
-                moved = minimum_image(work.positions[0, r, i] - candidates.origin[r, i], grid)
-                if moved.dot(moved) >= grid.move_limit2:
-                    ti.atomic_max(replica.rebuild[r], 1)
+            if (stage == 0) & list_is_stale(r, i, work, candidates, grid):
+                ti.atomic_max(replica.rebuild[r], 1)
         build_cell_list(work.positions, source, grid, cells, replica.exact, stage == 0)
     if ti.static(serial):
         ti.loop_config(serialize=True)
@@ -176,10 +174,17 @@ def bin_replica_for_stage(stage: ti.i32, r: ti.i32, work: ti.template(), cells: 
     if (replica.frozen[r] == 0) & ((stage == 0) | (replica.exact[r] != 0)):
         if stage == 0:
             for i in range(work.positions.shape[2]):  # N
-                moved = minimum_image(work.positions[0, r, i] - candidates.origin[r, i], grid)
-                if moved.dot(moved) >= grid.move_limit2:
+                if list_is_stale(r, i, work, candidates, grid):
                     replica.rebuild[r] = 1
         bin_replica(work.positions, stage % 2, r, grid, cells)
+
+
+@ti.func
+def list_is_stale(r: ti.i32, i: ti.i32, work: ti.template(), candidates: ti.template(), grid: ti.template()):
+    """Whether agent i of replica r has moved skin/4 or more (minimum image) from where its
+    Verlet list was built, by its start-of-step position (stage buffer 0)."""
+    moved = minimum_image(work.positions[0, r, i] - candidates.origin[r, i], grid)
+    return moved.dot(moved) >= grid.move_limit2
 
 
 @ti.func
@@ -215,9 +220,9 @@ def replica_steps_tasks(first_step: ti.i32, steps: ti.i32, stages: ti.i32, state
     ``stages`` must be 4, the stages of an RK4 step. The stage numbers are computed from
     it, not written as literals: with literals the compiler specialised :func:`agent_stage`
     for each stage, and its fast-math rounding then differed from the stage kernels' in
-    the last bit (10 % of velocities after 100 steps), and it unrolled stages 1-3, which
-    doubled the compile time (12 s instead of 6 for a new grid); computed from an argument,
-    the code and so the bits are those of :func:`rk4_stage_tasks` (tested)."""
+    the last bit (10 % of velocities after 100 steps); computed from an argument, the code
+    and so the bits are those of :func:`rk4_stage_tasks` (tested). (The compile time did
+    not depend on it: that was Taichi's CFG passes, see engine/backend.py.)"""
     R = state.positions.shape[0]
     # BIN_LANES items a replica, as for the binning loop of rk4_stage_tasks, so that the
     # replicas spread over the threads; also where the loop is serialised (on the launching
