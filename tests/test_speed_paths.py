@@ -117,3 +117,22 @@ def test_how_steps_spread_over_threads():
     sim = ts.Simulation(ts.load_config(CFG))
     with pytest.raises(ValueError, match="'replicas', 'agents'"):
         sim.parallel_over = "threads"
+
+
+def test_a_single_replica_on_the_launching_thread_gives_the_bits_of_launches_per_stage():
+    """R = 1 above SERIAL_BELOW: the replica way runs its loop on the launching thread (a
+    single replica), the agents way its stages on the pool; the same bits."""
+    from taichi_school.engine.grid import SERIAL_BELOW
+    N = 2100
+    cfg = {**CFG, "model": {**CFG["model"], "N": N}, "ensemble": {"replicas": 1, "seed": 3},
+           "box": {"L": [20.0, 20.0, 20.0]}, "initial": {"kind": "sphere", "radius": 3.0 * (N / 120) ** (1 / 3)}}
+    results = {}
+    for path in ("replicas", "agents"):
+        sim = ts.Simulation(ts.load_config(cfg))
+        assert N >= SERIAL_BELOW and not sim.grid.serial
+        assert sim.parallel_over == "replicas"
+        sim.parallel_over = path
+        sim.step(40)
+        results[path] = sim.state()
+    for key in ("positions", "velocities", "attraction", "timer", "images"):
+        assert np.array_equal(results["replicas"][key], results["agents"][key]), key
