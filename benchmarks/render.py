@@ -62,19 +62,19 @@ def worker(args) -> dict:
                 best = min(best, (time.perf_counter() - t) / args.frames)
             # the kernel alone, with the arguments of the last frame
             captured = {}
-            kernel = r.raster.render_frame
-            r.raster.render_frame = lambda *a: captured.setdefault("a", a)
+            draw = r.raster.draw_frame
+            r.raster.draw_frame = lambda *a: captured.setdefault("a", a)
             try:
                 r.render(x, v, L, label=label)
             finally:
-                r.raster.render_frame = kernel
-            a = list(captured["a"])
+                r.raster.draw_frame = draw
+            prims, words, frame, style, fields = captured["a"]
             kbest = float("inf")
             for _ in range(args.repeat):
                 t = time.perf_counter()
                 for _ in range(args.frames):
-                    a[8] = 1 - a[8]  # alternate key-buffer halves, as render() does
-                    kernel(*a)
+                    frame = frame._replace(half=1 - frame.half)  # alternate key halves, as render() does
+                    draw(prims, words, frame, style, fields)
                 ti.sync()
                 kbest = min(kbest, (time.perf_counter() - t) / args.frames)
             r.raster.clear_keys(r.key, r.wide)  # both halves clean again for render()

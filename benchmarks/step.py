@@ -6,7 +6,7 @@
     python benchmarks/step.py --arch cuda       # the same table on a GPU (R = 1, 8, 64)
     python benchmarks/step.py --scaling         # also N = 300 and 30000 from a fresh sphere
 
-The states are those of issue 11 (N = 3000, box 40 x 40 x 50, from the sphere of
+The states are two settled schools (N = 3000, box 40 x 40 x 50, from the sphere of
 radius 8, settled for ``--settle`` = 100 time units in f64 on the CPU):
 
 - ``ball``: a rotating ball, N_u = 1, lambda = 9, zeta = 0.1;
@@ -32,7 +32,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 
-#: The issue's two settled states: name -> (N_u, lambda, zeta, description).
+#: The two settled states: name -> (N_u, lambda, zeta, description).
 STATES = {
     "ball": (1, 9.0, 0.1, "rotating ball"),
     "school": (3, 9.0, 2.0, "polarized school"),

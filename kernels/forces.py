@@ -1,7 +1,6 @@
-"""The terms of Ito & Uchida's equation of motion, one ``ti.func`` each.
+"""The terms of Ito & Uchida's equation of motion, one ``ti.func`` each, and their sum.
 
-S. Ito and N. Uchida, J. Phys. Soc. Jpn. 91, 064806 (2022), arXiv:2106.05892;
-and "Effect of gravitational field on collective motion of fish" (EPL):
+Eq. (1) (``docs/model.md`` §1), for agent i:
 
     tau0 dv_i/dt = (v0 - |v_i|) v_i/|v_i|                                   self-propulsion
                  + 1/|L_i| sum_{j in L_i} g(|r_ij|) (v_j - v_i)              alignment
@@ -9,14 +8,17 @@ and "Effect of gravitational field on collective motion of fish" (EPL):
                  + Lambda_i/|A_i| sum_{j in A_i} (v_a r_ji/|r_ji| - v_i)     attraction
                  - zeta v_{z,i} e_z                                          gravity
 
-with g(r) = r_b/r for r <= r_b, else 1. ``model`` is a NamedTuple of
-compile-time constants (r_e, r_b, r_a, v0, v_r, v_a, tau0); the control
-parameters N_u, lambda and zeta are per replica and read from fields.
+with g(r) = r_b/r for r <= r_b, else 1, and r_ij = r_i - r_j (minimum image). Each term
+function returns a term of the right-hand side (a speed, r_e/tau0); :func:`acceleration`
+is the one place they are added up, for the stepping kernels and the diagnostics alike.
+``model`` is a NamedTuple of compile-time constants (r_e, r_b, r_a, v0, v_r, v_a, tau0,
+...); the control parameters N_u, lambda and zeta are per replica and read from fields.
 Lengths are in r_e, times in tau0; every vector is a vec3.
 """
 import taichi as ti
 
-from .neighbours import minimum_image, piece_range, row_pieces, wrap_cell
+from .cells import piece_range, row_pieces
+from .periodic import minimum_image, wrap_cell
 
 
 @ti.func
@@ -36,7 +38,7 @@ def self_propulsion(v, model: ti.template()):
 
 @ti.func
 def excluded_volume(distance, model: ti.template()):
-    """g(r) = r_b / r for 0 < r <= r_b, else 1 (coincident agents: 1, see README)."""
+    """g(r) = r_b / r for 0 < r <= r_b, else 1 (coincident agents: 1, docs/model.md §1.8)."""
     g = 1.0
     if (distance <= model.r_b) & (distance > 0):
         g = model.r_b / distance
@@ -196,7 +198,7 @@ def attraction_shell(positions: ti.template(), velocities: ti.template(), buffer
     x-slab of cells, :func:`attraction_shell_block`) and the blocks' sums are added
     in block order, a fixed order that does not depend on threads. What is summed is
     r_ij/|r_ij| (:func:`attraction_sum` makes the sum of Eq. (1) of it once): fewer
-    operations a pair than the term itself, and other last bits (README).
+    operations a pair than the term itself.
     """
     directions = ti.Vector([0.0, 0.0, 0.0])
     size = 0
@@ -218,20 +220,11 @@ def attraction_term(strength, shell_sum, shell_size: ti.i32):
 
 
 @ti.func
-def local_terms(propulsion, alignment, repulsion):
-    """The first three terms of Eq. (1), summed in that order (see :func:`acceleration_from_terms`)."""
-    return propulsion + alignment + repulsion
+def acceleration(propulsion, alignment, repulsion, attraction, damping, model: ti.template()):
+    """dv_i/dt of Eq. (1): the five terms (vec3 each, r_e/tau0), added left to right in the
+    order of the equation, divided by tau0 (r_e/tau0^2).
 
-
-@ti.func
-def finish_acceleration(local, attraction, damping, model: ti.template()):
-    """dv/dt from :func:`local_terms` and the last two terms (see :func:`acceleration_from_terms`)."""
-    return (local + attraction + damping) / model.tau0
-
-
-@ti.func
-def acceleration_from_terms(propulsion, alignment, repulsion, attraction, damping, model: ti.template()):
-    """dv/dt = (sum of the terms of Eq. (1)) / tau0: the one place they are summed, left to
-    right; the stepping kernels take it in two parts (:func:`local_terms`, then
-    :func:`finish_acceleration`, after an attracted agent's shell sum), the same additions."""
-    return finish_acceleration(local_terms(propulsion, alignment, repulsion), attraction, damping, model)
+    The one place the terms are summed: the stepping stages and the diagnostic kernel both
+    call it, so ``Simulation.acceleration()`` is the derivative the integrator uses.
+    """
+    return (propulsion + alignment + repulsion + attraction + damping) / model.tau0

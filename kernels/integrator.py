@@ -9,8 +9,6 @@ input (or, after the fourth stage, the new value) and the running weighted sum
 """
 import taichi as ti
 
-STAGES = 4
-
 
 @ti.func
 def rk4_stage(stage: ti.i32, y0, k, weighted_sum, dt):

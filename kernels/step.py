@@ -29,15 +29,16 @@ from typing import NamedTuple
 import taichi as ti
 
 from .attraction_timer import attraction_timer_advance, attraction_timer_rule
-from .forces import (attraction_shell, attraction_term, finish_acceleration, gravity,
-                     local_interactions, local_terms, self_propulsion)
+from .cells import bin_replica, build_cell_list
+from .forces import acceleration, attraction_shell, attraction_term, gravity, local_interactions, self_propulsion
 from .integrator import rk4_stage
+from .neighbours import ListSearch, nearest_in_candidates, nearest_in_cells
+from .periodic import cell_coordinates, minimum_image
+from .verlet import build_candidate_lists
 
-#: Items per replica of the CPU binning loop (see rk4_stage_tasks): measured on Taichi
-#: 1.7.4, a loop of 8 long items ran on one of two threads, and of 8 x 160 or more on both.
+#: Items per replica of the CPU loops over replicas: Taichi's CPU loops hand out their
+#: items in chunks of some hundreds, so a loop of only R items ran on one thread.
 BIN_LANES = 512
-from .neighbours import (bin_replica, build_candidate_lists, build_cell_list, cell_coordinates, minimum_image,
-                         nearest_in_candidates, nearest_in_cells)
 
 
 @ti.func
@@ -129,22 +130,20 @@ def rk4_stage_tasks(stage: ti.i32, step_index: ti.i32, state: ti.template(), wor
 
     The attracted agents' shells are summed by their own threads in the main loop: the
     range is handed out in chunks as threads free up, so a long item does not hold the
-    others back, and two more loops (each a wake of the thread pool: 60-80 us on two
-    threads) to sum them in parallel over (agent x block) measured slower (issue 11).
+    others back, and no further loop (each a wake of the thread pool) is needed.
     """
     source = stage % 2
     R = state.positions.shape[0]
     N = state.positions.shape[1]
     # grid.serial: every loop on the launching thread (one CPU thread asked for, or a batch
-    # too small for Taichi to split): no wake of the thread pool, 60-80 us a loop here.
+    # too small for Taichi to split): no wake of the thread pool.
     serial = ti.static(grid.serial)
     lanes = ti.static(1 if serial else BIN_LANES)
     if ti.static(with_cells and grid.cpu):
         if ti.static(serial):
             ti.loop_config(serialize=True)
-        # Taichi's CPU loops hand out their items to threads in chunks of some hundreds, so
-        # a loop over the R replicas ran on one thread: each replica gets BIN_LANES items,
-        # of which the first bins it, and the replicas spread over the threads.
+        # Each replica gets BIN_LANES items, of which the first bins it, so that the
+        # replicas spread over the threads.
         for r, lane in ti.ndrange(R, lanes):
             if lane == 0:
                 bin_replica_for_stage(stage, r, work, cells, candidates, replica, grid)
@@ -171,7 +170,7 @@ def bin_replica_for_stage(stage: ti.i32, r: ti.i32, work: ti.template(), cells: 
     needs them (stage 0, or a replica in exact mode; a held replica never); at stage 0
     first flag its Verlet lists stale (``replica.rebuild``) once an agent has moved
     skin/4 since they were built."""
-    if (replica.frozen[r] == 0) & ((stage == 0) | (replica.exact[r] != 0)):
+    if (replica.held[r] == 0) & ((stage == 0) | (replica.exact[r] != 0)):
         if stage == 0:
             for i in range(work.positions.shape[2]):  # N
                 if list_is_stale(r, i, work, candidates, grid):
@@ -211,18 +210,14 @@ def replica_steps_tasks(first_step: ti.i32, steps: ti.i32, stages: ti.i32, state
     at least as many replicas as threads, or of small replicas (engine.grid.parallel_over).
 
     Replicas are independent, so a thread that owns a replica needs no barrier between its
-    stages: one launch runs many steps, and the replica's fields (about 2 MB at N = 3000)
-    stay in the core's cache from stage to stage. Measured at N = 3000 on 2 cores (issue
-    11, benchmarks/step.py, medians): the settled states at R = 8 1.4-1.7x the speed of a
-    launch per stage with the agents spread over the threads, and at R = 1 (one thread
-    working, one idle) 1.15-1.5x; with one thread (no idle one) about the same speed.
+    stages: one launch runs many steps, and the replica's fields stay in the core's cache
+    from stage to stage.
 
     ``stages`` must be 4, the stages of an RK4 step. The stage numbers are computed from
     it, not written as literals: with literals the compiler specialised :func:`agent_stage`
     for each stage, and its fast-math rounding then differed from the stage kernels' in
-    the last bit (10 % of velocities after 100 steps); computed from an argument, the code
-    and so the bits are those of :func:`rk4_stage_tasks` (tested). (The compile time did
-    not depend on it: that was Taichi's CFG passes, see engine/backend.py.)"""
+    the last bit; computed from an argument, the code and so the bits are those of
+    :func:`rk4_stage_tasks` (tested)."""
     R = state.positions.shape[0]
     # BIN_LANES items a replica, as for the binning loop of rk4_stage_tasks, so that the
     # replicas spread over the threads; also where the loop is serialised (on the launching
@@ -245,7 +240,7 @@ def replica_steps_tasks(first_step: ti.i32, steps: ti.i32, stages: ti.i32, state
 def rebuild_agent_list(stage: ti.i32, r: ti.i32, i: ti.i32, work: ti.template(), cells: ti.template(),
                        candidates: ti.template(), replica: ti.template(), grid: ti.template()):
     """Agent i's Verlet list at stage 0 of a step where replica r's lists are stale."""
-    if (stage == 0) & (replica.rebuild[r] != 0) & (replica.frozen[r] == 0):
+    if (stage == 0) & (replica.rebuild[r] != 0) & (replica.held[r] == 0):
         build_candidate_lists(work.positions, stage % 2, r, i, grid.candidate_radius2, grid, cells,
                               candidates)
         candidates.origin[r, i] = work.positions[0, r, i]
@@ -260,7 +255,7 @@ def agent_stage(stage: ti.i32, step_index: ti.i32, r: ti.i32, i: ti.i32, state: 
     source = stage % 2
     if (stage == 1) & (i == 0):
         replica.rebuild[r] = 0  # the lists are fresh (or, held, never needed); stage 0 read the flag
-    if replica.frozen[r] == 0:  # a failed replica is held where it was
+    if replica.held[r] == 0:  # a held replica stays where it is
         if ti.static(with_cells):
             rebuild_agent_list(stage, r, i, work, cells, candidates, replica, grid)
         N_u = replica.N_u[r]
@@ -277,15 +272,16 @@ def agent_stage(stage: ti.i32, step_index: ti.i32, r: ti.i32, i: ti.i32, state: 
             elif stage == 0:
                 neighbours, _, count = nearest_in_candidates(work.positions, source, r, i, N_u,
                                                              model.r_e * model.r_e, grid, cells,
-                                                             candidates, capacity, 1)
+                                                             candidates, capacity,
+                                                             ListSearch.BUILD_STEP_LIST)
             else:
                 neighbours, _, count = nearest_in_candidates(work.positions, source, r, i, N_u,
                                                              model.r_e * model.r_e, grid, cells,
-                                                             candidates, capacity, 0)
+                                                             candidates, capacity, ListSearch.VERLET_LIST)
         else:  # stages 1-3 of a step without exact replicas
             neighbours, _, count = nearest_in_candidates(work.positions, source, r, i, N_u,
                                                          model.r_e * model.r_e, grid, cells,
-                                                         candidates, capacity, 2)
+                                                         candidates, capacity, ListSearch.STEP_LIST)
         alignment, repulsion = local_interactions(work.positions, work.velocities, source, r, i,
                                                   neighbours, count, grid, model, capacity)
         if stage == 0:
@@ -294,15 +290,15 @@ def agent_stage(stage: ti.i32, step_index: ti.i32, r: ti.i32, i: ti.i32, state: 
                                                     state.attraction[r, i], state.timer[r, i], model)
             state.attraction[r, i] = strength
             state.timer[r, i] = timer
-        local = local_terms(self_propulsion(v, model), alignment, repulsion)
         attraction = ti.Vector([0.0, 0.0, 0.0])
-        if state.attraction[r, i] != 0:
+        if state.attraction[r, i] != 0:  # A_i is searched only while the attraction is on
             query, query_radius = shell_query(stage, r, i, x, state, replica, grid, model)
             shell_sum, shell_size = attraction_shell(work.positions, work.velocities, source, r, i,
                                                      query, query_radius, grid, model, cells)
             attraction = attraction_term(state.attraction[r, i], shell_sum, shell_size)
-        acceleration = finish_acceleration(local, attraction, gravity(v, replica.zeta[r]), model)
-        advance_agent(stage, step_index, r, i, acceleration, state, work, replica, grid, model)
+        dv_dt = acceleration(self_propulsion(v, model), alignment, repulsion, attraction,
+                             gravity(v, replica.zeta[r]), model)
+        advance_agent(stage, step_index, r, i, dv_dt, state, work, replica, grid, model)
 
 
 class StageKernels(NamedTuple):
@@ -320,8 +316,8 @@ def bind_stage_kernels(state, work, cells, candidates, replica, grid, model, cap
     thread per replica, CPU only; see :func:`replica_steps_tasks`).
 
     Binding the fields, geometry and constants in a closure instead of passing them as
-    ``ti.template()`` arguments saves Taichi's per-call walk of the template arguments
-    (about 0.1 ms a launch, four launches a step)."""
+    ``ti.template()`` arguments saves Taichi's per-call walk of the template arguments,
+    which cost as much as a small school's stage."""
 
     @ti.kernel
     def fast(stage: ti.i32, step_index: ti.i32):
@@ -360,37 +356,76 @@ def copy_state(source: ti.template(), target: ti.template()):
         target.images[r, i] = source.images[r, i]
 
 
-@ti.kernel
-def diagnose(state: ti.template(), work: ti.template(), cells: ti.template(),
-             replica: ti.template(), grid: ti.template(), model: ti.template(),
-             capacity: ti.template(), diagnostics: ti.template()):
-    """Every term of Eq. (1), L_i, |L_i| and |A_i| for the current state (no timer change).
-
-    ``diagnostics.terms`` is (5, R, N) vec3 in the order self-propulsion,
-    alignment, repulsion, attraction, gravity, each divided by tau0.
-    """
+@ti.func
+def bin_current_state(state: ti.template(), work: ti.template(), cells: ti.template(), replica: ti.template(),
+                      grid: ti.template()):
+    """Every replica's cells from stage buffer 0 (the current state). Must be called at
+    kernel top level (its loops are parallel)."""
     if ti.static(grid.cpu):
         for r in range(state.positions.shape[0]):
             bin_replica(work.positions, 0, r, grid, cells)
     else:
         build_cell_list(work.positions, 0, grid, cells, replica.exact, 1)
+
+
+@ti.func
+def current_terms(r: ti.i32, i: ti.i32, state: ti.template(), work: ti.template(), cells: ti.template(),
+                  replica: ti.template(), grid: ti.template(), model: ti.template(), capacity: ti.template()):
+    """The five terms of Eq. (1) (vec3 each, r_e/tau0, not divided by tau0) for agent i of
+    replica r in the current state, with the current Lambda_i, from the cells of
+    :func:`bin_current_state`; then L_i (ivec[capacity], -1 padded), |L_i| and |A_i|."""
+    x = work.positions[0, r, i]
+    v = work.velocities[0, r, i]
+    neighbours, _, count = nearest_in_cells(work.positions, 0, r, i, cell_coordinates(x, grid),
+                                            replica.N_u[r], model.r_e * model.r_e, grid, cells,
+                                            capacity)
+    alignment, repulsion = local_interactions(work.positions, work.velocities, 0, r, i,
+                                              neighbours, count, grid, model, capacity)
+    shell_sum, shell_size = attraction_shell(work.positions, work.velocities, 0, r, i, x,
+                                             model.r_a, grid, model, cells)
+    attraction = attraction_term(state.attraction[r, i], shell_sum, shell_size)
+    return (self_propulsion(v, model), alignment, repulsion, attraction, gravity(v, replica.zeta[r]),
+            neighbours, count, shell_size)
+
+
+@ti.kernel
+def diagnose(state: ti.template(), work: ti.template(), cells: ti.template(),
+             replica: ti.template(), grid: ti.template(), model: ti.template(),
+             capacity: ti.template(), diagnostics: ti.template()):
+    """Every term of Eq. (1), L_i, |L_i| and |A_i| for the current state, with the current
+    Lambda_i (no timer change).
+
+    ``diagnostics`` (a ``DiagnosticFields`` of ``engine/state.py``): ``terms`` (5, R, N)
+    vec3, self-propulsion, alignment, repulsion, attraction, gravity, each divided by tau0
+    (r_e/tau0^2); ``neighbour_index`` (R, N, K) i32, L_i by distance then index, -1 padded;
+    ``neighbour_count`` (R, N) i32, |L_i|; ``shell_size`` (R, N) i32, |A_i|.
+    """
+    bin_current_state(state, work, cells, replica, grid)
     for r, i in state.positions:
-        x = work.positions[0, r, i]
-        v = work.velocities[0, r, i]
-        neighbours, _, count = nearest_in_cells(work.positions, 0, r, i, cell_coordinates(x, grid),
-                                                replica.N_u[r], model.r_e * model.r_e, grid, cells,
-                                                capacity)
-        alignment, repulsion = local_interactions(work.positions, work.velocities, 0, r, i,
-                                                  neighbours, count, grid, model, capacity)
-        shell_sum, shell_size = attraction_shell(work.positions, work.velocities, 0, r, i, x,
-                                                 model.r_a, grid, model, cells)
-        attraction = attraction_term(state.attraction[r, i], shell_sum, shell_size)
-        diagnostics.terms[0, r, i] = self_propulsion(v, model) / model.tau0
+        propulsion, alignment, repulsion, attraction, damping, neighbours, count, shell_size = \
+            current_terms(r, i, state, work, cells, replica, grid, model, capacity)
+        diagnostics.terms[0, r, i] = propulsion / model.tau0
         diagnostics.terms[1, r, i] = alignment / model.tau0
         diagnostics.terms[2, r, i] = repulsion / model.tau0
         diagnostics.terms[3, r, i] = attraction / model.tau0
-        diagnostics.terms[4, r, i] = gravity(v, replica.zeta[r]) / model.tau0
+        diagnostics.terms[4, r, i] = damping / model.tau0
         diagnostics.neighbour_count[r, i] = count
         diagnostics.shell_size[r, i] = shell_size
         for s in ti.static(range(capacity)):
             diagnostics.neighbour_index[r, i, s] = neighbours[s]
+
+
+@ti.kernel
+def diagnose_acceleration(state: ti.template(), work: ti.template(), cells: ti.template(),
+                          replica: ti.template(), grid: ti.template(), model: ti.template(),
+                          capacity: ti.template(), diagnostics: ti.template()):
+    """dv/dt of Eq. (1) for the current state into ``diagnostics.acceleration`` ((R, N)
+    vec3, r_e/tau0^2): the terms of :func:`diagnose` summed by :func:`acceleration`, the
+    function the stepping stages sum them with (a kernel of its own, so that the terms
+    :func:`diagnose` stores are computed for themselves alone)."""
+    bin_current_state(state, work, cells, replica, grid)
+    for r, i in state.positions:
+        propulsion, alignment, repulsion, attraction, damping, _, _, _ = \
+            current_terms(r, i, state, work, cells, replica, grid, model, capacity)
+        diagnostics.acceleration[r, i] = acceleration(propulsion, alignment, repulsion, attraction,
+                                                      damping, model)

@@ -5,9 +5,9 @@ For figure FIG (``fig1`` ... ``fig6``, or ``all``) at scale S (``smoke``, ``lapt
 
 1. creates or updates the figure's sweep (its scale S) in the data space
    ``renders/reproduce/FIG-S/sweep/`` and runs what is missing (resumable: a second
-   call after an interrupt continues; ``--executor slurm`` submits and, without
-   ``--wait``, returns before the figure). The sweep is ``configs/sweeps/paper/FIG.yaml``,
-   except that Fig. 3 is measured on Fig. 2's runs (the paper's Fig. 3 is the same
+   call after an interrupt continues; with an executor that leaves the jobs queued, such
+   as ``--executor slurm`` without ``--wait``, it returns before the figure). The sweep is
+   ``configs/sweeps/paper/FIG.yaml``, except that Fig. 3 is measured on Fig. 2's runs (the paper's Fig. 3 is the same
    ensemble as Fig. 2's N_u = 1 and 3): ``reproduce fig3`` runs ``fig2.yaml`` in
    ``renders/reproduce/fig2-S/sweep/`` (what it lacks) and draws from the N_u it shows,
    so the two figures cost one sweep;
@@ -27,15 +27,16 @@ proves the pipeline in a minute or two (small N, short t), not the physics.
 from __future__ import annotations
 
 import csv
-import json
 import math
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Mapping
 
-from .errors import UsageError
+from .errors import RunError, UsageError
+from .sweep.registry import DEFAULT_EXECUTOR
 
-__all__ = ["FIGURES", "SCALES", "FigureSpec", "reproduce", "reproduction_folder"]
+__all__ = ["FIGURES", "SCALES", "FigureSpec", "Execution", "reproduce", "reproduction_folder"]
 
 SCALES = ("smoke", "laptop", "paper")
 
@@ -61,6 +62,53 @@ class FigureSpec:
     @property
     def shares_runs(self) -> bool:
         return self.sweep_name != self.name
+
+
+@dataclass(frozen=True)
+class Execution:
+    """How the sweeps of :func:`reproduce` run.
+
+    Attributes
+    ----------
+    executor : str
+        A registered executor's name (:func:`taichi_school.sweep.registry.executor_names`).
+    settings : mapping
+        Its settings by name (``jobs``, ``progress``; ``wait``, ``partition`` ...), passed to
+        :func:`taichi_school.sweep.run.run_sweep`.
+    dry_run : bool
+        Only print each figure's jobs and time estimate.
+    """
+    executor: str = DEFAULT_EXECUTOR
+    settings: Mapping = field(default_factory=dict)
+    dry_run: bool = False
+
+
+@dataclass(frozen=True)
+class _Target:
+    """One figure at one scale: its ``spec``, the ``scale``, the output ``folder`` and the
+    data space ``data`` of the sweep it draws."""
+    spec: FigureSpec
+    scale: str
+    folder: Path
+    data: Path
+
+
+@dataclass
+class _Measurement:
+    """What a figure is drawn from: the sweep's ``plan``, the ``jobs`` whose runs it shows,
+    the ``analysis`` (:class:`taichi_school.analysis.table.Analysis`) and its ``groups``,
+    the status ``rows`` of those jobs, the averaging ``window`` and MSD ``fit_range``
+    [tau0], the ``notes`` of the analysis and the run folders to draw (``runs``, in the
+    grid's order)."""
+    plan: object
+    jobs: list
+    analysis: object
+    groups: list
+    rows: list
+    window: tuple
+    fit_range: tuple
+    notes: list
+    runs: list
 
 
 _KEYS = ("N_u", "lambda", "zeta", "N", "window_start", "window_end")
@@ -105,41 +153,67 @@ def _check(fig: str, scale: str) -> list[str]:
     return [fig]
 
 
-def reproduce(fig: str, scale: str = "smoke", *, out=None, executor: str = "local",
-              jobs: int | None = None, wait: bool = False, dry_run: bool = False,
-              progress: str = "auto", slurm_options: dict | None = None, log=None) -> int:
-    """Reproduce ``fig`` (or "all") at ``scale`` (see the module); returns the exit code:
-    0 when every figure was drawn, 1 when some sample did not complete (the figure is then
-    drawn from those that did, and the report says so), 130/143 after a signal."""
+def reproduce(fig: str, scale: str = "smoke", *, out=None, executor: str = DEFAULT_EXECUTOR,
+              dry_run: bool = False, log=None, **settings) -> int:
+    """Reproduce a figure of the paper (see the module).
+
+    Parameters
+    ----------
+    fig : str
+        ``fig1`` ... ``fig6``, or ``all``.
+    scale : {"smoke", "laptop", "paper"}
+    out : str or Path, optional
+        The output folder (default: ``renders/reproduce/<fig>-<scale>``; the runs go to
+        ``out/sweep``); with ``all``, ``out/<fig>-<scale>`` per figure.
+    executor : str
+        A registered executor's name.
+    dry_run : bool
+        Only print each figure's jobs, agent-steps and time estimate.
+    log : callable, optional
+        ``log(message)`` for the lines of progress (default: ``taichi-school: ...`` on stderr).
+    **settings
+        The executor's settings by name (``jobs=2, progress="log"``; ``wait=True`` ...).
+
+    Returns
+    -------
+    int
+        0 when every figure was drawn (or its jobs left queued with the executor), 1 when
+        some sample did not complete (the figure is then drawn from those that did, and the
+        report says so), 130/143 after a signal.
+
+    Raises
+    ------
+    UsageError
+        For an unknown figure, scale, executor or setting, or without matplotlib (before
+        anything runs).
+    """
     log = log or (lambda m: print(f"taichi-school: {m}", file=sys.stderr, flush=True))
     names = _check(fig, scale)
     if not dry_run:  # before hours of runs, not after them
         from .analysis.plots import require_matplotlib
         require_matplotlib()
+    how = Execution(executor, dict(settings), dry_run)
     code = 0
     for name in names:
         folder = Path(out) / f"{name}-{scale}" if out is not None and fig == "all" else \
             Path(out) if out is not None else reproduction_folder(name, scale)
         data = data_space(FIGURES[name], scale, folder, own=out is not None and fig != "all")
-        code = max(code, _one(FIGURES[name], scale, folder, data, executor=executor, jobs=jobs,
-                              wait=wait, dry_run=dry_run, progress=progress,
-                              slurm_options=slurm_options, log=log))
+        code = max(code, _one(_Target(FIGURES[name], scale, folder, data), how, log))
         if code >= 128:
             break
     return code
 
 
-def _one(spec: FigureSpec, scale: str, folder: Path, data: Path, *, executor, jobs, wait, dry_run,
-         progress, slurm_options, log) -> int:
+def _one(target: _Target, how: Execution, log) -> int:
     import time
 
     from .sweep.run import run_sweep
+    spec, scale, data = target.spec, target.scale, target.data
     sweep_name = f"paper/{spec.sweep_name}"
     t0 = time.monotonic()
-    result = run_sweep(sweep_name, data, executor=executor, jobs=jobs, wait=wait,
-                       dry_run=dry_run, scale=None if scale == "paper" else scale, progress=progress,
-                       slurm_options=slurm_options)
-    if dry_run:
+    result = run_sweep(sweep_name, data, executor=how.executor, dry_run=how.dry_run,
+                       scale=None if scale == "paper" else scale, **how.settings)
+    if how.dry_run:
         print(f"{spec.name} ({scale}): {spec.what}")
         if spec.shares_runs:
             print(f"(drawn from the runs of {spec.sweep_name}'s sweep, configs/sweeps/{sweep_name}.yaml, "
@@ -149,12 +223,12 @@ def _one(spec: FigureSpec, scale: str, folder: Path, data: Path, *, executor, jo
         return 0
     if result.exit_code >= 128:
         return result.exit_code
-    if executor == "slurm" and not wait:
+    if not result.finished:
         log(f"{spec.name}: jobs submitted; run the same command with --wait (or again once "
             "they have ended) to draw the figure")
         return 0
     wall = time.monotonic() - t0
-    return _draw(spec, scale, folder, data, result.plan, wall, log)
+    return _draw(target, result.plan, wall, log)
 
 
 def _shown(spec: FigureSpec, plan) -> list:
@@ -164,34 +238,42 @@ def _shown(spec: FigureSpec, plan) -> list:
     return [j for j in plan.jobs if int(j.config.model.N_u) in spec.N_u]
 
 
-def _draw(spec: FigureSpec, scale: str, folder: Path, data: Path, plan, wall: float, log) -> int:
+def _measure(target: _Target, plan) -> _Measurement:
+    """Analyse the runs of ``plan`` that figure ``target`` shows (the sweep's ``measure``
+    window and fit range) and read their status."""
     from .analysis.rundata import find_run_folders
     from .analysis.table import DEFAULT_FIT_RANGE, DEFAULT_WINDOW, GROUP_KEYS, analyze_runs, group_rows
     from .sweep.status import sweep_status
+    spec = target.spec
     m = plan.spec.measure
     window = tuple(m.window) if m.window else DEFAULT_WINDOW
     fit_range = tuple(m.fit_range) if m.fit_range else DEFAULT_FIT_RANGE
     notes: list[str] = []
     jobs = _shown(spec, plan)
     wanted = {j.path.resolve() for j in jobs}
-    runs = [r for r in find_run_folders([data]) if Path(r).resolve() in wanted]
+    runs = [r for r in find_run_folders([target.data]) if Path(r).resolve() in wanted]
     analysis = analyze_runs(runs, window=window, fit_range=fit_range, single_since=m.single_since,
                             want_density=spec.kind == "density", warn=notes.append,
                             skip_unreadable=True)
     groups = group_rows(analysis.rows, GROUP_KEYS)
     found = {Path(r).resolve() for r in runs}
     ordered = [j.path for j in jobs if j.path.resolve() in found]  # the grid's order: the paper's
-    paths = _figure(spec, scale, folder, analysis, groups, ordered, window)
-    if spec.kind == "density":
-        table = _write_density_table(folder / "table.csv", analysis)
-    else:
-        table = _write_table(spec, folder / "table.csv", groups)
-    rows = [r for r in sweep_status(data)
+    rows = [r for r in sweep_status(target.data)
             if spec.N_u is None or r.point.get("model.N_u", spec.N_u[0]) in spec.N_u]
-    complete = all(r.counts["completed"] == r.samples for r in rows)
-    report = _write_report(spec, scale, folder, data, plan, jobs, analysis, groups, rows, window,
-                           fit_range, wall, notes, paths)
-    log(f"{spec.name} ({scale}): wrote " + ", ".join(str(p) for p in [*paths, table, report]))
+    return _Measurement(plan, jobs, analysis, groups, rows, window, fit_range, notes, ordered)
+
+
+def _draw(target: _Target, plan, wall: float, log) -> int:
+    spec, folder = target.spec, target.folder
+    m = _measure(target, plan)
+    paths = _figure(target, m)
+    if spec.kind == "density":
+        table = _write_density_table(folder / "table.csv", m.analysis)
+    else:
+        table = _write_table(spec, folder / "table.csv", m.groups)
+    complete = all(r.counts["completed"] == r.samples for r in m.rows)
+    report = _write_report(target, m, wall, paths)
+    log(f"{spec.name} ({target.scale}): wrote " + ", ".join(str(p) for p in [*paths, table, report]))
     if not complete:
         log(f"{spec.name}: not every sample completed; the figure shows those that did (see "
             f"{report}); run the command again to go on")
@@ -203,10 +285,11 @@ def _window_note(plan, window) -> str:
     return f"t in [{window[0]:g}, {window[1]:g}] of runs to t = {t_end:g}"
 
 
-def _figure(spec, scale, folder, analysis, groups, runs, window) -> list[Path]:
+def _figure(target: _Target, m: _Measurement) -> list[Path]:
+    spec, scale, folder, window = target.spec, target.scale, target.folder, m.window
     if spec.kind == "snapshots":
         from .render.figure import snapshot_figure
-        png = snapshot_figure(runs, folder / f"{spec.name}.png",
+        png = snapshot_figure(m.runs, folder / f"{spec.name}.png",
                               title=f"{spec.name} ({scale} scale)")
         import imageio.v3 as iio
         pdf = folder / f"{spec.name}.pdf"
@@ -215,7 +298,7 @@ def _figure(spec, scale, folder, analysis, groups, runs, window) -> list[Path]:
     from .analysis.plots import make_figure, save_figure
     title = None if scale == "paper" else \
         f"{spec.name}, {scale} scale: window t in [{window[0]:g}, {window[1]:g}]"
-    fig = make_figure(spec.kind, analysis, groups, title=title)
+    fig = make_figure(spec.kind, m.analysis, m.groups, title=title)
     return save_figure(fig, folder / spec.name)
 
 
@@ -270,12 +353,14 @@ def _write_table(spec: FigureSpec, path: Path, groups) -> Path:
 
 
 def _jobs_wall(jobs) -> float:
-    """Seconds of every session of every job (their run.json ``wall_time_s``)."""
+    """Seconds of every session of every job (their run.json ``wall_time_s``; a job without
+    a readable one counts 0)."""
+    from .runfolder import read_run_json
     total = 0.0
     for j in jobs:
         try:
-            total += float(json.loads((j.path / "run.json").read_text())["wall_time_s"] or 0.0)
-        except (OSError, ValueError, KeyError, TypeError):
+            total += float(read_run_json(j.path)["wall_time_s"] or 0.0)
+        except (RunError, ValueError, KeyError, TypeError):  # TypeError: no run.json (None)
             pass
     return total
 
@@ -299,39 +384,46 @@ def _write_density_table(path: Path, analysis) -> Path:
     return path
 
 
-def _write_report(spec, scale, folder, data, plan, jobs, analysis, groups, rows, window, fit_range,
-                  wall, notes, paths) -> Path:
+def _run_lines(target: _Target, m: _Measurement, wall: float) -> list[str]:
+    """The report's "What was run" items: the sweep, the window, the wall time, the versions."""
     from .engine.backend import versions
-    from .files import atomic_write
-    from .sweep.status import format_status
-    rates = [r for row in rows for r in row.rates]
+    spec, scale, jobs = target.spec, target.scale, m.jobs
+    rates = [r for row in m.rows for r in row.rates]
     steps = sum(j.agent_steps for j in jobs)
     t_end = max(j.config.integrator.duration for j in jobs)
     n = jobs[0].config.model.N
+    return [f"- sweep `configs/sweeps/paper/{spec.sweep_name}.yaml`, scale `{scale}`, data space "
+            f"`{target.data}`" + (f" (shared with {spec.sweep_name}; this figure shows N_u = "
+                                   f"{', '.join(map(str, spec.N_u))})" if spec.shares_runs else "") + ": "
+            f"{len(jobs)} job(s), {sum(j.count for j in jobs)} sample(s), N = {n}, runs to t = {t_end:g} "
+            f"(dt = {jobs[0].config.integrator.dt:g}); {steps:.3g} agent-steps in all",
+            f"- averaging window: {_window_note(m.plan, m.window)}; MSD fit range [{m.fit_range[0]:g}, "
+            f"{m.fit_range[1]:g}]" + ("" if scale == "paper" else
+                                      " (the paper: [2500, 3000] of runs to 3000, or its long runs; "
+                                      "this scale moves the window to the end of its shorter runs)"),
+            f"- wall time: {_jobs_wall(jobs) / 3600:.2f} h of job runs in all (this command: {wall:.0f} s); "
+            "agent-steps/s of the jobs: "
+            + (f"{min(rates):.3g} - {max(rates):.3g}" if rates else "n/a"),
+            "- versions: " + ", ".join(f"{k} {v}" for k, v in versions().items())]
+
+
+def _write_report(target: _Target, m: _Measurement, wall: float, paths: list) -> Path:
+    """``report.md`` in the figure's folder: what was run, the samples, the table, the notes."""
+    from .files import atomic_write
+    from .sweep.status import format_status
+    spec, scale = target.spec, target.scale
     lines = [f"# {spec.name}: {spec.what} ({scale} scale)", "",
              f"![{spec.name}]({paths[0].name})", "",
              "## What was run", "",
-             f"- sweep `configs/sweeps/paper/{spec.sweep_name}.yaml`, scale `{scale}`, data space "
-             f"`{data}`" + (f" (shared with {spec.sweep_name}; this figure shows N_u = "
-                             f"{', '.join(map(str, spec.N_u))})" if spec.shares_runs else "") + ": "
-             f"{len(jobs)} job(s), {sum(j.count for j in jobs)} sample(s), N = {n}, runs to t = {t_end:g} "
-             f"(dt = {jobs[0].config.integrator.dt:g}); {steps:.3g} agent-steps in all",
-             f"- averaging window: {_window_note(plan, window)}; MSD fit range [{fit_range[0]:g}, "
-             f"{fit_range[1]:g}]" + ("" if scale == "paper" else
-                                     " (the paper: [2500, 3000] of runs to 3000, or its long runs; "
-                                     "this scale moves the window to the end of its shorter runs)"),
-             f"- wall time: {_jobs_wall(jobs) / 3600:.2f} h of job runs in all (this command: {wall:.0f} s); "
-             "agent-steps/s of the jobs: "
-             + (f"{min(rates):.3g} - {max(rates):.3g}" if rates else "n/a"),
-             "- versions: " + ", ".join(f"{k} {v}" for k, v in versions().items()), "",
-             "## Samples", "", "```", format_status(rows), "```", "",
-             "## Table", "", f"[table.csv](table.csv): {len(groups)} row(s), one per state point.", ""]
+             *_run_lines(target, m, wall), "",
+             "## Samples", "", "```", format_status(m.rows), "```", "",
+             "## Table", "", f"[table.csv](table.csv): {len(m.groups)} row(s), one per state point.", ""]
     if scale == "smoke":
         lines += ["The smoke scale proves the pipeline (sweep, analysis, figure), not the physics: "
                   "its schools are small and its runs short.", ""]
-    if notes:
-        lines += ["## Notes of the analysis", ""] + [f"- {n}" for n in notes] + [""]
-    path = folder / "report.md"
+    if m.notes:
+        lines += ["## Notes of the analysis", ""] + [f"- {n}" for n in m.notes] + [""]
+    path = target.folder / "report.md"
     with atomic_write(path, "w", encoding="utf-8") as handle:
         handle.write("\n".join(lines))
     return path

@@ -33,7 +33,7 @@ def cfg_path(tmp_path, monkeypatch) -> Path:
 
 def fake_run(folder: Path, cfg, status: str = "completed", **extra) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
-    from taichi_school.run.meta import RUN_FORMAT
+    from taichi_school.runfolder import RUN_FORMAT
     meta = {"format": RUN_FORMAT, "name": cfg.name, "hash": cfg.hash8(), "status": status,
             "config": cfg.to_dict(), "t": 0.5, "sessions": [], **extra}
     (folder / "run.json").write_text(json.dumps(meta), encoding="utf-8")

@@ -33,7 +33,7 @@ pytest.importorskip("gsd.hoomd")
 import gsd.fl  # noqa: E402
 
 from taichi_school.errors import OutputError, TaichiSchoolError  # noqa: E402
-from taichi_school.run.meta import RUN_JSON_RESERVE, write_json_atomic  # noqa: E402
+from taichi_school.runfolder import RUN_JSON_RESERVE, write_json_atomic  # noqa: E402
 from taichi_school.writers import h5 as h5_module  # noqa: E402
 from taichi_school.writers.h5 import RecordFile  # noqa: E402
 

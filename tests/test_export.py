@@ -53,8 +53,9 @@ def test_table_of_a_run_matches_observables_h5(run_folder):
     data = h5(run_folder)
     T, R = data["t"].size, 2
     assert len(table) == T * R
-    assert list(table.columns) == ["run", "replica", "N_u", "lambda", "zeta", "N", "seed", "t", "step",
-                                   *SCALARS]
+    assert list(table.columns) == ["run", "replica", "N_u", "lambda", "zeta", "N", "seed", "failed", "t",
+                                   "step", *SCALARS]
+    assert (table["failed"] == "").all()  # no replica failed
     assert set(SCALARS) >= {"P_abs", "M_abs", "R_o", "Theta_z", "n_clusters"} and "P" not in table
     assert (table["run"] == ".").all() and (table["N"] == 30).all()
     assert np.array_equal(table["replica"], np.tile([0, 1], T))

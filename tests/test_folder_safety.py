@@ -75,7 +75,7 @@ def user_folder(folder: Path) -> dict:
 def fake_run_json(folder: Path, cfg=None, **extra) -> None:
     """A run.json as a run of this project writes it (format, hash, status, files)."""
     folder.mkdir(parents=True, exist_ok=True)
-    from taichi_school.run.meta import RUN_FORMAT
+    from taichi_school.runfolder import RUN_FORMAT
     meta = {"format": RUN_FORMAT, "name": "old", "status": "completed",
             "hash": ts.load_config(cfg).hash8() if cfg is not None else "0badf00d",
             "config": cfg or {}, "t": 1.0, "sessions": [], **extra}

@@ -22,7 +22,7 @@ from taichi_school.analysis.msd import direct_msd  # noqa: E402
 from taichi_school.config import with_overrides  # noqa: E402
 from taichi_school.errors import RunError  # noqa: E402
 from taichi_school.writers.defaults import default_writers  # noqa: E402
-from taichi_school.writers.analysis_h5 import ANALYSIS_FORMAT  # noqa: E402
+from taichi_school.runfolder import ANALYSIS_FORMAT  # noqa: E402
 from taichi_school.writers.analysis_h5 import online_analysis_writer  # noqa: E402
 from taichi_school.analysis import rundata  # noqa: E402
 from taichi_school.analysis import trajectory  # noqa: E402

@@ -26,12 +26,12 @@ from taichi_school.cli import app as cli  # noqa: E402
 from taichi_school import run as run_mod  # noqa: E402
 from taichi_school.writers.defaults import default_writers  # noqa: E402
 from taichi_school.errors import UsageError  # noqa: E402
-from taichi_school.render import presets  # noqa: E402
+from taichi_school import cameras as presets  # noqa: E402
 from taichi_school.render.camera import Camera, SteadyCamera, parse_camera, parse_size  # noqa: E402
 from taichi_school.analysis import rundata  # noqa: E402
 from taichi_school.render.annotate import picture_label, replica_caption  # noqa: E402
 from taichi_school.render.figure import compose_snapshots, scale_bar_length  # noqa: E402
-from taichi_school.render.media import picture_names  # noqa: E402
+from taichi_school.runfolder import picture_names  # noqa: E402
 from conftest import sigterm_at_step, tiny_config  # noqa: E402
 
 SIZE = [160, 90]  # movie frames exactly 160x90

@@ -395,3 +395,26 @@ def test_movie_is_finalised_on_error_and_parts(render, tmp_path):
         movie.append(np.zeros((32, 48, 3), np.uint8))
     assert len(imageio.mimread(part2)) == 1
     assert render.next_movie_path(path).name == "movie.part3.mp4"
+
+
+def test_settings_objects_draw_what_keywords_draw(render, renderer):
+    """``Renderer(settings=..., arrows=...)`` is the keyword call grouped: the same
+    bytes; a keyword overrides its field; a misspelt keyword is refused."""
+    rng = np.random.default_rng(5)
+    pos, vel = rng.normal(size=(30, 3)) + 4.0, rng.normal(size=(30, 3))
+    by_keywords = render.Renderer(96, 64, legend=False, box=True, arrow_length=0.8, outline=0.0)
+    settings = render.RenderSettings(width=96, height=64, legend=False, box=True)
+    by_settings = render.Renderer(settings=settings, arrows=render.ArrowSettings(arrow_length=0.8),
+                                  outline=0.0)
+    try:
+        a = by_keywords.render(pos, vel, 10.0)
+        b = by_settings.render(pos, vel, 10.0)
+        assert np.array_equal(a, b)
+        # a different arrow length must change the picture (the comparison can fail)
+        by_settings.arrow_length = 1.6
+        assert not np.array_equal(a, by_settings.render(pos, vel, 10.0))
+    finally:
+        by_keywords.close()
+        by_settings.close()
+    with pytest.raises(TypeError, match="legnd"):
+        render.Renderer(96, 64, legnd=False)

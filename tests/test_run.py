@@ -32,7 +32,7 @@ from taichi_school.writers.base import NEVER, After, AtSteps, Or, Periodic, Writ
 from taichi_school.errors import RunError  # noqa: E402
 from taichi_school.run import loop as run_loop  # noqa: E402
 from taichi_school.writers.defaults import default_writers  # noqa: E402
-from taichi_school.writers.trajectory_gsd import trajectory_paths  # noqa: E402
+from taichi_school.runfolder import trajectory_paths  # noqa: E402
 from taichi_school.writers.trajectory_gsd import truncate_gsd  # noqa: E402
 
 from conftest import command, subprocess_env, sigterm_at_step, tiny_config  # noqa: E402

@@ -163,3 +163,32 @@ def test_the_time_limit_warning_checkpoints_and_requeues(slurm, tmp_path):
     sessions = [s["status"] for s in meta["sessions"]]
     assert sessions[-1] == "completed" and sessions.count("interrupted") >= 1, sessions
     assert meta["t"] == pytest.approx(480.0)
+
+
+def test_a_cancelled_job_counts_failed_and_the_next_sweep_resumes_it(slurm, tmp_path):
+    """``cancel_sweep`` through the SLURM executor: scancel stops the running worker (it
+    checkpoints), ``status`` reports the job failed in SLURM's words, and the next sweep
+    submits it again and it resumes to completion."""
+    from taichi_school.sweep.run import cancel_sweep
+    from taichi_school.sweep.slurm import wait_slurm
+    path = _write(tmp_path, "cancel", grid={}, samples=1, replicas_per_job=1,
+                  set={"integrator.t_end": 120.0, "model.N": 60, "output.checkpoint_every": 1})
+    p = _cli("sweep", str(path), "--out", "cluster", "--executor", "slurm", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    run_json = _wait_for(lambda: _running_with_checkpoint(tmp_path / "cluster"), 180, "a running job")
+    (signac_id,) = cancel_sweep(tmp_path / "cluster", "slurm")
+    assert signac_id == run_json.parent.name
+    doc = json.loads((run_json.parent / "signac_job_document.json").read_text())
+    wait_slurm([doc["slurm"]["job_id"]], poll_s=2.0)
+    row = sweep_status(tmp_path / "cluster")[0]
+    assert row.counts["failed"] == 1, row
+    assert row.failures[0][1].startswith("SLURM job ended CANCELLED: ")
+    assert cancel_sweep(tmp_path / "cluster", "slurm") == []  # nothing queued is left to cancel
+    p = _cli("status", "cluster", cwd=tmp_path)
+    assert p.returncode == 1 and "SLURM job ended CANCELLED" in p.stdout
+    p = _cli("sweep", str(path), "--out", "cluster", "--executor", "slurm", "--wait", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr + p.stdout
+    assert "submitted 1 job(s)" in p.stderr
+    meta = json.loads(run_json.read_text())
+    assert meta["status"] == "completed" and len(meta["sessions"]) == 2, meta["sessions"]
+    assert meta["t"] == pytest.approx(120.0)

@@ -1,6 +1,7 @@
-"""The fast paths of the stepping kernels (issue 11) give the bits of the plain ones.
+"""The fast paths of the stepping kernels give the bits of the plain ones.
 
-- a held (frozen) replica changes nothing in the others, with attraction on;
+- a held replica changes nothing in the others, with attraction on (``state()["frozen"]``
+  marks it);
 - the kernel cache lives in a folder of its own, per Taichi version.
 """
 from __future__ import annotations
@@ -23,19 +24,19 @@ CFG = {
 }
 
 
-def _run(steps: int, freeze=None):
+def _run(steps: int, hold=None):
     sim = ts.Simulation(ts.load_config(CFG))
-    if freeze is not None:
+    if hold is not None:
         sim.step(5)
-        sim.freeze_replicas([freeze])
+        sim.freeze_replicas([hold])
         steps -= 5
     sim.step(steps)
     return sim
 
 
-def test_a_frozen_replica_leaves_the_others_bit_for_bit():
+def test_a_held_replica_leaves_the_others_bit_for_bit():
     clean = _run(40).state()
-    held = _run(40, freeze=1).state()
+    held = _run(40, hold=1).state()
     assert held["frozen"].tolist() == [False, True, False]
     for r in (0, 2):
         for key in ("positions", "velocities", "attraction", "timer"):

@@ -51,6 +51,11 @@ def run_cli(*args, cwd, timeout=600) -> subprocess.CompletedProcess:
     ({"samples": 0}, "samples = 0:"),
     ({"colour": 1}, "colour: unknown key; allowed keys: name, base"),
     ({"grid": {"zeta": []}}, "grid.zeta:"),
+    ({"local": {"jobs": 0}}, "local.jobs = 0:"),
+    ({"slurm": {"time_min": 1, "signal_delay_s": 30}},
+     "slurm: slurm.signal_delay_s = 30: must leave at least 40 s"),
+    ({"slurm": {"qos": "normal"}}, "slurm.qos: unknown key; allowed keys: name, base, set, grid, "
+     "samples, replicas_per_job, seed, max_agents_per_job, measure, local, slurm, scales"),
 ])
 def test_sweep_file_errors_name_the_key(tmp_path, change, message):
     with pytest.raises(ConfigError) as err:
@@ -83,6 +88,11 @@ def test_plan_blocks_seeds_and_added_samples(tmp_path):
     assert len(plan.jobs) == 4 * 3
     blocks = [(j.first, j.count) for j in plan.jobs if j.point == {"model.N_u": 1, "model.zeta": 0.1}]
     assert blocks == [(0, 2), (2, 2), (4, 1)]
+    # the data space keeps the file as validated, its keys in the order they always were
+    kept = yaml.safe_load((tmp_path / "out" / ".taichi-school" / "sweep.yaml").read_text())
+    assert list(kept) == ["name", "base", "set", "grid", "samples", "replicas_per_job", "seed",
+                          "max_agents_per_job", "measure", "local", "slurm", "scales"]
+    assert kept["local"] == {"jobs": 2} and kept["slurm"]["time_min"] == 60 and spec.local.jobs == 2
     # a sample's seed depends on the point and its index only, never on the blocking
     one = [j for j in plan.jobs if j.point == {"model.N_u": 1, "model.zeta": 0.1}]
     seeds = [s for j in one for s in j.config.replica_seeds()]

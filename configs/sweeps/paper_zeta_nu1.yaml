@@ -12,7 +12,7 @@ set:
 grid:
   zeta: [0.0, 0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.5, 1.0, 1.5, 2.0]
 samples: 100
-replicas_per_job: 8                 # the engine's fastest batch on 2 cores (README, Performance)
+replicas_per_job: 8                 # the engine's fastest batch on 2 cores (docs/performance.md)
 seed: 1
 max_agents_per_job: 2000000
 slurm:

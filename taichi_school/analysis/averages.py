@@ -223,7 +223,9 @@ def resolve_window(t, window=DEFAULT_WINDOW, strict: bool = False, label: str = 
     None; otherwise (the run is shorter than the window) the last sixth of the recorded
     run, [t_first + 5/6 (t_last - t_first), t_last], with a note saying so (docs/model.md
     §6.9), or a :class:`~taichi_school.errors.UsageError` with ``strict``. Raises
-    UsageError when the window holds no record.
+    UsageError when the window holds no record, or its fallback only one (the records
+    counted are those :func:`window_mask` selects with :data:`WINDOW_RTOL`: both ends
+    included).
     """
     t = np.asarray(t, dtype=np.float64)
     a, b = (float(x) for x in window)
@@ -240,10 +242,15 @@ def resolve_window(t, window=DEFAULT_WINDOW, strict: bool = False, label: str = 
         a = t_first + 5.0 / 6.0 * (t_last - t_first)
         b = t_last
         note = what + f"; averaging over its last sixth [{a:.6g}, {b:.6g}] instead"
-    inside = (t >= a - tol) & (t <= b + tol)
-    if inside.sum() < 1 or (note is not None and inside.sum() < 2):
-        raise UsageError(f"{label}: no record in the averaging window [{a:g}, {b:g}] (records from "
-                         f"t = {t_first:g} to {t_last:g}); choose another --window")
+    inside = window_mask(t, (a, b), rtol=WINDOW_RTOL)  # the records averaged: both ends included
+    n = int(inside.sum())
+    if n < 1:
+        raise UsageError(f"{label}: no record in the averaging window [{a:.6g}, {b:.6g}] (records "
+                         f"from t = {t_first:g} to {t_last:g}); choose another --window")
+    if note is not None and n < 2:
+        raise UsageError(f"{what}, and its last sixth [{a:.6g}, {b:.6g}] holds only one "
+                         f"record (t = {float(t[inside][0]):.6g}; records from t = {t_first:g} to "
+                         f"{t_last:g}), too few to average over; give a --window inside the run")
     return (a, b), note
 
 

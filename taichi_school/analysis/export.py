@@ -6,6 +6,11 @@ One row per (run, replica, record), the columns (in this order):
 - ``replica``: r = 0 .. R-1; the control parameters of the replica (``N_u``, ``lambda``,
   ``zeta``: :data:`taichi_school.analysis.table.CONTROL_PARAMETERS`, read off the config
   schema), ``N`` (agents) and ``seed`` (the replica's 32-bit seed);
+- ``failed``: why the replica failed, as run.json's ``failed_replicas`` gives it (a replica
+  that blew up, or whose checkpoint was not finite, is held from then on and its later
+  records are NaN), on every row of that replica; ``""`` for a replica that did not fail
+  (read back from CSV, pandas makes that NaN: ``table["failed"].fillna("") != ""`` selects
+  the failed ones);
 - ``t`` [tau0] and ``step`` of the record;
 - every scalar observable of :data:`taichi_school.observables.OBSERVABLES` (a row with no
   ``dims``: one value per record and replica, e.g. ``P_abs``, ``M_abs``, ``R_o``,
@@ -18,18 +23,21 @@ those of observables.h5 (read through :func:`taichi_school.analysis.rundata.load
 
 A sweep folder is any folder holding run folders, also a signac project, whose run folders
 are its jobs under ``workspace/`` (:func:`~taichi_school.analysis.rundata.expand_run_folders`).
+A run folder among several that cannot be read is left out with a warning naming it and the
+reason, as ``analyze`` does (:func:`export_table`); the others are exported.
 """
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import UsageError
-from ..files import atomic_write
+from ..files import atomic_write, display_path
 from ..observables import OBSERVABLES
 from .rundata import expand_run_folders, load_run
-from .table import CONTROL_PARAMETERS, control_value
+from .table import CONTROL_PARAMETERS, SKIPPED, control_value, failed_replicas
 
 #: Output formats and their file suffixes.
 FORMATS = {"csv": ".csv", "parquet": ".parquet"}
@@ -45,8 +53,8 @@ def scalar_observables() -> list[str]:
 
 def table_columns() -> list[str]:
     """The columns of :func:`export_table`, in order (see the module)."""
-    return (["run", "replica"] + [p.key for p in CONTROL_PARAMETERS] + ["N", "seed", "t", "step"]
-            + scalar_observables())
+    return (["run", "replica"] + [p.key for p in CONTROL_PARAMETERS]
+            + ["N", "seed", "failed", "t", "step"] + scalar_observables())
 
 
 def export_folders(folder) -> list[Path]:
@@ -73,10 +81,13 @@ def _run_name(folder: Path, root: Path) -> str:
 
 def run_table(folder, root=None):
     """The rows of one run folder (a :class:`pandas.DataFrame` with :func:`table_columns`);
-    ``root``: the folder the ``run`` column is relative to (default: the run's parent)."""
+    ``root``: the folder the ``run`` column is relative to (default: the run's parent).
+    Raises :class:`~taichi_school.errors.UsageError` when the folder cannot be read (its
+    run.json's ``failed_replicas`` included)."""
     import pandas as pd
     folder = Path(folder)
     run = load_run(folder)
+    failed = failed_replicas(run)
     T, R = run.t.size, run.R
     name = _run_name(folder, Path(root) if root is not None else folder.parent)
     cols: dict = {"run": np.full(T * R, name, dtype=object),
@@ -86,6 +97,7 @@ def run_table(folder, root=None):
         cols[p.key] = np.tile(np.asarray(values), T)
     cols["N"] = np.full(T * R, int(run.N), dtype=np.int64)
     cols["seed"] = np.tile(np.asarray(run.params["seed"]).astype(np.int64), T)
+    cols["failed"] = np.tile(np.asarray([failed.get(r, "") for r in range(R)], dtype=object), T)
     cols["t"] = np.repeat(run.t, R)
     cols["step"] = (np.repeat(np.asarray(run.obs["step"]).astype(np.int64), R) if "step" in run.obs
                     else np.full(T * R, -1, dtype=np.int64))
@@ -98,12 +110,55 @@ def run_table(folder, root=None):
     return pd.DataFrame(cols, columns=table_columns())
 
 
-def export_table(folder):
-    """Every run folder of ``folder`` (see :func:`export_folders`) as one
-    :class:`pandas.DataFrame`, runs in folder order, each record-major (t, then replica)."""
+def _warn(message: str) -> None:
+    warnings.warn(message, stacklevel=3)
+
+
+def export_table(folder, *, warn=None, skipped: list | None = None):
+    """Every run folder of ``folder`` (see :func:`export_folders`) as one table.
+
+    Parameters
+    ----------
+    folder : path-like
+        A run folder, a folder of run folders or a sweep.
+    warn : callable, optional
+        ``warn(message)`` receives ``"<run>: skipped, unreadable: <reason>"`` for each run
+        folder left out (default: :func:`warnings.warn`).
+    skipped : list, optional
+        Gets ``{"run": label, "reason": message}`` for each run folder left out.
+
+    Returns
+    -------
+    pandas.DataFrame
+        The rows of :func:`run_table`, runs in folder order, each record-major (t, then
+        replica).
+
+    Raises
+    ------
+    UsageError
+        When there is no run folder, when ``folder`` is a single run folder that cannot be
+        read, or when none of its run folders can be read. Among several, one that cannot be
+        read is left out (``warn``, ``skipped``) and the others are exported.
+    """
     import pandas as pd
     root = Path(folder)
-    frames = [run_table(f, root) for f in export_folders(root)]
+    warn = _warn if warn is None else warn
+    folders = export_folders(root)
+    frames, left_out = [], []
+    for f in folders:
+        try:
+            frames.append(run_table(f, root))
+        except UsageError as exc:
+            if len(folders) == 1:
+                raise
+            label = display_path(f)
+            warn(f"{label}: {SKIPPED}: {exc}")
+            left_out.append({"run": label, "reason": str(exc)})
+    if skipped is not None:
+        skipped.extend(left_out)
+    if not frames:
+        raise UsageError(f"none of the {len(folders)} run folders in {display_path(root)} could be "
+                         "read (each is named in a warning above)")
     return pd.concat(frames, ignore_index=True) if len(frames) > 1 else frames[0]
 
 
@@ -137,11 +192,13 @@ def write_table(table, path, fmt: str = "csv") -> Path:
     return path
 
 
-def export(folder, fmt: str = "csv", out=None) -> tuple[Path, int]:
-    """Write the table of ``folder`` (:func:`export_table`) to ``out`` (default
+def export(folder, fmt: str = "csv", out=None, *, warn=None, skipped: list | None = None
+           ) -> tuple[Path, int]:
+    """Write the table of ``folder`` (:func:`export_table`, with its ``warn`` and
+    ``skipped``: run folders that cannot be read are left out) to ``out`` (default
     :func:`default_path`); returns (the path written, the number of rows)."""
     if fmt not in FORMATS:
         raise UsageError(f"unknown export format {fmt!r}: use one of {', '.join(FORMATS)}")
-    table = export_table(folder)
+    table = export_table(folder, warn=warn, skipped=skipped)
     path = write_table(table, default_path(folder, fmt) if out is None else out, fmt)
     return path, len(table)

@@ -19,10 +19,20 @@ import numpy as np
 
 from ..engine.statefile import read_state_file
 from ..errors import RunError, UsageError
+from ..config.ensemble import control_parameters, replica_parameters
+from ..config.schema import EnsembleConfig, ModelConfig
 from ..files import display_path
-from ..writers.analysis_h5 import ANALYSIS_FILE, MEASUREMENTS
-from ..writers.h5 import open_h5
-from ..writers.trajectory_gsd import TrajectoryReader, trajectory_paths
+from ..runfolder import (
+    ANALYSIS_H5,
+    CHECKPOINT,
+    MEASUREMENTS,
+    OBSERVABLES_H5,
+    RUN_JSON,
+    TrajectoryReader,
+    open_h5,
+    read_run_json,
+    trajectory_paths,
+)
 
 # --------------------------------------------------------------------------- run.json
 
@@ -78,7 +88,6 @@ def read_run_info(folder) -> RunInfo:
     entries are not those of a run's record (the message names the file; what to do about
     it is for the command to say).
     """
-    from ..run.meta import RUN_JSON, read_run_json
     folder = Path(folder)
     meta = read_run_json(folder)
     m = meta or {}
@@ -134,7 +143,6 @@ def _along_t(ds, t) -> bool:
 def expand_run_folders(paths) -> list[Path]:
     """Run folders (with run.json) named by ``paths``: each one, or the run folders inside it
     (:func:`folders_inside`: a sweep's job folders too)."""
-    from ..run.meta import RUN_JSON
     out = []
     for p in paths:
         p = Path(p)
@@ -153,7 +161,7 @@ def expand_run_folders(paths) -> list[Path]:
 # --------------------------------------------------------------------------- loading
 
 def _is_run_folder(path: Path) -> bool:
-    return (path / "observables.h5").is_file()
+    return (path / OBSERVABLES_H5).is_file()
 
 
 def find_run_folders(paths) -> list[Path]:
@@ -163,7 +171,7 @@ def find_run_folders(paths) -> list[Path]:
         path = Path(raw).expanduser()
         if not path.exists():
             raise UsageError(f"{raw}: no such folder")
-        if path.is_file() and path.name == "observables.h5":
+        if path.is_file() and path.name == OBSERVABLES_H5:
             path = path.parent
         if _is_run_folder(path):
             found = [path]
@@ -188,7 +196,8 @@ class RunData:
     - ``t``: (T,) record times [tau0]; ``obs``: every observables.h5 dataset, name -> (T, R, ...)
       (one per row of :data:`taichi_school.observables.OBSERVABLES`, plus ``t`` and ``step``),
       cut to the records every dataset holds; ``attrs``: its root attributes;
-    - ``params``: ``N_u``, ``lambda``, ``zeta``, ``seed``, each (R,);
+    - ``params``: every control parameter of :data:`CONTROL_PARAMETERS` (``N_u``, ``lambda``,
+      ``zeta``) and ``seed``, each (R,) (see :func:`load_run` for a run recorded without one);
     - ``meta``: run.json as a dict, or None without one; ``status``: its status ("unknown"
       without one);
     - ``L``: (3,) box [r_e] (NaN when unknown); ``N``, ``R``: agents and replicas;
@@ -219,14 +228,66 @@ class RunData:
 #: the cylinder theory, Theta_z for the axis plots). Any other series is optional: a window
 #: mean of one that a file lacks is NaN, with a note.
 REQUIRED_SERIES = ("P_abs", "M_abs", "R_o", "S", "Theta_z", "n_clusters")
+#: The per-replica control parameters (``N_u``, ``lambda``, ``zeta``), read off the config
+#: schema, so a parameter made per replica later needs no edit here.
+CONTROL_PARAMETERS = control_parameters(ModelConfig)
+
+
+def recorded_replica_parameters(cfg: dict, R: int) -> dict | None:
+    """The control parameters of every replica as a recorded config gives them: its ``model``
+    values (a key it lacks, recorded before that parameter existed, takes its schema default)
+    expanded over its ``ensemble`` as a run expands them (:func:`.ensemble.replica_parameters`).
+
+    Parameters
+    ----------
+    cfg : dict
+        The resolved config as recorded (run.json's or observables.h5's ``config``).
+    R : int
+        The number of replicas the run holds.
+
+    Returns
+    -------
+    dict[str, numpy.ndarray] or None
+        Key -> (R,) array for each of :data:`CONTROL_PARAMETERS`; None when the config has no
+        model section or does not expand to R replicas.
+    """
+    model, ens = cfg.get("model"), cfg.get("ensemble") or {}
+    if not isinstance(model, dict) or not isinstance(ens, dict):
+        return None
+    values = {p.attr: model.get(p.key, p.default) for p in CONTROL_PARAMETERS}
+    try:  # unvalidated: the recorded values as they are, with the expansion a run makes
+        table = replica_parameters(ModelConfig.model_construct(**values), EnsembleConfig.model_construct(
+            grid=ens.get("grid") or None, replicas=int(ens.get("replicas", 1))))
+    except (TypeError, ValueError, IndexError, AttributeError):  # not a config this version can read
+        return None
+    return table if all(v.shape == (R,) for v in table.values()) else None
 
 
 def load_run(folder) -> RunData:
-    """Read a run folder's observables.h5, run.json and analysis.h5 (if any)."""
+    """Read a run folder's observables.h5, run.json and analysis.h5 (if any).
+
+    A control parameter comes from the file's replica table, else run.json's
+    ``replica_parameters``, else the recorded config (:func:`recorded_replica_parameters`:
+    a run recorded before the parameter existed gets its schema default), else NaN.
+
+    Parameters
+    ----------
+    folder : str or pathlib.Path
+        The run folder.
+
+    Returns
+    -------
+    RunData
+
+    Raises
+    ------
+    taichi_school.errors.UsageError
+        When observables.h5 or run.json cannot be read or is not a run's.
+    """
     import h5py
 
     folder = Path(folder)
-    path = folder / "observables.h5"
+    path = folder / OBSERVABLES_H5
     try:
         f = open_h5(path, "r")
     except OSError as exc:
@@ -270,9 +331,10 @@ def load_run(folder) -> RunData:
             cfg = {}
     L = np.asarray(cfg.get("box", {}).get("L", [np.nan] * 3), dtype=np.float64)
     N = info.n_agents if info.n_agents is not None else int(cfg.get("model", {}).get("N", 0))
-    for key in ("N_u", "lambda", "zeta"):
-        if key not in params:
-            params[key] = info.params.get(key, np.asarray([np.nan] * R))
+    recorded = recorded_replica_parameters(cfg, R) or {}
+    for p in CONTROL_PARAMETERS:
+        if p.key not in params:
+            params[p.key] = info.params.get(p.key, recorded.get(p.key, np.asarray([np.nan] * R)))
     if "seed" not in params:
         params["seed"] = np.asarray(info.seeds if info.seeds is not None else [-1] * R)
     status = info.status
@@ -296,7 +358,7 @@ def read_analysis(folder) -> dict | None:
     "density": {...} | None, "swirl": {...} | None}; each group's dict holds its
     datasets and attributes (see the module docstring for names, shapes and units).
     """
-    path = Path(folder) / ANALYSIS_FILE
+    path = Path(folder) / ANALYSIS_H5
     if not path.is_file():
         return None
     out: dict = {"msd": None, "density": None, "swirl": None}
@@ -328,7 +390,7 @@ def trajectory_files(folder, n_replicas: int) -> list[Path]:
 
 def open_trajectory(path, dt: float | None = None) -> TrajectoryReader:
     """One replica's GSD trajectory, read a frame at a time (a movie need not hold every
-    frame): :class:`~taichi_school.writers.trajectory_gsd.TrajectoryReader`."""
+    frame): :class:`~taichi_school.runfolder.TrajectoryReader`."""
     return TrajectoryReader(path, dt=dt)
 
 
@@ -414,7 +476,6 @@ def read_final_state(folder, replica: int, info: RunInfo | None = None):
     ``info``: the folder's :func:`read_run_info` (read when None). Raises
     :class:`~taichi_school.errors.UsageError` when the folder holds neither.
     """
-    from ..run.checkpoint import CHECKPOINT
     folder = Path(folder)
     info = read_run_info(folder) if info is None else info
     best = None

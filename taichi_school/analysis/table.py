@@ -3,7 +3,8 @@
 This module computes (it returns data; :mod:`.report` writes CSV and JSON and formats the
 printed tables, :mod:`taichi_school.cli.analyze` parses the arguments and prints). The
 window means come from :data:`taichi_school.observables.OBSERVABLES` (each row's
-``analyze``), the other columns from the MSD, the swirl weight and the clusters.
+``analyze``), the other columns from the MSD, the swirl weight and the clusters, each run
+measured by :func:`.measure.measure_run` before its rows are made here.
 
     taichi-school analyze RUN_DIR... [--window A B] [--group-by KEY,KEY,...]
                           [--fit-range A B] [--msd-source auto|online|trajectory|none]
@@ -42,6 +43,8 @@ observables in the window.
 A folder without run.json is taken as complete, with a note. A folder that cannot be
 read is an error, or with ``skip_unreadable`` (``taichi-school analyze``) left out with a
 warning naming it and the reason (:data:`SKIPPED`), the others analysed all the same.
+Run folders holding the same samples (copies of one run: one recorded identity, the same
+seeds) are named in a warning and a note (:mod:`.duplicates`); their rows are kept.
 
 Sources of D_z, gamma and w (``--msd-source auto``): the online measurements
 of ``analysis.h5`` (:mod:`taichi_school.writers.analysis_h5`; MSD origins from
@@ -53,7 +56,7 @@ from __future__ import annotations
 
 import json
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -66,29 +69,27 @@ from .averages import (
     MSD_QUANTITIES,
     SHORT_WINDOW,
     SWIRL_QUANTITIES,
-    WINDOW_RTOL,
     Quantity,
     mean_columns,
     observable_window_means,
     quantities,
     quantity_blocks,
     resolve_window,
-    used_window_exact,
-    window_mask,
     window_means,
 )
+from .duplicates import DUPLICATES, duplicate_notes, sample_key
+from .measure import DEFAULT_FIT_RANGE, AnalyzeOptions, RunMeasures, measure_run
 from .rundata import load_run
-from .sources import RunSources, float_or_nan
+from .sources import float_or_nan
 
 __all__ = [
-    "ANALYZE_FORMAT", "DEFAULT_WINDOW", "DEFAULT_FIT_RANGE", "GROUP_KEYS", "SHORT_WINDOW", "SKIPPED",
-    "ALWAYS_GROUPED", "Quantity", "MSD_QUANTITIES", "SWIRL_QUANTITIES", "Analysis", "window_means", "quantity_blocks", "quantities",
+    "ANALYZE_FORMAT", "DEFAULT_WINDOW", "DEFAULT_FIT_RANGE", "GROUP_KEYS", "SHORT_WINDOW", "SKIPPED", "DUPLICATES",
+    "ALWAYS_GROUPED", "AnalyzeOptions", "Quantity", "MSD_QUANTITIES", "SWIRL_QUANTITIES", "Analysis", "window_means", "quantity_blocks", "quantities",
     "row_columns", "resolve_window", "observable_window_means", "analyze_runs", "group_rows",
     "state_point", "grouping_keys", "group_value", "partition_rows", "hashable", "failed_replicas",
 ]
 
 ANALYZE_FORMAT = "taichi-school-analyze-1"
-DEFAULT_FIT_RANGE = (5.0, 50.0)
 #: The per-replica control parameters (``N_u``, ``lambda``, ``zeta``): read off the config
 #: schema, so a new per-replica parameter becomes a row column and a group key by itself.
 CONTROL_PARAMETERS = control_parameters(ModelConfig)
@@ -223,7 +224,8 @@ class Analysis:
     - ``curves``: per row, ``theta_t`` (T,) [tau0] and ``theta`` (T,) the Theta_z series,
       ``msd_lags`` (n_lags,) [tau0] and ``msd`` (n_lags,) [r_e^2] or None, ``density``
       (counts (n_x, n_z), x_edges, z_edges [r_e], source, t_first, t_last) or None;
-    - ``notes``: every note, ``"<run>: <note>"``; ``settings``: the options used;
+    - ``notes``: every note, ``"<run>: <note>"`` (one on several runs names them);
+      ``settings``: the options used;
     - ``skipped``: the run folders that could not be read (``skip_unreadable``), each
       ``{"run": label, "reason": message}``; they have no row.
     """
@@ -236,161 +238,158 @@ class Analysis:
 
 
 def _warn(message: str) -> None:
-    """The default ``warn`` of :func:`analyze_runs`: a :class:`UserWarning`."""
-    warnings.warn(message, stacklevel=3)
+    """The default ``warn`` of :func:`analyze_runs`: a :class:`UserWarning` at the line that
+    called it (each warning comes from a helper one call below analyze_runs)."""
+    warnings.warn(message, stacklevel=4)
 
 
-def analyze_runs(folders, window=DEFAULT_WINDOW, fit_range=DEFAULT_FIT_RANGE, strict_window: bool = False,
-                 msd_source: str = "auto", want_density: bool = False, warn=None,
-                 single_since: float | None = None, skip_unreadable: bool = False) -> Analysis:
+def analyze_runs(folders, options: AnalyzeOptions | None = None, *, warn=None,
+                 skip_unreadable: bool = False, **settings) -> Analysis:
     """The per-replica measurements of run folders (see the module docstring).
 
-    folders: run folders (see :func:`~taichi_school.analysis.rundata.find_run_folders`);
-    window, fit_range in tau0; msd_source "auto", "online", "trajectory" or "none";
-    want_density: also collect the density maps (for plots); single_since: the
-    single-cluster condition is checked from this time on (None: every record).
-    ``warn(message)`` receives every note about a shortened window, an MSD fit refused for
-    fewer than 3 points or MSD origins that differ from the window's start (default:
-    :func:`warnings.warn`); the CLI prints them. Replicas in run.json's ``failed_replicas``
-    are excluded with their reason (:func:`failed_replicas`).
-    Raises :class:`~taichi_school.errors.UsageError` for a window without records, and
-    for a run folder that cannot be read, unless ``skip_unreadable``: then such a folder
-    is left out with a warning naming it and the reason (also in ``notes`` and
-    :attr:`Analysis.skipped`); a UsageError still when no folder can be read.
+    Parameters
+    ----------
+    folders : iterable of path-like
+        Run folders (see :func:`~taichi_school.analysis.rundata.find_run_folders`).
+    options : AnalyzeOptions, optional
+        The window and fit range [tau0], the MSD source, whether to collect the density
+        maps and the start of the single-cluster check (default: ``AnalyzeOptions()``).
+    warn : callable, optional
+        ``warn(message)`` receives every note about a shortened window, an MSD fit refused
+        for fewer than 3 points, MSD origins that differ from the window's start or a
+        folder skipped (default: :func:`warnings.warn`); the CLI prints them.
+    skip_unreadable : bool
+        Leave out a run folder that cannot be read, with a warning naming it and the reason
+        (also in ``notes`` and :attr:`Analysis.skipped`), instead of raising.
+    **settings
+        Fields of :class:`AnalyzeOptions` by keyword (``window=``, ``fit_range=``,
+        ``strict_window=``, ``msd_source=``, ``want_density=``, ``single_since=``), applied
+        over ``options``.
+
+    Returns
+    -------
+    Analysis
+        Replicas in run.json's ``failed_replicas`` are excluded with their reason
+        (:func:`failed_replicas`).
+
+    Raises
+    ------
+    UsageError
+        For a window without records, and for a run folder that cannot be read unless
+        ``skip_unreadable`` (still when no folder can be read, or only one was given).
     """
-    from .averages import is_rotating, kept_single_cluster
-    from .cylinder import predicted_M
-    from .msd import MIN_FIT_POINTS, fit_power_law
+    options = replace(options or AnalyzeOptions(), **settings)
     warn = _warn if warn is None else warn
-    rows, runs, curves, notes, skipped = [], [], [], [], []
-    folders = list(folders)
+    out = Analysis(rows=[], runs=[], curves=[], notes=[], settings={})
+    folders, keyed = list(folders), []
     for folder in folders:
-        try:
-            run = load_run(folder)
-            failed = failed_replicas(run)
-        except UsageError as exc:
-            if not skip_unreadable or len(folders) == 1:
-                raise
-            label = display_path(folder)
-            warn(f"{label}: {SKIPPED}: {exc}")
-            skipped.append({"run": label, "reason": str(exc)})
-            notes.append(f"{label}: {SKIPPED}: {exc}")
+        loaded = _load(folder, skip_unreadable and len(folders) > 1, warn, out)
+        if loaded is None:
             continue
-        used_window, wnote = resolve_window(run.t, window, strict_window, run.label)
-        if wnote:
-            warn(wnote)
-            run.notes.append(wnote)
-        mask = window_mask(run.t, used_window, rtol=WINDOW_RTOL)
-        sources = RunSources(run, used_window)
-        msd = sources.msd(msd_source) if msd_source != "none" else None
-        w, w_source = (sources.swirl(msd_source) if msd_source != "none"
-                       else (np.full(run.R, np.nan), "none"))
-        dens = sources.density(msd_source) if want_density else None
-        msd_note, fit_notes = None, [None] * run.R
-        if msd is None:
-            msd_note = "no MSD: neither analysis.h5 (analysis.msd_every) nor a trajectory with 3+ frames"
-        else:
-            fit = fit_power_law(msd["lags"], msd["msd"], fit_range)
-            points = np.broadcast_to(np.asarray(fit.n_points), (run.R,))
-            short = np.flatnonzero(points < MIN_FIT_POINTS)
-            lags = (f"lags {msd['lags'].min():.3g} .. {msd['lags'].max():.3g}" if msd["lags"].size
-                    else "no lag recorded")
-            for r in short:
-                fit_notes[r] = (f"fit refused: {int(points[r])} MSD point{'s' if points[r] != 1 else ''} in "
-                                f"the fit range [{fit_range[0]:g}, {fit_range[1]:g}] ({lags}), at least "
-                                f"{MIN_FIT_POINTS} needed")
-            if short.size:
-                which = "every replica" if short.size == run.R else "replica " + ", ".join(map(str, short))
-                warn(f"{run.label}: D_z and gamma are NaN for {which}: {fit_notes[short[0]]}; widen "
-                     "--fit-range or record the MSD at more lags")
-        if msd_note and msd_source != "none":
-            run.notes.append(f"D_z and gamma are NaN: {msd_note}")
-        for r, reason in failed.items():
-            run.notes.append(f"replica {r} failed ({reason}): excluded from p_m and the group means")
-        obs = run.obs
-        t = run.t
-        means, missing = observable_window_means(t, obs, used_window_exact(t, mask), run.R)
-        for column in missing:
-            run.notes.append(f"{column} is NaN: observables.h5 has no series for it")
-        early, late = mean_columns(False), mean_columns(True)
-        finite_columns = [m.column for _, m in window_means() if m.column not in missing]
-        rotating = is_rotating(means["M"], means["P"])
-        n_cl = np.asarray(obs["n_clusters"])
-        checked = np.ones(t.shape, dtype=bool) if single_since is None else t >= single_since
-        single = kept_single_cluster(n_cl, t, since=single_since)
-        if msd is not None and msd.get("origins_from") is not None and \
-                abs(float(msd["origins_from"]) - used_window[0]) > 1e-9 * max(1.0, used_window[0]):
-            mnote = (f"MSD origins start at t = {float(msd['origins_from']):.6g} "
-                     f"({msd['source']}), not at the window start {used_window[0]:.6g}")
-            warn(f"{run.label}: {mnote}")
-            run.notes.append(mnote)
-        t_last = float(t[-1])
-        run_entry = {"run": run.label, "folder": str(run.folder.absolute()), "status": run.status,
-                     "t_first": float(t[0]), "t_last": t_last,
-                     "t_end": float_or_nan((run.meta or {}).get("t_end")), "n_records": int(t.size),
-                     "replicas": run.R, "N": run.N, "window": list(used_window),
-                     "window_requested": [float(x) for x in window], "window_note": wnote,
-                     "failed_replicas": {str(r): v for r, v in failed.items()},
-                     "msd_source": None if msd is None else msd["source"],
-                     "msd_origins_from": None if msd is None else msd["origins_from"],
-                     "w_source": w_source, "notes": run.notes}
-        runs.append(run_entry)
+        run, failed = loaded
+        measures = measure_run(run, failed, options, warn)
+        out.runs.append(_run_entry(run, measures, failed, options.window))
+        keyed.append((sample_key(run), out.runs[-1]))
         state = state_point(run)
         L = [float(x) for x in run.L] if np.all(np.isfinite(run.L)) else None
         for r in range(run.R):
-            row = {"run": run.label, "replica": r}
-            row.update({p.key: control_value(p, run.params[p.key][r]) for p in CONTROL_PARAMETERS})
-            row.update({
-                "seed": int(run.params["seed"][r]), "N": run.N, "L": L, "dt": state["dt"],
-                "status": run.status, "t_last": t_last,
-                "window_start": used_window[0], "window_end": used_window[1], "n_window": int(mask.sum()),
-                "window_note": wnote,
-            })
-            row.update({c: float(means[c][r]) for c in early})
-            row.update({"rotating": bool(rotating[r]), "single_cluster": bool(single[r]),
-                        "max_n_clusters": int(n_cl[checked, r].max()) if checked.any() else 0})
-            row.update({c: float(means[c][r]) for c in late})
-            row.update({"w": float(w[r]), "w_source": w_source})
-            curve = {"theta_t": t, "theta": np.asarray(obs["Theta_z"])[:, r], "msd_lags": None, "msd": None,
-                     "density": None}
-            if msd is not None:
-                fr = fit_power_law(msd["lags"], msd["msd"][r], fit_range)
-                row.update(D_z=float(fr.D), D_z_err=float(fr.D_err), gamma=float(fr.gamma),
-                           gamma_err=float(fr.gamma_err), msd_points=int(fr.n_points),
-                           msd_source=msd["source"], msd_note=fit_notes[r])
-                curve["msd_lags"], curve["msd"] = msd["lags"], msd["msd"][r]
-            else:
-                row.update(D_z=float("nan"), D_z_err=float("nan"), gamma=float("nan"),
-                           gamma_err=float("nan"), msd_points=0, msd_source="none", msd_note=msd_note)
-            if dens is not None:
-                curve["density"] = {"counts": np.asarray(dens["counts"])[r], "x_edges": dens["x_edges"],
-                                    "z_edges": dens["z_edges"], "source": dens["source"],
-                                    "t_first": dens["t_first"], "t_last": dens["t_last"]}
-            row["M_cylinder"] = (float(predicted_M(row["w"], row["S_3"], row["R_o"]))
-                                 if np.isfinite(row["w"]) and row["R_o"] > 0 else float("nan"))
-            reasons = [f"{_REASON_FAILED}: {failed[r]}"] if r in failed else []
-            if not run.completed:
-                reasons.append(f"{_REASON_INCOMPLETE} (status {run.status}, last record t = {t_last:g})")
-            if not row["single_cluster"]:
-                first = int(np.argmax(checked & (n_cl[:, r] != 1)))
-                reasons.append(f"{_REASON_SPLIT} ({row['max_n_clusters']} clusters at most, first at "
-                               f"t = {float(t[first]):g})")
-            if not all(np.isfinite(row[c]) for c in finite_columns):
-                reasons.append(_REASON_NONFINITE)
-            row["used"] = not reasons
-            row["excluded"] = "; ".join(reasons) if reasons else None
+            row, curve = _replica_row(run, measures, r, state, L, options.fit_range)
+            _judge(row, run, measures, r, failed)
             row["state"] = state
-            rows.append(row)
-            curves.append(curve)
-        for note in run.notes:
-            notes.append(f"{run.label}: {note}")
-    if skipped and not runs:
+            out.rows.append(row)
+            out.curves.append(curve)
+        out.notes.extend(f"{run.label}: {note}" for note in run.notes)
+    if out.skipped and not out.runs:
         raise UsageError(f"none of the {len(folders)} run folders could be read (each is named "
                          "in a warning above)")
-    settings = {"window": [float(x) for x in window], "fit_range": [float(x) for x in fit_range],
-                "strict_window": bool(strict_window), "msd_source": msd_source}
-    return Analysis(rows=rows, runs=runs, curves=curves, notes=notes, settings=settings,
-                    skipped=skipped)
+    for note in duplicate_notes(keyed):  # also in the runs' entries
+        warn(note)
+        out.notes.append(note)
+    out.settings = options.settings()
+    return out
+
+
+
+def _load(folder, skip: bool, warn, out: Analysis):
+    """(run, failed replicas) of ``folder``, or None when it cannot be read and ``skip``:
+    then the warning, the note and the :attr:`Analysis.skipped` entry are added to ``out``."""
+    try:
+        run = load_run(folder)
+        return run, failed_replicas(run)
+    except UsageError as exc:
+        if not skip:
+            raise
+        label = display_path(folder)
+        warn(f"{label}: {SKIPPED}: {exc}")
+        out.skipped.append({"run": label, "reason": str(exc)})
+        out.notes.append(f"{label}: {SKIPPED}: {exc}")
+        return None
+
+
+def _run_entry(run, m: RunMeasures, failed: dict, window) -> dict:
+    """The :attr:`Analysis.runs` entry of ``run``: status, window used and asked for, sources, notes."""
+    msd, t = m.msd, run.t
+    return {"run": run.label, "folder": str(run.folder.absolute()), "status": run.status,
+            "t_first": float(t[0]), "t_last": float(t[-1]),
+            "t_end": float_or_nan((run.meta or {}).get("t_end")), "n_records": int(t.size),
+            "replicas": run.R, "N": run.N, "window": list(m.window),
+            "window_requested": [float(x) for x in window], "window_note": m.window_note,
+            "failed_replicas": {str(r): v for r, v in failed.items()},
+            "msd_source": None if msd is None else msd["source"],
+            "msd_origins_from": None if msd is None else msd["origins_from"],
+            "w_source": m.w_source, "notes": run.notes}
+
+
+def _replica_row(run, m: RunMeasures, r: int, state: dict, L, fit_range) -> tuple[dict, dict]:
+    """(row, curve) of replica ``r``: every column but ``used`` and ``excluded`` (``L`` the
+    box [r_e] or None, ``dt`` from ``state``), and its Theta_z, MSD and density curves."""
+    from .cylinder import predicted_M
+    from .msd import fit_power_law
+    t_last, checked = float(run.t[-1]), m.checked
+    row = {"run": run.label, "replica": r}
+    row.update({p.key: control_value(p, run.params[p.key][r]) for p in CONTROL_PARAMETERS})
+    row.update({"seed": int(run.params["seed"][r]), "N": run.N, "L": L, "dt": state["dt"],
+                "status": run.status, "t_last": t_last, "window_start": m.window[0],
+                "window_end": m.window[1], "n_window": int(m.mask.sum()), "window_note": m.window_note})
+    row.update({c: float(m.means[c][r]) for c in mean_columns(False)})
+    row.update({"rotating": bool(m.rotating[r]), "single_cluster": bool(m.single[r]),
+                "max_n_clusters": int(m.n_clusters[checked, r].max()) if checked.any() else 0})
+    row.update({c: float(m.means[c][r]) for c in mean_columns(True)})
+    row.update({"w": float(m.w[r]), "w_source": m.w_source})
+    curve = {"theta_t": run.t, "theta": np.asarray(run.obs["Theta_z"])[:, r], "msd_lags": None,
+             "msd": None, "density": None}
+    if m.msd is not None:
+        fr = fit_power_law(m.msd["lags"], m.msd["msd"][r], fit_range)
+        row.update(D_z=float(fr.D), D_z_err=float(fr.D_err), gamma=float(fr.gamma),
+                   gamma_err=float(fr.gamma_err), msd_points=int(fr.n_points),
+                   msd_source=m.msd["source"], msd_note=m.fit_notes[r])
+        curve["msd_lags"], curve["msd"] = m.msd["lags"], m.msd["msd"][r]
+    else:
+        row.update(D_z=float("nan"), D_z_err=float("nan"), gamma=float("nan"),
+                   gamma_err=float("nan"), msd_points=0, msd_source="none", msd_note=m.msd_note)
+    if m.density is not None:
+        dens = m.density
+        curve["density"] = {"counts": np.asarray(dens["counts"])[r], "x_edges": dens["x_edges"],
+                            "z_edges": dens["z_edges"], "source": dens["source"],
+                            "t_first": dens["t_first"], "t_last": dens["t_last"]}
+    row["M_cylinder"] = (float(predicted_M(row["w"], row["S_3"], row["R_o"]))
+                         if np.isfinite(row["w"]) and row["R_o"] > 0 else float("nan"))
+    return row, curve
+
+
+def _judge(row: dict, run, m: RunMeasures, r: int, failed: dict) -> None:
+    """Set the row's ``used`` and ``excluded`` (the reasons it does not count for p_m, "; "-joined)."""
+    reasons = [f"{_REASON_FAILED}: {failed[r]}"] if r in failed else []
+    if not run.completed:
+        reasons.append(f"{_REASON_INCOMPLETE} (status {run.status}, last record t = {float(run.t[-1]):g})")
+    if not row["single_cluster"]:
+        first = int(np.argmax(m.checked & (m.n_clusters[:, r] != 1)))
+        reasons.append(f"{_REASON_SPLIT} ({row['max_n_clusters']} clusters at most, first at "
+                       f"t = {float(run.t[first]):g})")
+    if not all(np.isfinite(row[c]) for c in m.finite_columns):
+        reasons.append(_REASON_NONFINITE)
+    row["used"] = not reasons
+    row["excluded"] = "; ".join(reasons) if reasons else None
 
 
 def failed_replicas(run) -> dict:

@@ -7,7 +7,9 @@ A run folder that cannot be read is skipped with a warning naming it and the rea
 others are still tabulated and written, and the exit code is then 1 (:data:`EXIT_SKIPPED`).
 Groups are never pooled across unlike runs (:func:`taichi_school.analysis.table.group_rows`);
 each split the ``--group-by`` keys did not ask for is a warning naming the key, its values
-and the runs. The formats of the tables and files: :mod:`taichi_school.analysis.report`.
+and the runs; so is a set of run folders that are copies of one run
+(:mod:`taichi_school.analysis.duplicates`). The formats of the tables and files:
+:mod:`taichi_school.analysis.report`.
 """
 from __future__ import annotations
 
@@ -19,6 +21,7 @@ from ..analysis.table import (
     DEFAULT_FIT_RANGE,
     DEFAULT_WINDOW,
     CONTROL_PARAMETERS,
+    DUPLICATES,
     GROUP_KEYS,
     SHORT_WINDOW,
     SKIPPED,
@@ -66,10 +69,10 @@ def add_analyze_arguments(p) -> None:
     """Arguments of ``taichi-school analyze``."""
     add_common_arguments(p)
     p.add_argument("--group-by", default=",".join(GROUP_KEYS), metavar="KEYS",
-                   help="comma-separated state-point keys to group replicas by: N_u, lambda, zeta, N, "
+                   help=f"comma-separated state-point keys to group replicas by: {', '.join(GROUP_KEYS)}, N, "
                         "any model.* key (short or dotted: zeta, model.zeta, r_a), box.L, "
                         "integrator.dt, initial.* keys, ensemble.seed, seed, precision (default: "
-                        "N_u,lambda,zeta); 'none' for no groups. Groups are always split by N, box, "
+                        f"{','.join(GROUP_KEYS)}); 'none' for no groups. Groups are always split by N, box, "
                         "dt and window too, and by any other state-point key the runs differ in")
     p.add_argument("--out", default="analysis", metavar="PREFIX",
                    help="write PREFIX.csv (rows), PREFIX-groups.csv and PREFIX.json (default: analysis)")
@@ -127,9 +130,9 @@ def print_warning(message: str) -> None:
 
 def print_notes(analysis: Analysis) -> None:
     """The analysis's notes on stderr, except those already printed as warnings (a run
-    shorter than the window, a run skipped as unreadable)."""
+    shorter than the window, a run skipped as unreadable, copies of one run)."""
     for note in analysis.notes:
-        if SHORT_WINDOW not in note and SKIPPED not in note and "not pooled, grouped by" not in note:
+        if not any(w in note for w in (SHORT_WINDOW, SKIPPED, DUPLICATES, "not pooled, grouped by")):
             print(f"{PROG}: note: {note}", file=sys.stderr)
 
 
@@ -174,9 +177,15 @@ def cmd_analyze(args) -> int:
     print_notes(analysis)
     print_written(paths)
     if analysis.skipped:
-        n = len(analysis.skipped)
-        print(f"{PROG}: {n} run folder{'s' if n != 1 else ''} skipped (unreadable, see the "
-              f"warning{'s' if n != 1 else ''} above): "
-              + ", ".join(s["run"] for s in analysis.skipped), file=sys.stderr, flush=True)
+        print_skipped(analysis.skipped)
         return EXIT_SKIPPED
     return 0
+
+
+def print_skipped(skipped) -> None:
+    """The closing line naming the run folders left out as unreadable (``skipped``: dicts
+    with their ``run``), on stderr."""
+    n = len(skipped)
+    print(f"{PROG}: {n} run folder{'s' if n != 1 else ''} skipped (unreadable, see the "
+          f"warning{'s' if n != 1 else ''} above): " + ", ".join(s["run"] for s in skipped),
+          file=sys.stderr, flush=True)

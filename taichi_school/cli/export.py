@@ -3,13 +3,16 @@
 ``taichi-school export RUN_OR_SWEEP [--format csv|parquet] [-o PATH]`` writes one tidy
 table of the scalar observables, one row per (run, replica, record)
 (:mod:`taichi_school.analysis.export`), and prints the path written and its row count on
-stderr.
+stderr. As in ``analyze``, a run folder among several that cannot be read is skipped with a
+warning naming it and the reason; the others are written, and the exit code is then 1
+(:data:`~taichi_school.cli.analyze.EXIT_SKIPPED`).
 """
 from __future__ import annotations
 
 import sys
 
 from ..files import display_path
+from .analyze import EXIT_SKIPPED, print_skipped, print_warning
 from .common import PROG
 
 FORMATS = ("csv", "parquet")
@@ -27,9 +30,15 @@ def add_export_arguments(p) -> None:
 
 
 def cmd_export(args) -> int:
-    """``taichi-school export``: write the table, print ``wrote PATH (K rows)`` on stderr."""
+    """``taichi-school export``: write the table, print ``wrote PATH (K rows)`` on stderr.
+    Returns 0, or :data:`~taichi_school.cli.analyze.EXIT_SKIPPED` when some run folders could
+    not be read (each named in a warning; the others are written)."""
     from ..analysis.export import export
-    path, rows = export(args.folder, args.format, args.output)
+    skipped: list = []
+    path, rows = export(args.folder, args.format, args.output, warn=print_warning, skipped=skipped)
     print(f"{PROG}: wrote {display_path(path)} ({rows} row{'s' if rows != 1 else ''})",
           file=sys.stderr, flush=True)
+    if skipped:
+        print_skipped(skipped)
+        return EXIT_SKIPPED
     return 0

@@ -8,11 +8,11 @@ from pathlib import Path
 
 from ..errors import UsageError
 from ..render.camera import parse_camera, parse_size
-from ..render.presets import DEFAULT_CAMERA, preset_names
+from ..cameras import DEFAULT_CAMERA, preset_names
 from ..files import display_path
-from ..render.figure import SCALES, snapshot_figure
+from ..render.figure import SCALES, SnapshotOptions, snapshot_figure
 from ..render.media import check_movie_size
-from ..render.rerender import render_run
+from ..render.rerender import RenderOptions, render_run
 from ..render.renderer import SUPERSAMPLE
 from .common import PROG
 
@@ -113,10 +113,11 @@ def cmd_render(args) -> int:
     replicas = None
     if args.replica:
         replicas = "all" if "all" in args.replica else args.replica
-    written = render_run(folder, args.out, camera=camera, every=args.every, size=size,
-                         replicas=replicas, state=Path(args.state) if args.state else None,
-                         times=args.times, movie=args.movie, fps=args.fps, quality=args.quality,
-                         supersample=args.supersample, log=print_message, threads=args.threads)
+    options = RenderOptions(camera=camera, every=args.every, size=size, replicas=replicas,
+                            times=args.times, movie=args.movie, fps=args.fps, quality=args.quality,
+                            supersample=args.supersample, threads=args.threads)
+    written = render_run(folder, args.out, options, state=Path(args.state) if args.state else None,
+                         log=print_message)
     for path in written:
         print(path)
     return 0
@@ -155,10 +156,11 @@ def cmd_figure(args) -> int:
         raise UsageError("--columns must be >= 1")
     if args.replica < 0:
         raise UsageError("--replica must be >= 0")
-    out = snapshot_figure(args.runs, args.out, replica=args.replica,
-                          panel_size=parse_size(args.panel_size, "--panel-size"),
-                          columns=args.columns, camera=parse_camera(args.camera) if args.camera else None,
-                          supersample=args.supersample, title=args.title, legend=args.legend,
-                          scale=args.scale, warn=print_warning, threads=args.threads)
+    options = SnapshotOptions(replica=args.replica, panel_size=parse_size(args.panel_size, "--panel-size"),
+                              columns=args.columns,
+                              camera=parse_camera(args.camera) if args.camera else None,
+                              supersample=args.supersample, title=args.title, legend=args.legend,
+                              scale=args.scale, threads=args.threads)
+    out = snapshot_figure(args.runs, args.out, options, warn=print_warning)
     print_message(f"wrote {display_path(out)}")
     return 0

@@ -26,7 +26,7 @@ def parse_overrides(items) -> dict[str, str]:
 def load_run_config(source: str | None, overrides: dict):
     """(config, run folder or None) for CONFIG: a YAML file, a shipped name, or a run folder."""
     from ..config import load_config
-    from ..run.meta import read_run_json
+    from ..runfolder import read_run_json
     if source is None:
         return load_config("quickstart", overrides), None
     path = Path(source).expanduser()

@@ -7,56 +7,56 @@ import sys
 from .common import PROG
 
 
-SLURM_OPTIONS = ("partition", "time_min", "cpus_per_task", "mem_gb", "account")
+def add_executor_arguments(p: argparse.ArgumentParser) -> None:
+    """``--executor`` (a registered executor's name) and, per executor, a group of its flags.
+
+    A flag two executors declare is added once, in the first one's group; its value
+    reaches both."""
+    from ..sweep.registry import DEFAULT_EXECUTOR, executor_classes
+    classes = executor_classes()
+    p.add_argument("--executor", choices=[c.name for c in classes], default=DEFAULT_EXECUTOR,
+                   help="; ".join(f"{c.name}: {c.help}" + (" (default)" if c.name == DEFAULT_EXECUTOR else "")
+                                  for c in classes))
+    added = set()
+    for cls in classes:
+        flags = [a for a in cls.arguments if a.flag not in added]
+        if not flags:
+            continue
+        fields = cls.Options.model_fields if cls.Options is not None else {}
+        over = [a.flag for a in cls.arguments if a.dest in fields]
+        note = (f"; the sweep file's {cls.name}: section gives the defaults of {', '.join(over)}"
+                if over else "")
+        g = p.add_argument_group(f"{cls.name} executor", f"with --executor {cls.name}{note}")
+        for a in flags:
+            a.add_to(g)
+            added.add(a.flag)
 
 
-def add_slurm_options(p: argparse.ArgumentParser) -> None:
-    """The flags that override a sweep file's ``slurm:`` section (:data:`SLURM_OPTIONS`)."""
-    g = p.add_argument_group("slurm options (override the sweep file's slurm: section)")
-    g.add_argument("--partition")
-    g.add_argument("--time-min", type=int, dest="time_min", metavar="MIN")
-    g.add_argument("--cpus-per-task", type=int, dest="cpus_per_task", metavar="N")
-    g.add_argument("--mem-gb", type=float, dest="mem_gb", metavar="GB")
-    g.add_argument("--account")
-
-
-def slurm_options(args: argparse.Namespace) -> dict:
-    return {k: getattr(args, k) for k in SLURM_OPTIONS}
+def executor_settings(args: argparse.Namespace) -> dict:
+    """The values of the flags of the executor ``args.executor`` names, by setting name."""
+    from ..sweep.registry import get_executor
+    return {a.dest: getattr(args, a.dest) for a in get_executor(args.executor).arguments}
 
 
 def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", metavar="FILE", help="sweep file (YAML: base config, grid, samples ...)")
     p.add_argument("--out", metavar="DIR", help="the sweep's data space (default: renders/sweeps/<name>)")
-    p.add_argument("--executor", choices=("local", "slurm"), default="local",
-                   help="local: worker processes on this machine (default); slurm: a SLURM job array")
-    p.add_argument("--jobs", type=int, metavar="K",
-                   help="local: jobs run at once (default: the file's local.jobs, else one per core); "
-                        "the cores are split between them")
     p.add_argument("--scale", metavar="NAME", help="a named scale of the file (its scales: section)")
-    p.add_argument("--wait", action="store_true",
-                   help="slurm: block until every job has ended, then print the status table")
     p.add_argument("--dry-run", action="store_true",
                    help="print the jobs, their agent-steps and the time estimate; run nothing")
     p.add_argument("--rate", type=float, metavar="AGENT_STEPS_PER_S",
                    help="the rate the --dry-run estimate uses (default: measured, else the benchmark)")
-    p.add_argument("--progress", choices=("auto", "bar", "log", "none"), default="auto",
-                   help="progress display of the local executor (default: auto)")
-    add_slurm_options(p)
+    add_executor_arguments(p)
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from ..errors import UsageError
     from ..sweep import run_sweep
-    if args.jobs is not None and args.jobs < 1:
-        raise UsageError(f"--jobs {args.jobs}: must be >= 1")
-    options = slurm_options(args)
-    result = run_sweep(args.file, args.out, executor=args.executor, jobs=args.jobs, wait=args.wait,
-                       dry_run=args.dry_run, scale=args.scale, progress=args.progress,
-                       rate=args.rate, slurm_options=options)
+    result = run_sweep(args.file, args.out, executor=args.executor, dry_run=args.dry_run,
+                       scale=args.scale, rate=args.rate, **executor_settings(args))
     if result.text:
         print(result.text)
         return result.exit_code
-    if args.executor == "local" or args.wait:
+    if result.finished:
         return _print_status(result.plan.folder) if result.exit_code == 0 else result.exit_code
     return result.exit_code
 
@@ -101,17 +101,11 @@ def add_reproduce_arguments(p: argparse.ArgumentParser) -> None:
                    help="smoke (minutes, proves the pipeline; default), laptop (N = 3000, hours on 2 "
                         "cores) or paper (the paper's sweep)")
     p.add_argument("--out", metavar="DIR", help="output folder (default: renders/reproduce/<fig>-<scale>; the runs go to DIR/sweep; with all, DIR/<fig>-<scale>)")
-    p.add_argument("--executor", choices=("local", "slurm"), default="local")
-    p.add_argument("--jobs", type=int, metavar="K",
-                   help="local: jobs run at once (default: one per core; the cores are split between them)")
-    p.add_argument("--wait", action="store_true", help="slurm: wait for the jobs, then draw")
     p.add_argument("--dry-run", action="store_true", help="print the jobs, agent-steps and time estimate")
-    p.add_argument("--progress", choices=("auto", "bar", "log", "none"), default="auto")
-    add_slurm_options(p)
+    add_executor_arguments(p)
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from ..reproduce import reproduce
-    options = slurm_options(args)
-    return reproduce(args.figure, args.scale, out=args.out, executor=args.executor, jobs=args.jobs,
-                     wait=args.wait, dry_run=args.dry_run, progress=args.progress, slurm_options=options)
+    return reproduce(args.figure, args.scale, out=args.out, executor=args.executor,
+                     dry_run=args.dry_run, **executor_settings(args))

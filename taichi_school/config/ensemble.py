@@ -70,13 +70,16 @@ class PerReplica:
 @dataclass(frozen=True)
 class ControlParameter:
     """One per-replica control parameter: its YAML ``key`` (``"lambda"``), the
-    ``attr`` of the model section (``"lambda_"``), the ``element`` type of one value
-    and the numpy ``dtype`` of its :func:`replica_parameters` array."""
+    ``attr`` of the model section (``"lambda_"``), the ``element`` type of one value,
+    the numpy ``dtype`` of its :func:`replica_parameters` array, its ``default`` (the
+    field's scalar default) and its ``description`` (the field's: meaning and units)."""
 
     key: str
     attr: str
     element: Any
     dtype: type
+    default: Any = None
+    description: str = ""
 
 
 def _base_type(annotation):
@@ -94,7 +97,8 @@ def control_parameters(model_section: type) -> tuple[ControlParameter, ...]:
         if any(m is PER_REPLICA for m in field.metadata):
             element = get_args(field.annotation)[0]
             dtype = np.int32 if _base_type(element) is int else np.float64
-            table.append(ControlParameter(field.alias or attr, attr, element, dtype))
+            table.append(ControlParameter(field.alias or attr, attr, element, dtype, field.get_default(),
+                                          field.description or ""))
     return tuple(table)
 
 

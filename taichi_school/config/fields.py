@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import os
+import unicodedata
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -96,11 +97,18 @@ Range = Annotated[list_of(Number, min_length=2, max_length=2), rule("not_increas
 
 
 def _run_name(v: str) -> bool:
-    return bool(v.strip()) and v not in (".", "..") and "/" not in v and "\\" not in v
+    return (bool(v.strip()) and v not in (".", "..") and "/" not in v and "\\" not in v
+            and not any(unicodedata.category(c) in _CONTROLS for c in v))
 
+
+#: Unicode categories a run name may not hold: control characters (C0, DEL, C1: a newline,
+#: an ANSI escape) and line or paragraph separators. The name becomes a folder name and is
+#: printed on the terminal, where they would break lines or restyle it.
+_CONTROLS = frozenset(("Cc", "Zl", "Zp"))
 
 RunName = Annotated[Optional[Annotated[str, Field(strict=True)]], rule("run_name", _run_name),
-                    expected("a non-empty string without '/' or '\\' (it names the run folder)")]
+                    expected("a non-empty string without '/', '\\' or control characters (a newline, "
+                             "an escape ...; it names the run folder)")]
 FilePath = Annotated[Optional[Annotated[str, Field(strict=True, min_length=1),
                                         expected("a path (a string)")]],
                      BeforeValidator(lambda v: os.fspath(v) if isinstance(v, os.PathLike) else v)]

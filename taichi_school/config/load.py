@@ -187,6 +187,9 @@ def _yaml_load(text: str, source: str | None = None):
     except ConfigError as exc:
         raise ConfigError(exc.problems, source) from None
     except (yaml.YAMLError, ValueError) as exc:
+        for mark in (getattr(exc, "context_mark", None), getattr(exc, "problem_mark", None)):
+            if isinstance(mark, yaml.error.Mark):  # line and column only, never the file's lines
+                mark.buffer = None  # (libyaml's marks carry none)
         raise ConfigError(f"not valid YAML: {exc}".replace("\n", " "), source) from None
 
 
@@ -309,9 +312,19 @@ def _read_source(source) -> tuple[dict, str, str | None]:
     if data is None or (isinstance(data, Mapping) and not data):
         raise ConfigError(EMPTY_CONFIG, label)
     if not isinstance(data, Mapping):
-        raise ConfigError(f"the file must hold a mapping of sections (model, box, ...), not "
-                          f"{format_value(data)}", label)
+        # Named by its kind only: the file may be anyone's (a system file), its text is not echoed.
+        raise ConfigError(f"not a YAML config: it holds {_kind_of(data)}; a config file must hold "
+                          "a mapping of sections (model, box, ...)", label)
     return dict(data), stem, label
+
+
+def _kind_of(value) -> str:
+    """What a YAML document that is not a mapping is, in words (not its content)."""
+    if isinstance(value, str):
+        return "plain text (one YAML string)"
+    if isinstance(value, (list, tuple)):
+        return f"a list of {len(value)} item{'s' if len(value) != 1 else ''}"
+    return f"a single value (a YAML {type(value).__name__})"
 
 
 # --------------------------------------------------------------------------- overrides

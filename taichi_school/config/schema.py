@@ -30,7 +30,7 @@ from pydantic import (AfterValidator, BaseModel, BeforeValidator, ConfigDict, Fi
 
 from ..errors import ConfigError
 from ..kernels.limits import MAX_INTERACTION_CAPACITY
-from ..render.presets import DEFAULT_CAMERA, check_run_camera
+from ..cameras import DEFAULT_CAMERA, check_run_camera
 from . import ensemble
 from . import identity as run_identity
 from .ensemble import PerReplica
@@ -62,20 +62,28 @@ class _Section(BaseModel):
 
 class ModelConfig(_Section):
     """Parameters of Eq. (1) (lengths in r_e, time in tau0); defaults are the paper's.
-    ``PerReplica`` fields are the ensemble's control parameters (:mod:`.ensemble`)."""
+    ``PerReplica`` fields are the ensemble's control parameters (:mod:`.ensemble`). A field's
+    ``description`` (meaning, units) is its one text: the configuration table and the HDF5
+    attributes read it; docs/model.md's parameter table is held to it by a test."""
 
-    N: PosInt = 3000
-    N_u: Annotated[PerReplica[integer(ge=1, le=MAX_INTERACTION_CAPACITY)], note("(the compiled maximum)")] = 3
-    lambda_: PerReplica[NonNegFloat] = Field(9.0, alias="lambda")
-    zeta: PerReplica[NonNegFloat] = 0.5
-    r_e: PosFloat = 1.0
-    r_b: PosFloat = 2.0 / 3.0
-    r_a: PosFloat = 5.0
-    v0: PosFloat = 1.0
-    v_r: PosFloat = 1.0
-    v_a: PosFloat = 5.0
-    tau: PosFloat = 0.1
-    tau0: PosFloat = 1.0
+    N: PosInt = Field(3000, description="number of agents N")
+    N_u: Annotated[PerReplica[integer(ge=1, le=MAX_INTERACTION_CAPACITY)], note("(the compiled maximum)")] = Field(
+        3, description="interaction capacity, the most neighbours in L_i, the nearest agents within r_e that agent "
+        f"i aligns with and is repelled by (dimensionless, 1..{MAX_INTERACTION_CAPACITY})")
+    lambda_: PerReplica[NonNegFloat] = Field(9.0, alias="lambda", description=(
+        "attraction strength while on: the value of Lambda_i(t) while agent i's attraction timer is on "
+        "(dimensionless)"))
+    zeta: PerReplica[NonNegFloat] = Field(0.5, description=(
+        "gravity (vertical damping): the coefficient of the gravity term -zeta v_{z,i} e_z, which damps the "
+        "vertical velocity only (dimensionless)"))
+    r_e: PosFloat = Field(1.0, description="interaction radius r_e, the unit of length (1.5 body lengths) [r_e]")
+    r_b: PosFloat = Field(2.0 / 3.0, description="excluded-volume radius r_b, g(r) = r_b/r inside it [r_e]")
+    r_a: PosFloat = Field(5.0, description="attraction radius r_a (the shell A_i: r_e < r <= r_a) [r_e]")
+    v0: PosFloat = Field(1.0, description="preferred speed v0 [r_e/tau0]")
+    v_r: PosFloat = Field(1.0, description="repulsion speed v_r [r_e/tau0]")
+    v_a: PosFloat = Field(5.0, description="attraction speed v_a [r_e/tau0]")
+    tau: PosFloat = Field(0.1, description="attraction period tau, a whole number of steps dt [tau0]")
+    tau0: PosFloat = Field(1.0, description="relaxation time tau0, the unit of time [tau0]")
 
     @model_validator(mode="after")
     def _lengths(self):
@@ -92,16 +100,18 @@ class ModelConfig(_Section):
 class BoxConfig(_Section):
     """Periodic box lengths (L_x, L_y, L_z)."""
 
-    L: list_of(PosFloat, min_length=3, max_length=3) = Field(default_factory=lambda: [40.0, 40.0, 50.0])
+    L: list_of(PosFloat, min_length=3, max_length=3) = Field(default_factory=lambda: [40.0, 40.0, 50.0], description=(
+        "periodic box lengths [L_x, L_y, L_z], each >= 3 r_e, min(L)/2 >= r_a [r_e]"))
 
 
 class IntegratorConfig(_Section):
     """Classical RK4 with step ``dt``, for ``t_end`` time units or ``steps`` steps
     (at most one of them; neither means t_end = 3000)."""
 
-    dt: PosFloat = 0.005
-    t_end: Optional[PosFloat] = None
-    steps: Optional[NonNegInt] = None
+    dt: PosFloat = Field(0.005, description="RK4 time step dt [tau0]")
+    t_end: Optional[PosFloat] = Field(
+        None, description=f"run length (default {DEFAULT_T_END:g} when steps is not given) [tau0]")
+    steps: Optional[NonNegInt] = Field(None, description="run length in RK4 steps (instead of t_end)")
 
     @model_validator(mode="before")
     @classmethod
@@ -134,21 +144,20 @@ class IntegratorConfig(_Section):
 
 
 class InitialConfig(_Section):
-    """Initial condition (docs/model.md §4): ``sphere`` (uniform in a ball, all moving along
-    ``heading`` at speed v0), ``random`` (uniform in the box, random directions) or
-    ``file`` (positions and velocities, optionally attraction and timer, from an .npz
-    state file such as a ``checkpoint.npz``).
+    """Initial condition (docs/model.md §4); a state file (``file``) may also carry each agent's
+    attraction and timer. ``path`` is used as given (relative to the current directory)."""
 
-    ``path`` is used as given: a relative path is relative to the current directory.
-    """
-
-    kind: Literal["sphere", "random", "file"] = "sphere"
-    radius: Optional[PosFloat] = None
-    centre: Optional[Vector3] = None
+    kind: Literal["sphere", "random", "file"] = Field("sphere", description=(
+        "sphere (uniform in a ball, all along heading), random (uniform in the box) or file"))
+    radius: Optional[PosFloat] = Field(
+        None, description="sphere radius (default: the radius that holds N at initial.density) [r_e]")
+    centre: Optional[Vector3] = Field(None, description="sphere centre (default: the box centre) [r_e]")
     heading: Annotated[Vector3, rule("all_zero", any), note(", not all zero")] = Field(
-        default_factory=lambda: [1.0, 0.0, 0.0])
-    density: PosFloat = 1.0
-    path: FilePath = None
+        default_factory=lambda: [1.0, 0.0, 0.0],
+        description="direction of every agent's initial velocity (speed v0), sphere only")
+    density: PosFloat = Field(1.0, description="agents per r_e^3 when radius is not given [1/r_e^3]")
+    path: FilePath = Field(None, description=(
+        "kind file: an .npz state file (positions, velocities; e.g. a checkpoint.npz)"))
 
     @model_validator(mode="before")
     @classmethod
@@ -203,15 +212,14 @@ class InitialConfig(_Section):
 
 
 class EnsembleConfig(_Section):
-    """``replicas`` per grid point, the base ``seed``, an optional ``grid`` of
-    control parameters (any of the keys N_u, lambda, zeta, each a non-empty list) and
-    ``first_sample``, the sample index of replica 0 (a sweep job holding samples 8-15
-    of its state point has ``first_sample: 8``; left out of the config's dict at 0)."""
+    """Replicas, seeds and the grid of control parameters (:mod:`.ensemble`); ``first_sample``
+    is left out of the config's dict at 0."""
 
-    replicas: PosInt = 1
-    seed: NonNegInt = 0
-    grid: ensemble.grid_field_type(ModelConfig) = None
-    first_sample: NonNegInt = 0
+    replicas: PosInt = Field(1, description="replicas per grid point, run side by side in the same kernel launches")
+    seed: NonNegInt = Field(0, description="base seed: replica r uses SeedSequence([seed, first_sample + r])")
+    grid: ensemble.grid_field_type(ModelConfig) = Field(None, description=(
+        "control parameters to grid over ({zeta: [...], N_u: [...], lambda: [...]}); Cartesian product x replicas"))
+    first_sample: NonNegInt = Field(0, description="sample index of replica 0 (a sweep job holding samples 8-15 has 8)")
 
     @model_serializer(mode="wrap")
     def _omit_first_sample(self, handler):
@@ -224,79 +232,74 @@ class EnsembleConfig(_Section):
 class BackendConfig(_Section):
     """Taichi backend: ``arch``, ``precision`` (f64 default) and CPU ``threads``."""
 
-    arch: Arch = "cpu"
-    precision: Precision = "f64"
-    threads: Optional[PosInt] = None
+    arch: Arch = Field("cpu", description="cpu, cuda, vulkan or metal (the same kernels on each)")
+    precision: Precision = Field("f64", description="f64 (default) or f32")
+    threads: Optional[PosInt] = Field(None, description="CPU threads (default: Taichi's choice)")
 
 
 class OutputConfig(_Section):
-    """What ``taichi-school run`` records: observables every ``observe_every`` and
-    trajectory frames every ``trajectory_every`` time units (None: no trajectory),
-    a checkpoint every ``checkpoint_every`` wall-clock seconds, clusters linked
-    within ``cluster_link_distance`` (None: model.r_a)."""
+    """What ``taichi-school run`` records, and how often."""
 
-    observe_every: PosFloat = 1.0
-    trajectory_every: Optional[PosFloat] = 10.0
-    checkpoint_every: PosFloat = 300.0
-    cluster_link_distance: Optional[PosFloat] = None
+    observe_every: PosFloat = Field(1.0, description="time between two observables.h5 records [tau0]")
+    trajectory_every: Optional[PosFloat] = Field(
+        10.0, description="time between two trajectory GSD frames (null: no trajectory) [tau0]")
+    checkpoint_every: PosFloat = Field(300.0, description="wall-clock time between two checkpoints [s]")
+    cluster_link_distance: Optional[PosFloat] = Field(
+        None, description="link distance of the cluster count (default: model.r_a) [r_e]")
 
 
 class RenderConfig(_Section):
-    """Pictures and movies: a frame every ``every`` time units (None: no movie),
-    ``size`` [width, height] pixels, ``fps``, encoder ``quality`` 1..10 and
-    single snapshots at ``snapshot_times``; ``replicas``: which replicas are drawn
-    ("first": replica 0 only, the default; "all"; or a list of indices), see
-    :mod:`taichi_school.render` for the file names; ``camera``: the view of the
-    movie and the stills, a preset name or a mapping such as ``{preset: top,
-    distance: 30}`` (:mod:`taichi_school.render.presets`)."""
+    """Pictures and movies (file names: :mod:`taichi_school.render`; the camera presets:
+    :mod:`taichi_school.cameras`)."""
 
-    every: Optional[PosFloat] = None
+    every: Optional[PosFloat] = Field(None, description="time between two movie frames (null: no movie) [tau0]")
     size: Annotated[list_of(integer(gt=0), min_length=2, max_length=2),
                     rule("odd_size", lambda v: v[0] % 2 == 0 and v[1] % 2 == 0),
                     note(", both even (an H.264 movie in yuv420p cannot have an odd side), e.g. [640, 360]")
-                    ] = Field(default_factory=lambda: [1280, 720])
-    fps: PosInt = 30
-    quality: integer(ge=1, le=10) = 7
-    snapshot_times: list_of(NonNegFloat) = Field(default_factory=list)
+                    ] = Field(default_factory=lambda: [1280, 720],
+                              description="[width, height] of movie and stills, both even [pixels]")
+    fps: PosInt = Field(30, description="movie frames per second [1/s]")
+    quality: integer(ge=1, le=10) = Field(7, description="encoder quality 1..10")
+    snapshot_times: list_of(NonNegFloat) = Field(
+        default_factory=list, description="times of extra stills snapshot-t<time>.png [tau0]")
     replicas: Annotated[Union[Literal["first", "all"], list_of(NonNegInt, min_length=1)],
                         AfterValidator(lambda v: v if isinstance(v, str) else sorted(set(v))),
                         expected("'first', 'all' or a non-empty list of replica indices (integers >= 0)")
-                        ] = "first"
-    camera: Annotated[Union[str, dict], BeforeValidator(check_run_camera)] = DEFAULT_CAMERA
+                        ] = Field("first", description="replicas drawn: first, all or a list of indices")
+    camera: Annotated[Union[str, dict], BeforeValidator(check_run_camera)] = Field(DEFAULT_CAMERA, description=(
+        "view: a preset name (default, top, side, front ...) or {preset: top, distance: 30}"))
 
 
 class AnalysisConfig(_Section):
-    """Measurements made during the run (:mod:`taichi_school.writers.analysis_h5`), into
-    ``analysis.h5`` of the run folder; every one is off (None) by default.
-
-    - ``msd_every``: time between two samples of c_z (cluster-relative heights) fed to the
-      multiple-tau correlator of the vertical MSD (a multiple of integrator.dt; lags from
-      ``msd_every`` up to the run length); ``msd_per_level`` values per level (even, >= 4)
-      and ``msd_levels`` levels (None: as many as the run needs).
-    - ``density_every``: time between two snapshots added to the cross-section density map
-      f(x_P, z) on ``density_bins`` ([n_x, n_z] or one n for both) over ``density_x_range``
-      and ``density_z_range`` (r_e, relative to the centre of mass).
-    - ``swirl_every``: time between two records of the agents' mean swirl weight
-      w = |v_phi|/sqrt(v_r^2 + v_phi^2) about the vortex axis (rotating-cylinder theory).
-    - ``start``: the MSD correlator and the density map take samples from t >= start only
-      (e.g. 2500 for the paper's origins t0 >= 2500); the swirl series is recorded throughout.
+    """Measurements made during the run (:mod:`taichi_school.writers.analysis_h5`), into the run
+    folder's ``analysis.h5``, each off (None) by default. The MSD correlator (lags from ``msd_every``
+    up to the run length) and the density map take samples from t >= ``start`` only (e.g. 2500 for
+    the paper's origins t0 >= 2500); the swirl series (rotating-cylinder theory) is recorded throughout.
 
     A section equal to these defaults is left out of :meth:`RunConfig.to_dict` (and so of
     the hash), so configs that do not use it keep their run folders.
     """
 
-    start: NonNegFloat = 0.0
-    msd_every: Optional[PosFloat] = None
-    msd_levels: Optional[PosInt] = None
+    start: NonNegFloat = Field(0.0, description="the MSD and density measurements take samples from t >= start [tau0]")
+    msd_every: Optional[PosFloat] = Field(None, description=(
+        "time between two samples of c_z (cluster-relative heights) for the vertical MSD (null: off) [tau0]"))
+    msd_levels: Optional[PosInt] = Field(
+        None, description="levels of the multiple-tau correlator (null: as many as the run needs)")
     msd_per_level: Annotated[integer(ge=4, multiple_of=2), note(
-        "(values kept per level of the multiple-tau correlator, block factor 2)")] = 16
-    density_every: Optional[PosFloat] = None
+        "(values kept per level of the multiple-tau correlator, block factor 2)")] = Field(
+        16, description="values per correlator level (even, >= 4)")
+    density_every: Optional[PosFloat] = Field(
+        None, description="time between two snapshots of the density map f(x_P, z) (null: off) [tau0]")
     density_bins: Annotated[Union[PosInt, list_of(PosInt, min_length=2, max_length=2)],
                             AfterValidator(lambda v: [v, v] if isinstance(v, int) else v),
-                            note("([n_x, n_z])")] = Field(default_factory=lambda: [60, 60])
-    density_x_range: Range = Field(default_factory=lambda: [-15.0, 15.0])
-    density_z_range: Range = Field(default_factory=lambda: [-15.0, 15.0])
-    swirl_every: Optional[PosFloat] = None
+                            note("([n_x, n_z])")] = Field(default_factory=lambda: [60, 60],
+                                                          description="bins of the density map, [n_x, n_z] or one n")
+    density_x_range: Range = Field(default_factory=lambda: [-15.0, 15.0],
+                                   description="x_P range of the density map, about the centre of mass [r_e]")
+    density_z_range: Range = Field(default_factory=lambda: [-15.0, 15.0],
+                                   description="z range of the density map, about the centre of mass [r_e]")
+    swirl_every: Optional[PosFloat] = Field(None, description=(
+        "time between two records of the mean swirl weight w = abs(v_phi)/sqrt(v_r^2 + v_phi^2) (null: off) [tau0]"))
 
     @property
     def enabled(self) -> bool:
@@ -315,16 +318,17 @@ class RunConfig(_Section):
     """A whole run. Build it with :func:`~taichi_school.config.load_config`; it is
     immutable (:func:`~taichi_school.config.with_overrides` gives a changed copy)."""
 
-    name: RunName = None
-    model: ModelConfig = Field(default_factory=ModelConfig)
-    box: BoxConfig = Field(default_factory=BoxConfig)
-    integrator: IntegratorConfig = Field(default_factory=IntegratorConfig)
-    initial: InitialConfig = Field(default_factory=InitialConfig)
-    ensemble: EnsembleConfig = Field(default_factory=EnsembleConfig)
-    backend: BackendConfig = Field(default_factory=BackendConfig)
-    output: OutputConfig = Field(default_factory=OutputConfig)
-    render: RenderConfig = Field(default_factory=RenderConfig)
-    analysis: AnalysisConfig = Field(default_factory=AnalysisConfig)
+    name: RunName = Field(None, description=(
+        "the run's name (folder renders/<name>-<hash8>/); default: the config file's stem"))
+    model: ModelConfig = Field(default_factory=ModelConfig, description="the parameters of Eq. (1)")
+    box: BoxConfig = Field(default_factory=BoxConfig, description="the periodic box")
+    integrator: IntegratorConfig = Field(default_factory=IntegratorConfig, description="time step and run length")
+    initial: InitialConfig = Field(default_factory=InitialConfig, description="the initial condition")
+    ensemble: EnsembleConfig = Field(default_factory=EnsembleConfig, description="replicas, seeds and the grid")
+    backend: BackendConfig = Field(default_factory=BackendConfig, description="where the kernels run")
+    output: OutputConfig = Field(default_factory=OutputConfig, description="what the run records")
+    render: RenderConfig = Field(default_factory=RenderConfig, description="pictures and movies")
+    analysis: AnalysisConfig = Field(default_factory=AnalysisConfig, description="online measurements")
 
     @model_serializer(mode="wrap")
     def _omit_default_analysis(self, handler):

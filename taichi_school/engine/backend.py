@@ -37,6 +37,9 @@ PRECISIONS = ("f64", "f32")
 
 @dataclass(frozen=True)
 class BackendSettings:
+    """The settings Taichi was initialised with (``cfg.backend``'s): ``arch`` ("cpu",
+    "cuda", "vulkan", "metal"), ``precision`` ("f64", "f32"), ``threads`` (the CPU thread
+    pool; None: every core) and ``debug`` (Taichi's bounds checks)."""
     arch: str = "cpu"
     precision: str = "f64"
     threads: int | None = None
@@ -86,64 +89,108 @@ def kernel_cache_dir(taichi_version: str) -> str:
     return os.path.join(base, "taichi-school", f"taichi-{taichi_version}")
 
 
-def init_taichi(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
-                debug: bool = False) -> BackendSettings:
-    """Initialise Taichi once for ``arch`` ("cpu", "cuda", "vulkan", "metal").
-
-    ``precision`` ("f64" or "f32") becomes Taichi's ``default_fp``, so float
-    literals in kernels follow the field precision. ``threads`` caps the CPU
-    thread pool (ignored on GPUs). Returns the active settings.
-    """
-    global _current
-    ti = import_taichi()
-
+def _check_names(arch: str, precision: str) -> None:
+    """Raise ValueError for an ``arch`` or ``precision`` that is not one of
+    :data:`ARCHES` or :data:`PRECISIONS`."""
     if arch not in ARCHES:
         raise ValueError(f"backend.arch = {arch!r} is not one of {', '.join(ARCHES)}")
     if precision not in PRECISIONS:
         raise ValueError(f"backend.precision = {precision!r} is not one of {', '.join(PRECISIONS)}")
-    wanted = BackendSettings(arch, precision, threads, debug)
-    if _current == wanted:
-        return _current
-    kwargs = dict(
+
+
+def _init_options(ti, wanted: BackendSettings) -> dict:
+    """The keyword arguments of ``ti.init`` for ``wanted``."""
+    arch = wanted.arch
+    options = dict(
         arch=getattr(ti, arch),
-        default_fp=ti.f64 if precision == "f64" else ti.f32,
+        default_fp=ti.f64 if wanted.precision == "f64" else ti.f32,
         default_ip=ti.i32,
-        debug=debug,
+        debug=wanted.debug,
         log_level=ti.WARN,
         offline_cache=True,
     )
     if not os.environ.get(CACHE_VARIABLE):  # (where it is set, Taichi reads it, and warns if told again)
-        kwargs["offline_cache_file_path"] = kernel_cache_dir(".".join(map(str, ti.__version__)))
-    if threads is not None and arch == "cpu":
-        kwargs["cpu_max_num_threads"] = int(threads)
+        options["offline_cache_file_path"] = kernel_cache_dir(".".join(map(str, ti.__version__)))
+    if wanted.threads is not None and arch == "cpu":
+        options["cpu_max_num_threads"] = int(wanted.threads)
     if arch == "cpu":
-        # Taichi's own CFG passes (store-to-load forwarding, dead stores) took 6.5 of the 12 s
-        # that the CPU stepping kernel of a new grid compiled in, and grow faster than the
-        # kernel; without them it compiles in 5 s, the steps run as fast (LLVM does that work
-        # too) and give the same bits, and the rasteriser's kernel too runs as fast
-        # (benchmarks/render.py, two paired rounds; measured, issue 11). GPUs keep Taichi's
-        # default.
-        kwargs["cfg_optimization"] = False
-    if precision == "f64" and arch == "metal":
+        # Taichi's own CFG passes (store-to-load forwarding, dead stores) took half the
+        # compile time of the CPU stepping kernel; LLVM does the same work, so without them
+        # the kernels compile faster, run as fast and give the same bits. GPUs keep
+        # Taichi's default.
+        options["cfg_optimization"] = False
+    return options
+
+
+def _check_float64(arch: str, precision: str) -> None:
+    """Raise ValueError when ``precision`` is "f64" and the ``arch`` device has no float64."""
+    if precision != "f64":
+        return
+    if arch == "metal":
         # Metal has no float64 at all; fail here rather than deep inside a kernel compile.
         raise ValueError("backend.precision = 'f64' is not supported on arch 'metal'; use 'f32'")
-    if precision == "f64" and arch == "vulkan":
+    if arch == "vulkan":
         # Ask the device (engine.devices): many Vulkan devices run f64, some do not.
         from .devices import vulkan_capabilities
         caps = vulkan_capabilities()
         if caps is not None and not caps.get("spirv_has_float64"):
             raise ValueError("backend.precision = 'f64': this Vulkan device has no float64 "
                              "(spirv_has_float64 = 0); use backend.precision = 'f32'")
-    _quiet_init(ti, **kwargs)
-    global _generation
-    _generation += 1
-    actual = ti.lang.impl.current_cfg().arch
-    if arch != "cpu" and actual == ti.cpu:
-        # Taichi silently falls back to the CPU when the device is missing;
-        # a user who asked for a GPU must be told.
-        _current = None
+
+
+def _check_device_found(ti, arch: str) -> None:
+    """Raise RuntimeError when Taichi, asked for ``arch``, started on the CPU instead (it
+    falls back silently when the device is missing; a user who asked for a GPU must be
+    told)."""
+    if arch != "cpu" and ti.lang.impl.current_cfg().arch == ti.cpu:
         raise RuntimeError(f"backend.arch = {arch!r} was requested but Taichi found no such device "
                            "(it fell back to the CPU); choose backend.arch = 'cpu'")
+
+
+def init_taichi(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
+                debug: bool = False) -> BackendSettings:
+    """Initialise Taichi, once per process for the same settings.
+
+    Calling it again with other settings initialises Taichi again, which frees every
+    field made before (see :func:`generation`).
+
+    Parameters
+    ----------
+    arch : str, optional
+        "cpu", "cuda", "vulkan" or "metal".
+    precision : str, optional
+        "f64" or "f32": Taichi's ``default_fp``, so float literals in kernels follow the
+        field precision.
+    threads : int or None, optional
+        The CPU thread pool (ignored on GPUs); None: every core.
+    debug : bool, optional
+        Taichi's debug mode (bounds checks).
+
+    Returns
+    -------
+    BackendSettings
+        The active settings.
+
+    Raises
+    ------
+    ValueError
+        An unknown arch or precision, or f64 on a device without float64.
+    RuntimeError
+        Taichi found no device of a GPU ``arch`` (Taichi is then left on the CPU and
+        :func:`current` is None).
+    """
+    global _current, _generation
+    ti = import_taichi()
+    _check_names(arch, precision)
+    wanted = BackendSettings(arch, precision, threads, debug)
+    if _current == wanted:
+        return _current
+    options = _init_options(ti, wanted)
+    _check_float64(arch, precision)
+    _quiet_init(ti, **options)
+    _generation += 1
+    _current = None  # (until the device is known to be the one asked for)
+    _check_device_found(ti, arch)
     _current = wanted
     return _current
 

@@ -17,7 +17,27 @@ __all__ = ["batched", "batched_vectors", "box_lengths", "unbatch", "minimum_imag
 
 # --------------------------------------------------------------------------- helpers
 def batched(a, name: str, last: int | None = 3) -> tuple[np.ndarray, bool]:
-    """Return ``a`` as float64 with a leading replica axis, and whether one was added."""
+    """``a`` as float64 with a leading replica axis, and whether one was added.
+
+    Parameters
+    ----------
+    a : array_like
+        (N, last) or (R, N, last).
+    name : str
+        Its name, for the error message.
+    last : int or None, optional
+        The length the last axis must have (None: any).
+
+    Returns
+    -------
+    (numpy.ndarray, bool)
+        (R, N, last) float64, and True where a (N, last) array got an R axis of 1.
+
+    Raises
+    ------
+    ValueError
+        Another shape.
+    """
     a = np.asarray(a, dtype=np.float64)
     if last is not None and a.shape[-1:] != (last,):
         raise ValueError(f"{name} must end with an axis of length {last}, got shape {a.shape}")
@@ -29,7 +49,8 @@ def batched(a, name: str, last: int | None = 3) -> tuple[np.ndarray, bool]:
 
 
 def batched_vectors(a, name: str) -> tuple[np.ndarray, bool]:
-    """A (3,) or (R, 3) array as (R, 3), and whether the R axis was added."""
+    """A (3,) or (R, 3) array as (R, 3) float64, and whether the R axis was added
+    (a ValueError, naming ``name``, for another shape)."""
     a = np.asarray(a, dtype=np.float64)
     if a.ndim == 1 and a.shape == (3,):
         return a[None], True
@@ -39,6 +60,8 @@ def batched_vectors(a, name: str) -> tuple[np.ndarray, bool]:
 
 
 def box_lengths(L) -> np.ndarray:
+    """The box lengths ``L`` (a number or 3) as a (3,) float64 array, in r_e (a ValueError
+    unless positive and finite)."""
     L = np.broadcast_to(np.asarray(L, dtype=np.float64), (3,)).copy()
     if not np.all(np.isfinite(L)) or np.any(L <= 0):
         raise ValueError(f"box lengths must be positive and finite, got {L}")
@@ -46,14 +69,24 @@ def box_lengths(L) -> np.ndarray:
 
 
 def unbatch(a: np.ndarray, squeeze: bool) -> np.ndarray:
+    """``a`` without the replica axis that :func:`batched` added (``squeeze``)."""
     return a[0] if squeeze else a
 
 
 def minimum_image(displacement, L) -> np.ndarray:
     """Minimum-image form of displacements, d - L round(d / L), componentwise.
 
-    ``displacement``: (..., 3) in r_e; ``L``: (3,). Each component ends in
-    [-L_a/2, L_a/2].
+    Parameters
+    ----------
+    displacement : array_like
+        (..., 3), in r_e.
+    L : array_like
+        The box lengths, (3,) or a number, in r_e.
+
+    Returns
+    -------
+    numpy.ndarray
+        The shape of ``displacement``, each component in [-L_a/2, L_a/2].
     """
     L = box_lengths(L)
     d = np.asarray(displacement, dtype=np.float64)
@@ -62,7 +95,8 @@ def minimum_image(displacement, L) -> np.ndarray:
 
 # --------------------------------------------------------------------------- centre of mass
 def centre_and_relative(x: np.ndarray, L: np.ndarray, max_refinements: int = 8):
-    """Centre r_G (R, 3) and c_i (R, N, 3) for batched positions x (R, N, 3)."""
+    """Centre r_G (R, 3) and c_i (R, N, 3) for batched positions x (R, N, 3), in r_e (see
+    :func:`periodic_centre_of_mass`)."""
     # 1. Circular mean per axis (L. Bai and D. Breen, J. Graphics Tools 13, 53
     #    (2008)): map x_a to an angle on a circle of circumference L_a.
     theta = x * (2.0 * np.pi / L)
@@ -112,8 +146,17 @@ def periodic_centre_of_mass(positions, L) -> np.ndarray:
     state spread over the box (a gas, several clusters) it is one of the
     fixed points and c_i should be read with care.
 
-    positions: (N, 3) or (R, N, 3) in r_e; L: (3,) in r_e.
-    Returns (3,) or (R, 3) in r_e.
+    Parameters
+    ----------
+    positions : array_like
+        (N, 3) or (R, N, 3), in r_e.
+    L : array_like
+        The box lengths, (3,), in r_e.
+
+    Returns
+    -------
+    numpy.ndarray
+        (3,) or (R, 3), in r_e.
     """
     x, squeeze = batched(positions, "positions")
     centre, _ = centre_and_relative(x, box_lengths(L))
@@ -121,10 +164,20 @@ def periodic_centre_of_mass(positions, L) -> np.ndarray:
 
 
 def relative_positions(positions, L) -> np.ndarray:
-    """Cluster-relative positions c_i = mi(r_i - r_G), r_G the periodic centre of mass.
+    """Cluster-relative positions c_i = mi(r_i - r_G), r_G the periodic centre of mass
+    (:func:`periodic_centre_of_mass`; docs/model.md §6.1).
 
-    positions: (N, 3) or (R, N, 3) in r_e; L: (3,). Returns the same shape,
-    in r_e, with mean_i c_i = 0 (Ito & Uchida, docs/model.md §6.1).
+    Parameters
+    ----------
+    positions : array_like
+        (N, 3) or (R, N, 3), in r_e.
+    L : array_like
+        The box lengths, (3,), in r_e.
+
+    Returns
+    -------
+    numpy.ndarray
+        The shape of ``positions``, in r_e, with mean_i c_i = 0.
     """
     x, squeeze = batched(positions, "positions")
     _, c = centre_and_relative(x, box_lengths(L))
@@ -132,12 +185,22 @@ def relative_positions(positions, L) -> np.ndarray:
 
 
 def unwrap_cluster(positions, L) -> np.ndarray:
-    """(N, 3) positions of the cluster made whole across the periodic box, centred near 0.
+    """The positions of the cluster made whole across the periodic box, centred near 0.
 
-    ``positions`` may be wrapped into the box or unwrapped; ``L`` is the box
-    side (scalar or 3 sides), ``None`` (or not finite) for no periodicity, when
-    the positions are only shifted by their mean. With a box this is
-    :func:`relative_positions`.
+    With a box this is :func:`relative_positions`; without one the positions are only
+    shifted by their mean.
+
+    Parameters
+    ----------
+    positions : array_like
+        (N, 3), in r_e, wrapped into the box or unwrapped.
+    L : float, array_like or None
+        The box side (a number or 3 sides), in r_e; None (or not finite): no periodicity.
+
+    Returns
+    -------
+    numpy.ndarray
+        (N, 3) float64, in r_e.
     """
     if L is not None and np.all(np.isfinite(L)):
         return np.asarray(relative_positions(np.asarray(positions, dtype=np.float64), L),
@@ -147,7 +210,22 @@ def unwrap_cluster(positions, L) -> np.ndarray:
 
 
 def wrap_positions(positions: np.ndarray, L: np.ndarray):
-    """Split continuous positions (..., 3) into wrapped [0, L) values and integer images."""
+    """Split continuous positions into wrapped values and integer images.
+
+    Parameters
+    ----------
+    positions : array_like
+        (..., 3), in r_e.
+    L : array_like
+        The box lengths, (3,), in r_e.
+
+    Returns
+    -------
+    wrapped : numpy.ndarray
+        (..., 3) float64 in [0, L).
+    images : numpy.ndarray
+        (..., 3) int32, with positions = wrapped + images L.
+    """
     positions = np.asarray(positions, dtype=np.float64)
     images = np.floor(positions / L).astype(np.int64)
     wrapped = positions - images * L

@@ -37,32 +37,45 @@ class Grid(NamedTuple):
 NEIGHBOUR_SKIN = 0.2
 #: Verlet list length per agent; longer lists overflow to a cell scan.
 CANDIDATE_CAPACITY = 64
-#: Length of the part of a Verlet list that stages 1-3 of a step scan (kernels/neighbours.py,
-#: scan_candidates); a longer part overflows to the whole list.
+#: Length of the part of a Verlet list that stages 1-3 of a step scan (the step list,
+#: kernels/neighbours.py scan_candidates); a longer part overflows to the whole list.
 STEP_LIST_CAPACITY = 16
 #: On the CPU a batch of fewer agents (R x N) than this, or any batch with backend.threads
-#: = 1, runs every loop of a step on the launching thread: Taichi 1.7.4 hands out a loop's
+#: = 1, runs every loop of a step on the launching thread: Taichi 1.7 hands out a loop's
 #: items to its thread pool in chunks of some hundreds, so such a loop ran on one pool
-#: thread anyway, after waking it (60-80 us a loop on the development machine).
+#: thread anyway, after waking it.
 SERIAL_BELOW = 2048
 #: On 2 CPU threads a batch of fewer replicas than threads spreads its agents over the
 #: threads (a launch per RK4 stage) from this many agents per replica, and below it runs
 #: each replica's whole steps on one thread (see :func:`parallel_over`; with more threads
-#: the bound falls in proportion). Measured on 2 cores, R = 1: one thread's whole steps
-#: were 1.15-1.5x the speed of both threads' stages at N = 3000 (benchmarks/step.py
-#: medians) and 0.85x at N = 30000.
+#: the bound falls in proportion). Tuned on 2 cores (docs/performance.md).
 AGENTS_PARALLEL_FROM = 10000
 
 
 def parallel_over(arch: str, n_replicas: int, n_agents: int, threads: int | None) -> str:
-    """How a batch's steps are spread over the CPU's threads: ``"replicas"`` (each replica's
-    whole steps on one thread, kernels/step.py ``replica_steps_tasks``) or ``"agents"`` (a
-    launch per RK4 stage, its agents spread over the threads; always on GPUs).
+    """How a batch's steps are spread over the CPU's threads; both ways give the same bits.
 
-    Replicas where there are at least as many as threads (``threads`` None: every core, as
-    Taichi takes), or fewer than :data:`AGENTS_PARALLEL_FROM` x 2 / threads agents each
-    (measured on 2 threads; that the agents' way gains with more threads, and so should
-    take smaller schools there, is an assumption); both give the same bits."""
+    ``"replicas"`` where there are at least as many replicas as threads, or fewer than
+    :data:`AGENTS_PARALLEL_FROM` x 2 / threads agents each (that the agents' way gains with
+    more threads, and so should take smaller schools there, is an assumption); otherwise
+    ``"agents"``, and always on GPUs.
+
+    Parameters
+    ----------
+    arch : str
+        ``backend.arch``.
+    n_replicas, n_agents : int
+        R and N.
+    threads : int or None
+        ``backend.threads``; None: every core, as Taichi takes.
+
+    Returns
+    -------
+    str
+        ``"replicas"`` (each replica's whole steps on one thread, kernels/step.py
+        ``replica_steps_tasks``) or ``"agents"`` (a launch per RK4 stage, its agents spread
+        over the threads).
+    """
     if arch != "cpu":
         return "agents"
     threads = threads or os.cpu_count() or 1
@@ -72,11 +85,32 @@ def parallel_over(arch: str, n_replicas: int, n_agents: int, threads: int | None
 
 
 def make_grid(L, r_e: float, r_a: float, n_agents: int, skin: float = NEIGHBOUR_SKIN) -> Grid:
-    """Cells of size h_k = L_k / floor(L_k / (r_e + skin)) >= r_e + skin.
+    """The cell grid of the periodic box: cells of size h_k = L_k / floor(L_k / (r_e + skin))
+    >= r_e + skin.
 
-    The skin actually used is S = min(h_k) - r_e (at least the one asked for);
-    a box too small for 3 such cells falls back to cells of r_e and S = 0,
-    where every step runs in exact mode.
+    The skin actually used is S = min(h_k) - r_e (at least the one asked for); a box too
+    small for 3 such cells falls back to cells of r_e and S = 0, where every step runs in
+    exact mode.
+
+    Parameters
+    ----------
+    L : sequence of float
+        The box lengths (3), in r_e.
+    r_e, r_a : float
+        The interaction and attraction radii, in r_e.
+    n_agents : int
+        N.
+    skin : float, optional
+        The Verlet skin asked for, in r_e (:data:`NEIGHBOUR_SKIN`).
+
+    Returns
+    -------
+    Grid
+
+    Raises
+    ------
+    ValueError
+        The box holds fewer than 3 cells of r_e on some axis.
     """
     n = tuple(int(math.floor(Lk / (r_e + skin) * (1 + 1e-12))) for Lk in L)
     if min(n) < 3:

@@ -26,7 +26,9 @@ def random_directions(rng: np.random.Generator, n: int) -> np.ndarray:
 
 
 def sphere(rng, n: int, radius: float, centre, heading, v0: float):
-    """docs/model.md §4.1 "sphere": uniform in a ball, all moving along ``heading`` at speed v0."""
+    """docs/model.md §4.1 "sphere": ``n`` agents uniform in the ball of ``radius`` about
+    ``centre`` (3,), all moving along ``heading`` (3,) at speed ``v0``; lengths in r_e.
+    Returns (positions, velocities), (n, 3) each."""
     positions = np.asarray(centre, dtype=np.float64) + uniform_ball(rng, n, radius)
     heading = np.asarray(heading, dtype=np.float64)
     velocities = np.broadcast_to(v0 * heading / np.linalg.norm(heading), (n, 3)).copy()
@@ -34,15 +36,33 @@ def sphere(rng, n: int, radius: float, centre, heading, v0: float):
 
 
 def random_box(rng, n: int, L, v0: float):
-    """docs/model.md §4.2 "random": uniform in the box, uniformly random directions, speed v0."""
+    """docs/model.md §4.2 "random": ``n`` agents uniform in the box of sides ``L`` (3,),
+    in uniformly random directions at speed ``v0``. Returns (positions, velocities),
+    (n, 3) each."""
     positions = rng.random((n, 3)) * np.asarray(L, dtype=np.float64)
     return positions, v0 * random_directions(rng, n)
 
 
 def initial_state(cfg) -> dict:
-    """Positions and velocities (R, N, 3) for ``cfg.initial`` (kind sphere or random).
+    """The initial positions and velocities of every replica for ``cfg.initial``.
 
-    The kind "file" is loaded by :meth:`Simulation.from_state` instead.
+    Replica r draws from its own generator, seeded by ``cfg.replica_seeds()[r]``. The
+    kind "file" is loaded by :meth:`Simulation.from_state` instead.
+
+    Parameters
+    ----------
+    cfg : taichi_school.config.RunConfig
+        ``initial.kind`` "sphere" or "random".
+
+    Returns
+    -------
+    dict
+        ``positions`` (R, N, 3), in r_e, and ``velocities`` (R, N, 3), in r_e/tau0.
+
+    Raises
+    ------
+    ValueError
+        Another kind.
     """
     initial = cfg.initial
     N = cfg.model.N

@@ -19,8 +19,8 @@ import numpy as np
 
 from .grid import parallel_over
 
-#: Steps launched from Python before a batch makes its step graph (CPU, the "agents" way;
-#: about 0.4 ms of launches a step against about a second to make the graph).
+#: Steps launched from Python before a batch makes its step graph (CPU, the "agents" way):
+#: making the graph takes about a second, which few steps repay.
 GRAPH_AFTER_STEPS = 2048
 #: The ways a batch's steps can spread over the threads (see the module).
 WAYS = ("replicas", "agents")
@@ -110,10 +110,10 @@ class StepLaunches:
     def _build_graph(self):
         """A step without exact replicas (its four stage launches) as a Taichi compute graph,
         dispatched from C++ (CPU only; GPUs launch asynchronously anyway): a launch from
-        Python costs about 0.1 ms on the development machine, which was the better part of
-        a small school's step. Returns (graph, args) or None; ``args["step"]`` is the step's
-        index in the chunk, as for the kernels. The graph runs the same compiled kernels, so
-        the results are the same bits either way (tested)."""
+        Python costs as much as a small school's step. Returns (graph, args) or None;
+        ``args["step"]`` is the step's index in the chunk, as for the kernels. The graph
+        runs the same compiled kernels, so the results are the same bits either way
+        (tested)."""
         import taichi as ti
         if self.arch != "cpu":
             return None

@@ -42,19 +42,38 @@ class FieldsTooLargeError(ConfigError, MemoryError):
 
 
 def check_state(state: dict, v0: float, limit: float | None = SPEED_LIMIT):
-    """None if every replica's state is finite with speeds <= ``limit * v0`` (no speed
-    test when ``limit`` is None), else ``(replica, agent, description)`` of the first
-    offending agent. ``state`` needs ``velocities``, ``wrapped_positions`` (R, N, 3),
-    ``attraction`` and ``timer`` (R, N)."""
+    """The first agent whose state is not finite, or too fast.
+
+    Parameters
+    ----------
+    state : dict
+        ``velocities`` and ``wrapped_positions`` (R, N, 3), ``attraction`` and ``timer``
+        (R, N); ``frozen`` (R,) marks held replicas, which are not checked.
+    v0 : float
+        The preferred speed, in r_e/tau0.
+    limit : float or None, optional
+        Speeds above ``limit * v0`` fail (None: no speed test).
+
+    Returns
+    -------
+    tuple or None
+        ``(replica, agent, description)`` of the first failing agent (see
+        :func:`check_replicas`), None when every replica passes.
+    """
     bad = check_replicas(state, v0, limit)
     return bad[0] if bad else None
 
 
 def check_replicas(state: dict, v0: float, limit: float | None = SPEED_LIMIT) -> list:
-    """``(replica, agent, description)`` for every replica that fails :func:`check_state`
-    (its first non-finite agent, or when all are finite its first agent faster than
-    ``limit * v0``), in replica order; empty when all pass. Replicas marked in
-    ``state["frozen"]`` (held after an earlier failure) are not checked."""
+    """Every replica that fails :func:`check_state` (same parameters).
+
+    Returns
+    -------
+    list of tuple
+        ``(replica, agent, description)`` in replica order: the replica's first
+        non-finite agent, or when all are finite its first agent faster than ``limit *
+        v0``; empty when all pass. Held replicas (``state["frozen"]``) are not checked.
+    """
     v = state["velocities"]
     bad_v = ~np.all(np.isfinite(v), axis=-1)
     bad_x = ~np.all(np.isfinite(state["wrapped_positions"]), axis=-1)
@@ -88,9 +107,21 @@ def check_replicas(state: dict, v0: float, limit: float | None = SPEED_LIMIT) ->
 
 def count_nonfinite(fields, precision: str) -> int:
     """The number of agents whose position, velocity, Lambda_i or timer is NaN or infinite,
-    counted on the device (``fields``: a ``StateFields`` of the engine). One kernel launch
-    and one int back, where :func:`check_state` needs the state copied to the host; the
-    test reads the exponent bits, so fast math cannot fold it away."""
+    counted on the device: one kernel launch and one int back, where :func:`check_state`
+    needs the state copied to the host. The test reads the exponent bits, so fast math
+    cannot fold it away.
+
+    Parameters
+    ----------
+    fields : taichi_school.engine.state.StateFields
+        The state's Taichi fields.
+    precision : str
+        "f64" or "f32", their real type.
+
+    Returns
+    -------
+    int
+    """
     return int(_nonfinite_kernel()(fields, precision == "f64"))
 
 
@@ -133,7 +164,7 @@ def field_bytes(n_replicas: int, n_agents: int, n_cells: int, n_slabs: int, capa
     ``cells`` (the cell list), ``replica`` (the
     per-replica fields; an upper bound),
     ``total`` (their sum), and ``diagnostics`` (allocated on the first
-    ``acceleration()`` / ``neighbour_lists()``, not in ``total``). Render buffers are the
+    ``acceleration()``, ``acceleration_terms()`` or ``neighbour_lists()``, not in ``total``). Render buffers are the
     renderer's. Also ``largest_field``: the element count of the largest field."""
     R, N, C, K = int(n_replicas), int(n_agents), int(candidate_capacity), int(capacity)
     real = 8 if precision == "f64" else 4
@@ -148,7 +179,7 @@ def field_bytes(n_replicas: int, n_agents: int, n_cells: int, n_slabs: int, capa
     }
     out["backup"] = out["state"]
     out["total"] = sum(out.values())
-    out["diagnostics"] = agents * (5 * vec + K * i32 + 2 * i32)
+    out["diagnostics"] = agents * (6 * vec + K * i32 + 2 * i32)  # 5 terms and their sum
     out["largest_field"] = max(agents * (C + 1), agents * K, 5 * agents, R * (int(n_cells) + 1))
     return out
 
@@ -198,11 +229,26 @@ def format_bytes(n: float) -> str:
 
 def check_fields_fit(sizes: dict, n_replicas: int, n_agents: int, arch: str = "cpu",
                      memory: tuple | None = None) -> None:
-    """Raise :class:`FieldsTooLargeError` when the fields of :func:`field_bytes` (``sizes``)
-    will not fit: on the CPU, when their total is over the machine's available memory
-    (``memory``: (available, physical) bytes, default :func:`machine_memory`; a GPU's own
-    memory is not known here); on every arch, when a field holds more elements than
-    Taichi's int32 indexing allows."""
+    """Refuse a batch whose fields will not fit.
+
+    Parameters
+    ----------
+    sizes : dict
+        :func:`field_bytes`'s.
+    n_replicas, n_agents : int
+        R and N, for the message.
+    arch : str, optional
+        ``backend.arch``: only on the CPU is the memory checked (a GPU's own memory is
+        not known here).
+    memory : tuple, optional
+        (available, physical) bytes; default :func:`machine_memory`.
+
+    Raises
+    ------
+    FieldsTooLargeError
+        On the CPU, the total is over the available memory; on every arch, a field holds
+        more elements than Taichi's int32 indexing allows.
+    """
     total = sizes["total"]
     who = f"{int(n_replicas)} x {int(n_agents)} agents (ensemble.replicas x model.N)"
     parts = ", ".join(f"{name} {format_bytes(n)}" for name, n in (

@@ -11,8 +11,6 @@ All arrays are NumPy; vectors are (R, N, 3) for R replicas of N agents (an
 """
 from __future__ import annotations
 
-import collections
-import functools
 import json
 import numbers
 from pathlib import Path
@@ -22,10 +20,12 @@ import numpy as np
 from ..errors import StaleSimulationError
 from ..files import atomic_write
 from . import backend
+from .diagnostics import TERM_NAMES, Diagnostics  # noqa: F401 (TERM_NAMES: the API's)
 from .geometry import wrap_positions
 from .grid import (CANDIDATE_CAPACITY, NEIGHBOUR_SKIN, SERIAL_BELOW, STEP_LIST_CAPACITY,  # noqa: F401
                    Grid, make_grid)
 from .launches import StepLaunches
+from .model import model_constants
 from .sanity import (
     NonFiniteStateError,
     check_fields_fit,
@@ -33,47 +33,38 @@ from .sanity import (
     count_nonfinite,
     field_bytes,
 )
-from .state import SchoolState, replica_field_name
-from .statefile import read_state_file
+from .state import SchoolState
+from .statefile import StateArrays, read_state_file
 
 STATE_FORMAT = "taichi-school-state-1"
-TERM_NAMES = ("self_propulsion", "alignment", "repulsion", "attraction", "gravity")
-
-
-def model_constants(model, per_replica, dt: float):
-    """The fixed parameters of Eq. (1) and the step, baked into the kernels (``model.<name>``):
-    every float of the model section (``cfg.model``, by YAML key) that is not a per-replica
-    control parameter (a key of ``per_replica``), in the section's order, then ``dt``.
-    Today r_e, r_b, r_a, v0, v_r, v_a, tau, tau0 and dt; a parameter made per-replica
-    leaves this tuple by itself (kernels then read it as ``replica.<name>[r]``)."""
-    section = model.model_dump(by_alias=True)
-    values = {replica_field_name(k): v for k, v in section.items()
-              if isinstance(v, float) and k not in per_replica}
-    values["dt"] = float(dt)
-    return _model_constants_type(tuple(values))(**values)
-
-
-@functools.lru_cache(maxsize=None)
-def _model_constants_type(names: tuple):
-    return collections.namedtuple("ModelConstants", names)
 
 
 #: Steps per replay unit of Simulation.step (see there).
 CHUNK_STEPS = 64
 
 
-class Simulation:
+class Simulation(Diagnostics):
     """R replicas of N agents of Ito & Uchida's model, advanced by RK4 on Taichi.
 
-    Parameters come from a validated :class:`~taichi_school.config.RunConfig`;
-    replica r uses entry r of every array of ``cfg.replica_parameters()`` (today
-    N_u, lambda, zeta), kept as :attr:`replica_parameters`.
-    Unless ``initialise=False``, the state starts from ``cfg.initial``.
+    Replica r uses entry r of every array of ``cfg.replica_parameters()`` (today N_u,
+    lambda, zeta), kept as :attr:`replica_parameters`. Lengths are in r_e, times in
+    tau0; host arrays are NumPy, vectors (R, N, 3).
 
-    Before Taichi is initialised and any field allocated, the bytes of the fields for
-    R x N agents (:attr:`field_bytes`) are checked against the machine's memory and
-    Taichi's int32 indexing: :class:`~taichi_school.engine.sanity.FieldsTooLargeError`
-    (a ConfigError and a MemoryError, naming the estimate) when they will not fit.
+    Parameters
+    ----------
+    cfg : taichi_school.config.RunConfig
+        A validated configuration; ``cfg.backend`` initialises Taichi (once per process
+        for the same settings).
+    initialise : bool, optional
+        Start from ``cfg.initial`` (default); False leaves every agent at rest at the
+        origin, for :meth:`set_state` or :meth:`load_state` to fill.
+
+    Raises
+    ------
+    taichi_school.engine.sanity.FieldsTooLargeError
+        (a ConfigError and a MemoryError) before Taichi is initialised, when the fields
+        for R x N agents (:attr:`field_bytes`) do not fit the machine's memory or Taichi's
+        int32 indexing.
     """
 
     def __init__(self, cfg, initialise: bool = True):
@@ -136,11 +127,13 @@ class Simulation:
     # ------------------------------------------------------------------ state
     @property
     def parallel_over(self) -> str:
-        """How steps without exact replicas spread over the threads: ``"replicas"`` (CPU:
-        each replica's whole steps on one thread) or ``"agents"`` (a launch per RK4 stage,
-        the only way on GPUs); see :mod:`engine.launches <taichi_school.engine.launches>`.
-        Both give the same bits; it may be set between steps (a ValueError names the
-        allowed values)."""
+        """How steps without exact replicas spread over the threads.
+
+        ``"replicas"`` (CPU: each replica's whole steps on one thread) or ``"agents"`` (a
+        launch per RK4 stage, the only way on GPUs); see :mod:`engine.launches
+        <taichi_school.engine.launches>`. Both give the same bits. It may be set between
+        steps; another value raises a ValueError naming the allowed ones.
+        """
         return self._launches.way
 
     @parallel_over.setter
@@ -162,12 +155,30 @@ class Simulation:
 
     def set_state(self, positions, velocities, attraction=None, timer=None, time: float = 0.0,
                   step: int = 0, images=None):
-        """Set the state of every replica from NumPy arrays.
+        """Set the state of every replica; every held replica is released.
 
-        ``positions``/``velocities``: (N, 3) or (R, N, 3); positions anywhere
-        (they are wrapped into the box and the image counters set, unless
-        ``images`` is given, then ``positions`` must already lie in [0, L)).
-        ``attraction`` (Lambda_i) and ``timer``: (N,) or (R, N), default 0.
+        An array of the shape of one replica is used for every replica.
+
+        Parameters
+        ----------
+        positions : array_like
+            (N, 3) or (R, N, 3), in r_e, anywhere: they are wrapped into the box and the
+            image counters set, unless ``images`` is given (then they must lie in [0, L)).
+        velocities : array_like
+            (N, 3) or (R, N, 3), in r_e/tau0.
+        attraction, timer : array_like, optional
+            (N,) or (R, N): Lambda_i and the time left in its period (tau0); default 0.
+        time : float, optional
+            The simulated time of this state, in tau0.
+        step : int, optional
+            Its step count (:attr:`step_count`).
+        images : array_like, optional
+            (N, 3) or (R, N, 3) int periodic image counters of wrapped ``positions``.
+
+        Raises
+        ------
+        ValueError
+            An array of another shape, or with NaN or infinite values.
         """
         R, N = self.n_replicas, self.n_agents
         positions = self._per_replica("positions", positions, (3,)).astype(np.float64)
@@ -188,8 +199,8 @@ class Simulation:
         fields.images.from_numpy(np.ascontiguousarray(images, dtype=np.int32))
         self._kernels.load_stage_buffer(fields, self._school.work)
         self._school.replica.rebuild.fill(1)
-        self._school.replica.frozen.fill(0)
-        self.frozen = np.zeros(R, dtype=bool)
+        self._school.replica.held.fill(0)
+        self._held = np.zeros(R, dtype=bool)
         self._time_origin = float(time)
         self._step_origin = int(step)
         self.step_count = int(step)
@@ -197,19 +208,28 @@ class Simulation:
 
     @property
     def time(self) -> float:
-        """Simulated time after the last step, in tau0 (see :meth:`time_at`)."""
+        """The simulated time after the last step, in tau0 (see :meth:`time_at`)."""
         return self.time_at(self.step_count)
 
     def time_at(self, step: int) -> float:
-        """t = t_origin + (step - step_origin) dt: computed from integer steps, so a
-        resumed run reports exactly the times an uninterrupted one does."""
+        """The simulated time at step ``step``: t_origin + (step - step_origin) dt, in tau0.
+
+        Computed from integer steps, so a resumed run reports exactly the times an
+        uninterrupted one does.
+        """
         return self._time_origin + (int(step) - self._step_origin) * self.dt
 
     def state(self) -> dict:
-        """The state as NumPy arrays (see :mod:`taichi_school.engine.state` for shapes).
+        """The state, copied to NumPy (see :mod:`taichi_school.engine.state`).
 
-        ``positions`` are continuous (unwrapped); ``wrapped_positions`` lie in
-        [0, L); ``neighbour_count`` is |L_i| at the start of the last step.
+        Returns
+        -------
+        dict
+            ``positions`` (R, N, 3) continuous (unwrapped) and ``wrapped_positions`` in
+            [0, L), r_e; ``velocities`` (R, N, 3), r_e/tau0; ``attraction`` (R, N),
+            Lambda_i; ``timer`` (R, N), tau0; ``images`` (R, N, 3) int; ``neighbour_count``
+            (R, N), |L_i| at the start of the last step; ``frozen`` (R,) bool, the held
+            replicas; ``time`` (tau0) and ``step``.
         """
         f = self._school.fields
         wrapped = f.positions.to_numpy().astype(np.float64)
@@ -222,19 +242,30 @@ class Simulation:
             "timer": f.timer.to_numpy(),
             "images": images,
             "neighbour_count": self._school.work.neighbour_count.to_numpy(),
-            "frozen": self.frozen.copy(),
+            "frozen": self._held.copy(),
             "time": self.time,
             "step": self.step_count,
         }
 
     def freeze_replicas(self, replicas) -> None:
-        """Hold ``replicas`` (indices) where they are from now on: the stepping kernels
-        skip them, so a replica whose state blew up cannot touch the others (each
-        replica's result never depends on the others). Their NaN and infinite values
-        become 0 (a position 0 lies in the box), so that binning them stays safe; the
-        other replicas' state is left bit for bit as it is. ``state()["frozen"]`` says
-        which replicas are held; it is saved and loaded with the state; :meth:`set_state`
-        releases them all."""
+        """Hold ``replicas`` where they are from now on: the stepping kernels skip them.
+
+        A replica whose state blew up so cannot touch the others (each replica's result
+        never depends on the others). Its NaN and infinite values become 0 (a position 0
+        lies in the box), so that binning it stays safe; the other replicas' state is left
+        bit for bit as it is. ``state()["frozen"]`` says which replicas are held; it is
+        saved and loaded with the state; :meth:`set_state` releases them all.
+
+        Parameters
+        ----------
+        replicas : iterable of int
+            Replica indices, in [0, R).
+
+        Raises
+        ------
+        ValueError
+            An index outside [0, R).
+        """
         replicas = sorted({int(r) for r in replicas})
         if not replicas:
             return
@@ -246,8 +277,8 @@ class Simulation:
             values[replicas] = np.nan_to_num(values[replicas], nan=0.0, posinf=0.0, neginf=0.0)
             field.from_numpy(values)
         self._kernels.load_stage_buffer(f, self._school.work)
-        self.frozen[replicas] = True
-        self._school.replica.frozen.from_numpy(self.frozen.astype(np.int32))
+        self._held[replicas] = True
+        self._school.replica.held.from_numpy(self._held.astype(np.int32))
 
     # ------------------------------------------------------------- dynamics
     @property
@@ -267,30 +298,34 @@ class Simulation:
     def step(self, n: int = 1, check: bool | None = None):
         """Advance every replica by ``n`` RK4 steps of dt, with the attraction timer rule.
 
-        ``n``: a non-negative integer (``0`` does nothing); a bool, a float, a string
-        or anything else is a TypeError, a negative number a ValueError.
+        Steps run in chunks of up to :data:`CHUNK_STEPS`. After a chunk the kernels
+        report, per replica, the first step in which an agent moved skin/4 or more within
+        the step (the Verlet lists were then not valid); the chunk is replayed from a copy
+        with that step in exact mode for that replica, until no step is left unreported.
+        A step's mode depends only on the state, so results do not depend on how ``n`` is
+        split into calls, and each replica's result does not depend on the others.
 
-        Steps run in chunks of up to CHUNK_STEPS. After a chunk the kernels
-        report, per replica, the first step in which an agent moved skin/4 or
-        more within the step (the Verlet lists were then not valid); the chunk
-        is replayed from a copy with that step in exact mode for that replica,
-        until no step is left unreported. A step's mode depends only on the
-        state, so results do not depend on how ``n`` is split into calls, and
-        each replica's result does not depend on the others in the batch.
+        Parameters
+        ----------
+        n : int, optional
+            Steps, >= 0 (0 does nothing).
+        check : bool, optional
+            After every chunk, check that positions, velocities, Lambda_i and timers are
+            finite (default :attr:`check_steps`, True): one kernel counts the non-finite
+            agents on the device, and only when it finds one is the state copied back to
+            name it. Checking every chunk, not only at the end, stops a long call within
+            CHUNK_STEPS steps of a blow-up. ``taichi-school run`` passes False: its loop
+            checks every stretch itself, speed included.
 
-        ``check`` (default :attr:`check_steps`, True): after every chunk the positions,
-        velocities, Lambda_i and timers are checked; a NaN or an infinity raises
-        :class:`~taichi_school.engine.sanity.NonFiniteStateError` naming the replica,
-        the agent and the time, and the call stops there (the state and ``step_count``
-        are those at the end of that chunk). The check is one kernel that counts the
-        non-finite agents on the device (``engine.sanity.count_nonfinite``; only when it
-        finds one is the state copied back, to name it with ``check_state``), once per
-        chunk. Measured at N = 3000 on 2 CPU cores (f64): 0.05 ms, 0.5 % of one step;
-        a loop of ``step(1)`` ran 3 % slower with it (copying the state back for the
-        check instead: 13 %), a long call 64 times less. Being under ~5 % of a step, it
-        runs after every chunk, not only at the end of the call, so a long call stops
-        within CHUNK_STEPS steps of the blow-up. ``taichi-school run`` steps with
-        ``check_steps = False``: its loop checks every stretch itself, speed included.
+        Raises
+        ------
+        TypeError
+            ``n`` is not an integer (a bool, a float, a string...).
+        ValueError
+            ``n`` is negative.
+        taichi_school.engine.sanity.NonFiniteStateError
+            A NaN or an infinity, naming the replica, the agent and the time; the state
+            and :attr:`step_count` are those at the end of that chunk.
         """
         check = self.check_steps if check is None else check
         remaining = _step_count(n)
@@ -341,38 +376,21 @@ class Simulation:
             kernels.load_stage_buffer(school.fields, school.work)
         self.step_count += steps
 
-    def _diagnose(self):
-        school = self._school
-        self._kernels.diagnose(school.fields, school.work, school.cells, school.replica,
-                               self.grid, self.model, self.capacity, school.diagnostics)
-        return school.diagnostics
-
-    def acceleration_terms(self) -> dict:
-        """Each term of Eq. (1) divided by tau0, (R, N, 3) each, for the current state and Lambda_i."""
-        terms = self._diagnose().terms.to_numpy()
-        return {name: terms[k] for k, name in enumerate(TERM_NAMES)}
-
-    def acceleration(self) -> np.ndarray:
-        """dv/dt of Eq. (1), (R, N, 3), for the current state and Lambda_i (no timer change)."""
-        return sum(self.acceleration_terms().values())
-
-    def neighbour_lists(self):
-        """(L_i indices (R, N, K) sorted by distance then index, -1 padded; |L_i| (R, N)).
-
-        K is the largest N_u in the batch.
-        """
-        d = self._diagnose()
-        return d.neighbour_index.to_numpy(), d.neighbour_count.to_numpy()
-
-    def attraction_shell_sizes(self) -> np.ndarray:
-        """|A_i| = #{j : r_e < |r_ij| <= r_a}, shape (R, N)."""
-        return self._diagnose().shell_size.to_numpy()
-
     # --------------------------------------------------------------- files
     def save_state(self, path, extra: dict | None = None):
-        """Write the full state to an .npz file atomically (temp file, fsync, rename).
+        """Write the full state to an .npz file atomically (temporary file, fsync, rename).
 
-        ``extra`` arrays (e.g. a run's record counters) are stored beside it.
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The file to write.
+        extra : dict, optional
+            Arrays stored beside the state (e.g. a run's record counters).
+
+        Raises
+        ------
+        ValueError
+            A key of ``extra`` would replace a state array.
         """
         st = self.state()
         path = Path(path)
@@ -389,7 +407,7 @@ class Simulation:
             "time_origin": np.array(self._time_origin),
             "step_origin": np.array(self._step_origin),
             "step": np.array(self.step_count),
-            "frozen": self.frozen.copy(),
+            "frozen": self._held.copy(),  # the held replicas (the file's key keeps its name)
             "box": self.box,
             "precision": np.array(self.cfg.backend.precision),
             "config": np.array(self.cfg.canonical_json()),
@@ -402,8 +420,15 @@ class Simulation:
         write_npz_atomic(path, payload)
 
     def load_state(self, path):
-        """Load a state file written by :meth:`save_state` (or any .npz with positions, velocities)."""
-        with read_state_file(path) as data:
+        """Load a state file written by :meth:`save_state` (or any .npz with positions and
+        velocities); the held replicas it names are held again.
+
+        Parameters
+        ----------
+        path : str, os.PathLike or StateArrays
+            The .npz file, or its arrays as :func:`.statefile.read_state_file` read them.
+        """
+        with (path if isinstance(path, StateArrays) else read_state_file(path)) as data:
             if "wrapped_positions" in data and "images" in data:
                 self.set_state(data["wrapped_positions"], data["velocities"], data["attraction"],
                                data["timer"], images=data["images"],
@@ -421,7 +446,19 @@ class Simulation:
 
     @classmethod
     def from_state(cls, path, cfg) -> "Simulation":
-        """A Simulation for ``cfg`` continuing from the state file ``path``."""
+        """A Simulation for ``cfg`` continuing from the state file ``path``.
+
+        Parameters
+        ----------
+        path : str, os.PathLike or StateArrays
+            A state file (:meth:`save_state`), or its arrays (see :meth:`load_state`).
+        cfg : taichi_school.config.RunConfig
+            The configuration to continue with.
+
+        Returns
+        -------
+        Simulation
+        """
         sim = cls(cfg, initialise=False)
         sim.load_state(path)
         return sim
@@ -438,6 +475,14 @@ def _step_count(n) -> int:
 
 
 def write_npz_atomic(path, arrays: dict):
-    """np.savez to a temporary file beside ``path``, fsync, then rename over ``path``."""
+    """``np.savez`` to a temporary file beside ``path``, fsync, then rename over ``path``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file to write.
+    arrays : dict
+        Name -> array.
+    """
     with atomic_write(path, "wb") as handle:
         np.savez(handle, **arrays)

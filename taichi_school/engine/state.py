@@ -10,8 +10,9 @@ Host-side shapes (what :meth:`SchoolState.to_numpy` returns and
 - ``images`` (R, N, 3) int: periodic image counters, so that
   unwrapped = wrapped + images * L;
 - ``time`` (float) and ``step`` (int), shared by all replicas;
-- ``frozen`` (R,) bool: replicas held where they were after they failed
-  (``Simulation.freeze_replicas``).
+- ``frozen`` (R,) bool: the held replicas, kept where they are and out of the stepping
+  after they failed (``Simulation.freeze_replicas``; the key, in ``state()`` and in state
+  files, keeps its name).
 
 On the device positions are held wrapped into [0, L) (``positions`` field)
 next to ``images``; the wrapped values and the counters together are saved
@@ -21,11 +22,12 @@ from __future__ import annotations
 
 import collections
 import functools
-import keyword
 from typing import Mapping, NamedTuple
 
 import numpy as np
 import taichi as ti
+
+from .model import replica_field_name
 
 
 class StateFields(NamedTuple):
@@ -103,16 +105,9 @@ class FieldTrees:
 #: Per-replica fields the engine keeps besides the control parameters: i32, shape (R,).
 #: ``exact``: 1 = bin at every stage this step (set by the host); ``violation``: first step
 #: of the chunk where an agent moved skin/4 or more; ``rebuild``: 1 = rebuild the Verlet
-#: lists at the next step start; ``frozen``: 1 = the replica failed (its state blew up) and
-#: is held where it was: the stepping kernels skip it, so it cannot touch the others.
-ENGINE_REPLICA_FIELDS = ("exact", "violation", "rebuild", "frozen")
-
-
-def replica_field_name(parameter: str) -> str:
-    """The ``ReplicaFields`` attribute (and kernel name, ``replica.<name>[r]``) of a
-    control parameter: the parameter's own name, with a trailing underscore when it
-    is a Python keyword (``lambda`` -> ``lambda_``)."""
-    return parameter + "_" if keyword.iskeyword(parameter) else parameter
+#: lists at the next step start; ``held``: 1 = the replica is held (it failed: its state
+#: blew up): the stepping kernels skip it, so it cannot touch the others.
+ENGINE_REPLICA_FIELDS = ("exact", "violation", "rebuild", "held")
 
 
 @functools.lru_cache(maxsize=None)
@@ -169,10 +164,12 @@ def replica_fields(parameters: Mapping[str, np.ndarray], n_replicas: int, real,
 
 
 class DiagnosticFields(NamedTuple):
-    terms: object            # (5, R, N) vec3
-    neighbour_index: object  # (R, N, K) i32
-    neighbour_count: object  # (R, N) i32
-    shell_size: object       # (R, N) i32
+    """Fields of the diagnostic kernel (kernels/step.py ``diagnose``)."""
+    terms: object            # (5, R, N) vec3: the terms of Eq. (1) / tau0
+    acceleration: object     # (R, N) vec3: dv/dt, their sum
+    neighbour_index: object  # (R, N, K) i32: L_i
+    neighbour_count: object  # (R, N) i32: |L_i|
+    shell_size: object       # (R, N) i32: |A_i|
 
 
 class SchoolState:
@@ -230,13 +227,15 @@ class SchoolState:
 
     @property
     def diagnostics(self) -> DiagnosticFields:
-        """Fields for acceleration()/neighbour_lists(), allocated on first use."""
+        """Fields for acceleration(), acceleration_terms(), neighbour_lists() and
+        attraction_shell_sizes(), allocated on first use."""
         if self._diagnostics is None:
             R, N, K = self.n_replicas, self.n_agents, self.capacity
             real = self.fields.attraction.dtype
             trees = FieldTrees()
             self._diagnostics = DiagnosticFields(
                 terms=trees.field(ti.types.vector(3, real), shape=(5, R, N)),
+                acceleration=trees.field(ti.types.vector(3, real), shape=(R, N)),
                 neighbour_index=trees.field(ti.i32, shape=(R, N, K)),
                 neighbour_count=trees.field(ti.i32, shape=(R, N)),
                 shell_size=trees.field(ti.i32, shape=(R, N)),

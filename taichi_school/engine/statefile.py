@@ -49,12 +49,24 @@ def open_npz(path):
 
 
 def read_state_file(path) -> StateArrays:
-    """Every array of the state file ``path``, checked: it must be a readable ``.npz``
-    (no pickles) with ``velocities`` and ``positions`` or ``wrapped_positions``, its
-    vectors (N, 3) or (R, N, 3) with one N.
+    """Every array of the state file ``path``, checked.
 
-    Raises :class:`~taichi_school.errors.UsageError` naming the file otherwise (for an
-    unreadable file with the original exception as ``__cause__``).
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A readable ``.npz`` (no pickles) with ``velocities`` and ``positions`` or
+        ``wrapped_positions``, its vectors (N, 3) or (R, N, 3) with one N.
+
+    Returns
+    -------
+    StateArrays
+        Name -> array (see the module).
+
+    Raises
+    ------
+    taichi_school.errors.UsageError
+        Naming the file, when it is not such a file (for an unreadable file with the
+        original exception as ``__cause__``).
     """
     path = Path(path)
     what = "not a readable state file with positions and velocities"

@@ -1,7 +1,7 @@
 """Cameras: :class:`Camera` (view and projection), :class:`SteadyCamera` (the movie's held
 zoom) and :func:`parse_camera`, which makes a Camera of a spec such as ``top``,
 ``distance=30`` or ``{preset: top, distance: 30}``; the named views and the spec
-grammar are in :mod:`.presets`."""
+grammar are in :mod:`taichi_school.cameras`."""
 from __future__ import annotations
 
 import math
@@ -9,8 +9,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..errors import UsageError
-from .presets import (
+from ..cameras import (
     CAMERA_PRESETS,
     DEFAULT_CAMERA,
     FOV_RANGE,
@@ -18,6 +17,7 @@ from .presets import (
     CameraSpecError,
     camera_settings,
 )
+from ..errors import UsageError
 
 #: SteadyCamera: zoom in (slowly) only when the cluster needs less than this
 #: fraction of the held camera distance, by at most ZOOM_IN_RATE per frame.
@@ -36,7 +36,7 @@ class Camera:
     xy plane; ``distance``: eye-target distance; ``fov``: vertical field of
     view in degrees; ``target``: the (x, y, z) looked at; ``margin``: the
     fitted frame's room to spare (1.06: 6 %). The defaults are the
-    ``default`` preset of :data:`~taichi_school.render.presets.CAMERA_PRESETS`.
+    ``default`` preset of :data:`~taichi_school.cameras.CAMERA_PRESETS`.
     An orthographic camera shows a view of
     half-height ``distance * tan(fov/2)``, so one set of numbers frames both
     projections alike. ``target`` or ``distance`` left ``None`` are filled in
@@ -229,7 +229,7 @@ class SteadyCamera:
 def parse_camera(spec, option: str = "--camera") -> Camera:
     """A :class:`Camera` of a camera spec: ``--camera`` values (a string or a list of
     them: presets, projections, ``KEY=VALUE`` items) or a ``render.camera`` mapping;
-    see :mod:`.presets`. None gives the default view. A bad spec raises
+    see :mod:`taichi_school.cameras`. None gives the default view. A bad spec raises
     :class:`~taichi_school.errors.UsageError` naming ``option`` and the item."""
     try:
         return Camera(**camera_settings(spec))

@@ -11,6 +11,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import UsageError
+from ..files import check_own_file, claim_own_file
+# The picture names are the run folder's; rerender and figure take them from here.
+from ..runfolder import picture_names, time_text  # noqa: F401
 
 # --------------------------------------------------------------------------- files
 
@@ -35,14 +38,15 @@ def write_png_atomic(path, image: np.ndarray, compress_level: int = 3) -> Path:
 
 
 def next_movie_path(path) -> Path:
-    """``path`` if it does not exist, else the first free ``stem.partK.suffix`` (K = 2, 3, ...)."""
+    """``path`` if no entry has its name, else the first free ``stem.partK.suffix`` (K = 2,
+    3, ...); a symbolic link, even one to nothing, takes its name (it is never written through)."""
     path = Path(path)
-    if not path.exists():
+    if not os.path.lexists(path):
         return path
     k = 2
     while True:
         cand = path.with_name(f"{path.stem}.part{k}{path.suffix}")
-        if not cand.exists():
+        if not os.path.lexists(cand):
             return cand
         k += 1
 
@@ -79,7 +83,9 @@ class MovieWriter:
     errors, at exit, and when used as a context manager); an error of the
     writer thread is raised from the next ``append``/``close``. Any path
     works, e.g. ``movie.part2.mp4`` for the second part of a resumed run (see
-    :func:`next_movie_path`).
+    :func:`next_movie_path`). A ``path`` that is a symbolic link, a hard link or not a
+    regular file is refused (:class:`~taichi_school.files.LinkedFileError`), never
+    written through.
 
     Sharing the CPU with a simulation: ffmpeg runs with ``threads`` encoder
     threads (default 1) and x264 ``preset`` (default "veryfast": a third of
@@ -96,6 +102,7 @@ class MovieWriter:
                  threads: int | None = 1, nice: int | None = 10):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        check_own_file(self.path, hard=True)  # ffmpeg opens by name and writes in place
         self.fps = float(fps)
         if quality is not None and not 1 <= float(quality) <= 10:
             raise UsageError(f"movie quality {quality} must be in 1..10")
@@ -119,6 +126,7 @@ class MovieWriter:
 
     def _open(self):
         import imageio.v2 as imageio
+        claim_own_file(self.path)  # ffmpeg then writes the plain file made here, not a link
         kwargs = dict(format="FFMPEG", mode="I", fps=self.fps, codec=self.codec,
                       pixelformat="yuv420p", macro_block_size=2, ffmpeg_log_level="error")
         if self.quality is not None:
@@ -232,21 +240,3 @@ class MovieWriter:
 
 #: zlib level of snapshots (written once, so smaller files are worth the time).
 SNAPSHOT_COMPRESS_LEVEL = 6
-
-
-def time_text(t: float) -> str:
-    """A time for a file name: ``10``, ``0.5``, ``2500.25`` (no exponent, no trailing zeros)."""
-    text = f"{float(t):.6f}".rstrip("0").rstrip(".")
-    return "0" if text in ("", "-0") else text
-
-
-def picture_names(replica: int, suffixed: bool) -> dict:
-    """File names of one replica's pictures: ``movie``, ``latest``, ``final`` and
-    ``snapshot`` (a function of the time)."""
-    sfx = f"-r{int(replica):03d}" if suffixed else ""
-    return {
-        "movie": f"movie{sfx}.mp4",
-        "latest": f"latest{sfx}.png",
-        "final": f"snapshot-final{sfx}.png",
-        "snapshot": lambda t: f"snapshot-t{time_text(t)}{sfx}.png",
-    }

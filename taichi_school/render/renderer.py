@@ -18,26 +18,22 @@ Typical use::
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from ..engine.geometry import unwrap_cluster
-from ..errors import UsageError
-from .annotate import (
-    DEFAULT_SATURATION,
-    blend_patch,
-    colour_sphere,
-    format_label,
-    premultiply,
-    text_patch,
-)
+from .annotate import blend_patch, colour_sphere, format_label, premultiply, text_patch
 from .camera import Camera
+from .settings import DEFAULT_ARROW_LENGTH, ArrowSettings, RenderSettings, merge_settings
+
+__all__ = ["Renderer", "RenderSettings", "ArrowSettings", "DEFAULT_ARROW_LENGTH", "SUPERSAMPLE",
+           "LABEL_ALIASES"]
 
 #: Supersampling of run pictures (2x2: smooth arrow edges; ~4 ms a frame for 300
 #: agents at 640x360, ~24 ms for 3000 at 1280x720 on 2 cores).
 SUPERSAMPLE = 2
 
-#: Default arrow length: 2/3, one body length in simulation units.
-DEFAULT_ARROW_LENGTH = 2.0 / 3.0
 #: Label keys that :meth:`Renderer.render` accepts for :func:`format_label`'s arguments.
 LABEL_ALIASES = {"lambda": "lam", "lambda_": "lam", "time": "t", "Nu": "N_u"}
 #: Most patches a renderer keeps for the legend (by view) and for labels (by text).
@@ -45,7 +41,7 @@ LEGEND_CACHE_SIZE = 64
 TEXT_CACHE_SIZE = 256
 
 
-# --------------------------------------------------------------------------- renderer
+# --------------------------------------------------------------------------- helpers
 
 def _box_edges(L, centre) -> np.ndarray:
     """The 12 edges, (12, 2, 3) endpoints, of the periodic box of sides ``L`` (a number or
@@ -61,129 +57,193 @@ def _box_edges(L, centre) -> np.ndarray:
     return np.asarray(edges)
 
 
+def _pack_rgb(rgb) -> int:
+    """RGB in [0, 1] as one int: bytes R | G << 8 | B << 16 (the kernel's background)."""
+    r, g, b = (min(max(int(c * 255.0 + 0.5), 0), 255) for c in rgb)
+    return r | (g << 8) | (b << 16)
+
+
+def _state_arrays(positions, velocities) -> tuple[np.ndarray, np.ndarray]:
+    """``positions`` and ``velocities`` as (N, 3) float64 arrays of the same shape."""
+    velocities = np.asarray(velocities, dtype=np.float64).reshape(-1, 3)
+    positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    if positions.shape != velocities.shape:
+        raise ValueError(f"positions {positions.shape} and velocities {velocities.shape} "
+                         "differ in shape")
+    return positions, velocities
+
+
+def _primitives(relative: np.ndarray, velocities: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """The kernel's (max(N + E, 1), 6) float32 primitives: N arrows (centre, velocity; a
+    non-finite velocity draws as 0) then the E (E, 2, 3) line segments (two endpoints)."""
+    n, n_segments = len(relative), len(edges)
+    primitives = np.zeros((max(n + n_segments, 1), 6), np.float32)
+    primitives[:n, :3] = relative
+    primitives[:n, 3:] = np.nan_to_num(velocities, nan=0.0, posinf=0.0, neginf=0.0)
+    primitives[n:n + n_segments] = edges.reshape(n_segments, 6)
+    return primitives
+
+
+def _require_taichi() -> None:
+    """Raise RuntimeError unless Taichi is initialised (a renderer makes fields)."""
+    from ..engine import backend
+
+    if backend.current() is None:
+        raise RuntimeError("Taichi is not initialised: call taichi_school.engine.backend.init_taichi() "
+                           "before creating a Renderer")
+
+
+class _Setting:
+    """A :class:`Renderer` attribute that is one field of its frozen settings (``group``:
+    the attribute holding them). Writing a writable one replaces the settings with that
+    field changed (and checked), so the next frame uses it; the others size the Taichi
+    fields or choose the kernel, so they are fixed when the renderer is made."""
+
+    def __init__(self, group: str, writable: bool = True):
+        self.group, self.writable = group, writable
+
+    def __set_name__(self, owner, name):
+        self.name = name
+
+    def __get__(self, obj, owner=None):
+        if obj is None:
+            return self
+        return getattr(getattr(obj, self.group), self.name)
+
+    def __set__(self, obj, value):
+        if not self.writable:
+            raise AttributeError(f"Renderer.{self.name} is fixed when the renderer is made")
+        setattr(obj, self.group, replace(getattr(obj, self.group), **{self.name: value}))
+
+
+# --------------------------------------------------------------------------- renderer
+
 class Renderer:
     """Offscreen arrow renderer: one set of Taichi fields, reused for every frame.
 
-    ``width`` x ``height`` output pixels; arrows ``arrow_length`` long (world
-    units, r_e, centred on the agent), shaft ``arrow_width`` and head
-    ``head_width`` wide (default 0.11 and 0.32 of the length), head
-    ``head_fraction`` of the length, at least ``min_width_px`` pixels wide;
-    ``supersample`` k renders at k x size and box-filters down;
-    ``legend``: colour-sphere inset (bottom right, ``legend_size`` pixels);
-    ``box``: outline of the periodic cell around the cluster, in
-    ``box_colour``; ``axes``: x, y, z axes on the legend (nothing is drawn
-    there without ``legend``); ``background`` and ``box_colour``: RGB in
-    [0, 1]; ``depth_shading``: how much darker the
-    farthest arrow is than the nearest; ``outline``: darkening of arrow
-    silhouettes (0 = none); ``saturation``: the colour sphere's chroma;
-    ``font_size``: label pixels (default height / 40); ``camera``: the
-    default camera (its ``None`` target/distance are auto-fitted to every
-    frame).
+    Parameters
+    ----------
+    width, height : int or None, optional
+        Output pixels; None: ``settings``' (1280 x 720 by default).
+    settings : RenderSettings or None, optional
+        The picture's settings (size, supersampling, overlays, colours, camera,
+        rasteriser); None: the defaults.
+    arrows : ArrowSettings or None, optional
+        The arrows' look (lengths in r_e, widths, shading); None: the defaults.
+    banded : bool or None, optional
+        Short for ``strategy="bands"`` (True) or ``"atomic"`` (False).
+    **keywords
+        Any field of :class:`RenderSettings` or :class:`ArrowSettings` (``supersample=2``,
+        ``arrow_length=1.0``, ``box=True``, ...), replacing that field of ``settings`` or
+        ``arrows``.
 
-    ``key_bits`` (64 on CPU/CUDA, 32 elsewhere) and ``strategy`` choose the
-    depth-key width and the rasterisation strategy: ``"bands"`` (the CPU
-    default: primitives binned by row bands, plain stores), ``"atomic"`` (the
-    CUDA default: ``atomic_min`` per fragment) or ``"scan"`` (the default
-    elsewhere, e.g. Vulkan: a thread per few rows scans every primitive, no
-    atomics; lavapipe miscompiles atomics in divergent loops). ``banded``
-    True/False is short for ``"bands"``/``"atomic"``. All give the same
-    picture (32-bit keys but for rare depth ties); the defaults suit each
-    device, other values are for tests.
+    Attributes
+    ----------
+    settings : RenderSettings
+        The settings in use, every None filled in (``legend_size``, ``font_size``,
+        ``camera``, ``key_bits`` and ``strategy`` for this device).
+    arrows : ArrowSettings
+        The arrow settings in use (``arrow_width`` and ``head_width`` filled in).
 
-    Taichi must already be initialised (``backend.init_taichi``). Each
-    Renderer compiles its kernel once (Taichi specialises on the fields), so
-    make one per picture size and reuse it.
+    Each field of both is also an attribute of the renderer (``r.box``,
+    ``r.depth_shading``, ...). Those that change only how a frame looks can be set
+    between frames; ``width``, ``height``, ``supersample``, ``key_bits`` and ``strategy``
+    are fixed.
+
+    Raises
+    ------
+    RuntimeError
+        Taichi is not initialised.
+    TypeError
+        A keyword that names no setting.
+    UsageError
+        A bad setting (see :class:`RenderSettings` and :class:`ArrowSettings`).
+
+    Notes
+    -----
+    Taichi must already be initialised (``backend.init_taichi``). Each Renderer compiles
+    its kernel once (Taichi specialises on the fields), so make one per picture size and
+    reuse it.
     """
 
-    def __init__(self, width: int = 1280, height: int = 720, *,
-                 arrow_length: float = DEFAULT_ARROW_LENGTH, arrow_width: float | None = None,
-                 head_width: float | None = None, head_fraction: float = 0.38,
-                 supersample: int = 1, legend: bool = True, legend_size: int | None = None,
-                 box: bool = False, axes: bool = True, background=(0.6, 0.6, 0.6),
-                 depth_shading: float = 0.25, outline: float = 0.5, box_colour=(0.4, 0.4, 0.45),
-                 saturation: float = DEFAULT_SATURATION, min_width_px: float = 1.2,
-                 font_size: int | None = None, camera: Camera | None = None,
-                 key_bits: int | None = None, banded: bool | None = None,
-                 strategy: str | None = None):
+    width = _Setting("settings", writable=False)
+    height = _Setting("settings", writable=False)
+    supersample = _Setting("settings", writable=False)
+    key_bits = _Setting("settings", writable=False)
+    strategy = _Setting("settings", writable=False)
+    legend = _Setting("settings")
+    legend_size = _Setting("settings")
+    box = _Setting("settings")
+    axes = _Setting("settings")
+    background = _Setting("settings")
+    box_colour = _Setting("settings")
+    font_size = _Setting("settings")
+    camera = _Setting("settings")
+    arrow_length = _Setting("arrows")
+    arrow_width = _Setting("arrows")
+    head_width = _Setting("arrows")
+    head_fraction = _Setting("arrows")
+    min_width_px = _Setting("arrows")
+    depth_shading = _Setting("arrows")
+    outline = _Setting("arrows")
+    saturation = _Setting("arrows")
+
+    def __init__(self, width: int | None = None, height: int | None = None, *,
+                 settings: RenderSettings | None = None, arrows: ArrowSettings | None = None,
+                 banded: bool | None = None, **keywords):
         import taichi as ti
 
-        from ..engine import backend
         from ..kernels import raster
 
-        if backend.current() is None:
-            raise RuntimeError("Taichi is not initialised: call taichi_school.engine.backend.init_taichi() "
-                               "before creating a Renderer")
-        width, height, supersample = int(width), int(height), int(supersample)
-        if width < 16 or height < 16:
-            raise UsageError(f"picture size {width}x{height} is too small (at least 16x16)")
-        if not 1 <= supersample <= 4:
-            raise UsageError(f"supersample = {supersample} must be 1..4")
-        if not arrow_length > 0:
-            raise UsageError(f"arrow_length = {arrow_length} must be positive")
-        self.ti = ti
-        self.raster = raster
-        self.width, self.height, self.supersample = width, height, supersample
-        self.arrow_length = float(arrow_length)
-        self.arrow_width = float(arrow_width) if arrow_width is not None else 0.11 * self.arrow_length
-        self.head_width = float(head_width) if head_width is not None else 0.32 * self.arrow_length
-        self.head_fraction = float(head_fraction)
-        self.legend = bool(legend)
-        self.legend_size = int(legend_size or max(56, round(0.24 * min(width, height))))
-        self.box = bool(box)
-        self.axes = bool(axes)
-        self.background = tuple(float(c) for c in background)
-        if len(self.background) != 3 or not all(0.0 <= c <= 1.0 for c in self.background):
-            raise UsageError(f"background {background} must be 3 numbers in [0, 1]")
-        background_bytes = [min(max(int(c * 255.0 + 0.5), 0), 255) for c in self.background]
-        self._background_packed = (background_bytes[0] | (background_bytes[1] << 8)
-                                   | (background_bytes[2] << 16))
-        self.depth_shading = float(depth_shading)
-        self.box_colour = tuple(float(c) for c in box_colour)
-        self.outline = float(outline)
-        self.saturation = float(saturation)
-        self.min_width_px = float(min_width_px)
-        self.font_size = int(font_size or max(10, round(height / 40)))
-        self.camera = camera or Camera()
-        arch = ti.lang.impl.current_cfg().arch
-        self.arch = arch
+        _require_taichi()
+        size = {k: v for k, v in (("width", width), ("height", height)) if v is not None}
+        settings, arrows = merge_settings(settings, arrows, {**keywords, **size}, banded)
+        self.ti, self.raster = ti, raster
+        self.arch = ti.lang.impl.current_cfg().arch
+        self.settings = settings.resolved(*self._device_defaults())
+        self.arrows = arrows.resolved()
+        self._choose_kernel()
+        self._allocate_keys()
+        self._legend_cache: dict = {}
+        self._text_cache: dict = {}
+
+    def _device_defaults(self) -> tuple[int, str]:
+        """(key bits, strategy) that suit this device."""
+        ti, arch = self.ti, self.arch
         # 64-bit atomics where every device has them (CPU, CUDA); 32-bit keys
         # (fewer depth bits for large N) elsewhere
-        if key_bits is None:
-            key_bits = 64 if arch in (ti.cpu, ti.cuda) else 32
-        if key_bits not in (32, 64):
-            raise UsageError(f"key_bits = {key_bits} must be 32 or 64")
-        self.wide = key_bits == 64
-        self.key_dtype = ti.i64 if self.wide else ti.i32
+        key_bits = 64 if arch in (ti.cpu, ti.cuda) else 32
         # CPUs: bin by row bands, plain stores; CUDA: atomic_min per fragment;
         # elsewhere (Vulkan, Metal, OpenGL) no atomics: threads own rows and scan
-        if banded is not None:
-            implied = "bands" if banded else "atomic"
-            if strategy is not None and strategy != implied:
-                raise UsageError(f"banded = {banded} contradicts strategy = {strategy!r}")
-            strategy = implied
-        if strategy is None:
-            strategy = "bands" if arch == ti.cpu else "atomic" if arch == ti.cuda else "scan"
-        strategies = {"atomic": raster.ATOMIC, "bands": raster.BANDS, "scan": raster.SCAN}
-        if strategy not in strategies:
-            raise UsageError(f"strategy = {strategy!r} must be one of {', '.join(strategies)}")
-        self.strategy = strategy
-        self._strategy_code = strategies[strategy]
-        self.banded = strategy == "bands"
+        strategy = "bands" if arch == ti.cpu else "atomic" if arch == ti.cuda else "scan"
+        return key_bits, strategy
 
-        sub_height, sub_width = height * supersample, width * supersample
+    def _choose_kernel(self) -> None:
+        """The kernel's switches from the settings: key width and dtype, strategy code."""
+        self.wide = self.key_bits == 64
+        self.key_dtype = self.ti.i64 if self.wide else self.ti.i32
+        self._strategy_code = {"atomic": self.raster.ATOMIC, "bands": self.raster.BANDS,
+                               "scan": self.raster.SCAN}[self.strategy]
+        self.banded = self.strategy == "bands"
+
+    def _allocate_keys(self) -> None:
+        """The fields of the picture's size: the depth-key buffer, two (H*k, W*k) halves
+        that alternate frames use, and the per-band primitive counts. The per-primitive
+        scratch comes with the first frame (:meth:`_ensure_capacity`)."""
+        ti = self.ti
+        sub_height, sub_width = self.height * self.supersample, self.width * self.supersample
         builder = ti.FieldsBuilder()
-        self.key = ti.field(self.key_dtype)  # two halves, used by alternate frames
+        self.key = ti.field(self.key_dtype)
         builder.dense(ti.ijk, (2, sub_height, sub_width)).place(self.key)
-        self.n_bands = (sub_height + raster.BAND - 1) // raster.BAND
+        self.n_bands = (sub_height + self.raster.BAND - 1) // self.raster.BAND
         self.band_count = ti.field(ti.i32)
         builder.dense(ti.i, self.n_bands).place(self.band_count)
         self._tree = builder.finalize()
-        raster.clear_keys(self.key, self.wide)
+        self.raster.clear_keys(self.key, self.wide)
         self._key_half = 0  # the half of the key buffer the next frame draws into
+        self._fields = None  # the kernel's Raster (fields and switches), made with the scratch
         self._scratch_tree = None
         self.capacity = 0
-        self._legend_cache: dict = {}
-        self._text_cache: dict = {}
 
     # ---------------------------------------------------------------- fields
     def _ensure_capacity(self, n: int) -> None:
@@ -206,6 +266,10 @@ class Renderer:
         builder.dense(ti.ij, (band_rows, capacity)).place(self.band_list)
         self._scratch_tree = builder.finalize()
         self.capacity = capacity
+        self._fields = self.raster.Raster(
+            key=self.key, colours=self.packed_colours, geometry=self.geometry,
+            band_count=self.band_count, band_list=self.band_list, supersample=self.supersample,
+            wide=self.wide, strategy=self._strategy_code)
 
     def close(self) -> None:
         """Free the Taichi fields (the renderer cannot draw afterwards)."""
@@ -213,19 +277,34 @@ class Renderer:
             if tree is not None:
                 tree.destroy()
         self._scratch_tree = self._tree = None
+        self._fields = None
         self.capacity = 0
 
     # ---------------------------------------------------------------- frame
     def prepare(self, positions, velocities, L=None, camera: Camera | None = None):
-        """(relative positions, fitted camera) for a state, as :meth:`render` uses them.
+        """The state's positions relative to the cluster and the camera fitted to them, as
+        :meth:`render` uses them.
 
-        ``positions`` (N, 3) in the periodic box of side ``L`` (a number, 3
-        sides or None) are made whole across the box and centred
-        (:func:`~taichi_school.engine.geometry.unwrap_cluster`); agents with
-        non-finite positions stay NaN. The camera (``camera`` or the
-        renderer's) gets its None target/distance fitted to them, with room
-        for the arrows. ``velocities`` is not used (the signature matches
-        :meth:`render`).
+        Parameters
+        ----------
+        positions : (N, 3) array_like
+            Positions in r_e, in the periodic box of side ``L`` or unwrapped.
+        velocities : (N, 3) array_like
+            Not used (the signature matches :meth:`render`).
+        L : float, (3,) array_like or None, optional
+            The box side(s) in r_e; None: no periodic box.
+        camera : Camera or None, optional
+            None: the renderer's.
+
+        Returns
+        -------
+        relative : (N, 3) ndarray of float64
+            The positions made whole across the box and centred
+            (:func:`~taichi_school.engine.geometry.unwrap_cluster`); agents with
+            non-finite positions stay NaN.
+        camera : Camera
+            ``camera`` with its None target/distance fitted to ``relative``, with room for
+            the arrows.
         """
         positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
         finite = np.isfinite(positions).all(axis=1) if not np.isfinite(positions).all() else None
@@ -242,74 +321,112 @@ class Renderer:
 
     def render(self, positions, velocities, L=None, camera: Camera | None = None,
                label=None) -> np.ndarray:
-        """Draw the state as an (height, width, 3) uint8 RGB image.
+        """Draw a state.
 
-        ``positions`` (N, 3), wrapped into the periodic box of side ``L``
-        (scalar, 3 sides or None) or unwrapped; ``velocities`` (N, 3), which
-        give each arrow's direction and colour; ``camera``: a :class:`Camera`
-        (None: the renderer's default), its None target/distance fitted to
-        the cluster; ``label``: a string or a dict of :func:`format_label`
-        arguments (t, N_u, lam, zeta, N; also the keys of :data:`LABEL_ALIASES`).
+        Parameters
+        ----------
+        positions : (N, 3) array_like
+            Positions in r_e, wrapped into the periodic box of side ``L`` or unwrapped.
+        velocities : (N, 3) array_like
+            Each arrow's direction and colour.
+        L : float, (3,) array_like or None, optional
+            The box side(s) in r_e; None: no periodic box (and no cell outline).
+        camera : Camera or None, optional
+            None: the renderer's; its None target/distance are fitted to the cluster.
+        label : str, dict or None, optional
+            Text for the top left corner, or a dict of :func:`format_label` arguments
+            (t, N_u, lam, zeta, N; also the keys of :data:`LABEL_ALIASES`).
+
+        Returns
+        -------
+        (height, width, 3) ndarray of uint8
+            The RGB image.
+
+        Raises
+        ------
+        RuntimeError
+            The renderer is closed.
+        ValueError
+            ``positions`` and ``velocities`` differ in shape, or too many agents for the
+            depth key.
         """
         if self._tree is None:
             raise RuntimeError("renderer is closed")
-        velocities = np.asarray(velocities, dtype=np.float64).reshape(-1, 3)
-        positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
-        if positions.shape != velocities.shape:
-            raise ValueError(f"positions {positions.shape} and velocities {velocities.shape} "
-                             "differ in shape")
-        n = positions.shape[0]
+        positions, velocities = _state_arrays(positions, velocities)
         relative, camera = self.prepare(positions, velocities, L, camera)
         if np.isfinite(relative).all():
             finite = slice(None)
         else:  # not drawn (NaN fails the kernel's depth test)
             finite = np.isfinite(relative).all(axis=1)
             relative = np.where(finite[:, None], relative, np.nan)
-        supersample = self.supersample
-        W, H = self.width, self.height
-        S, focal = camera.screen_matrix(W * supersample, H * supersample)
-
-        # line segments: the periodic cell around the cluster
-        edges = np.zeros((0, 2, 3))
-        if self.box and L is not None and np.all(np.isfinite(L)):
-            edges = _box_edges(L, np.zeros(3))
-        n_segments = len(edges)
-        n_primitives = max(n + n_segments, 1)
-        primitives = np.zeros((n_primitives, 6), np.float32)
-        primitives[:n, :3] = relative
-        primitives[:n, 3:] = np.nan_to_num(velocities, nan=0.0, posinf=0.0, neginf=0.0)
-        primitives[n:n + n_segments] = edges.reshape(n_segments, 6)
-
-        # depth range of everything drawn -> quantisation of the depth key
-        half_length = 0.5 * self.arrow_length
+        edges = self._cell_edges(L)
+        primitives = _primitives(relative, velocities, edges)
         centres = np.concatenate([relative[finite], edges.reshape(-1, 3)])
+        frame = self._frame_view(camera, centres, len(relative), len(edges))
+        image = self._rasterise(primitives, frame)
+        self._overlay(image, camera, label)
+        return image
+
+    def _cell_edges(self, L) -> np.ndarray:
+        """The (E, 2, 3) line segments drawn: the periodic cell around the cluster (E = 12)
+        when ``box`` is on and ``L`` is finite, else none."""
+        if self.box and L is not None and np.all(np.isfinite(L)):
+            return _box_edges(L, np.zeros(3))
+        return np.zeros((0, 2, 3))
+
+    def _frame_view(self, camera: Camera, centres: np.ndarray, n_agents: int, n_segments: int):
+        """The kernel's FrameView: ``camera``'s screen matrix at the subpixel size and the
+        depth key's quantisation, fitted to the depths of ``centres`` (M, 3), the centres of
+        everything drawn."""
+        supersample = self.supersample
+        S, focal = camera.screen_matrix(self.width * supersample, self.height * supersample)
+        n_primitives = max(n_agents + n_segments, 1)
+        half_length = 0.5 * self.arrow_length
         depth = centres @ S[2, :3] + S[2, 3] if len(centres) else np.zeros(1)
         depth_min = float(depth.min()) - half_length - 1e-6
         depth_max = float(depth.max()) + half_length + 1e-6
+        # a key is (quantised depth, primitive id): the id takes the bits it needs
         id_bits = max(1, int(n_primitives).bit_length())
         depth_bits = min(31, (62 if self.wide else 31) - id_bits)
         if depth_bits < 8:
-            raise ValueError(f"too many agents ({n}) for the {64 if self.wide else 32}-bit depth key")
+            raise ValueError(f"too many agents ({n_agents}) for the {64 if self.wide else 32}-bit depth key")
         depth_levels = (1 << depth_bits) - 2  # the largest quantised depth
         depth_scale = depth_levels / (depth_max - depth_min)
         near = -3.0e38 if camera.orthographic else 1e-4 * camera.distance
+        return self.raster.FrameView(
+            screen=self.ti.Matrix(S.astype(np.float32).tolist(), dt=self.ti.f32), focal=focal,
+            near=near, depth_origin=depth_min, depth_scale=depth_scale, depth_levels=depth_levels,
+            id_bits=id_bits, n_agents=n_agents, n_segments=n_segments, half=self._key_half,
+            width=self.width)
 
-        self._ensure_capacity(n_primitives)
+    def _rasterise(self, primitives: np.ndarray, frame) -> np.ndarray:
+        """Run the kernel on ``primitives`` (:func:`_primitives`) for ``frame``: the
+        (height, width, 3) uint8 image, box-filtered down from the subpixels."""
+        self._ensure_capacity(len(primitives))
+        W, H = self.width, self.height
         groups = (W + 3) // 4  # 4 RGB pixels in 3 int32 words
         words = np.empty((H, 3 * groups), np.int32)
-        screen = self.ti.Matrix(S.astype(np.float32).tolist(), dt=self.ti.f32)
-        self.raster.render_frame(
-            primitives, n, n_segments, self.packed_colours, self.geometry, self.band_count,
-            self.band_list, self.key, self._key_half, words, W, screen, focal,
-            half_length, self.head_fraction, 0.5 * self.arrow_width, 0.5 * self.head_width,
-            0.5 * self.min_width_px * supersample, near, depth_min, depth_scale, depth_levels,
-            id_bits, self.saturation, self.depth_shading, self.outline, supersample,
-            *self.box_colour, self._background_packed, supersample, self.wide,
-            self._strategy_code)
+        self.raster.draw_frame(primitives, words, frame, self._arrow_style(), self._fields)
         self._key_half = 1 - self._key_half
         image = words.view(np.uint8).reshape(H, 4 * groups, 3)
         if 4 * groups != W:
             image = np.ascontiguousarray(image[:, :W])
+        return image
+
+    def _arrow_style(self):
+        """How arrows look, from the renderer's settings as they are now (kernels/raster.py
+        ArrowStyle; ``min_half_px`` and ``outline_px`` in subpixels)."""
+        supersample = self.supersample
+        return self.raster.ArrowStyle(
+            half_length=0.5 * self.arrow_length, head_fraction=self.head_fraction,
+            half_shaft=0.5 * self.arrow_width, half_head=0.5 * self.head_width,
+            min_half_px=0.5 * self.min_width_px * supersample, saturation=self.saturation,
+            shade=self.depth_shading, outline=self.outline, outline_px=supersample,
+            segment_colour=self.box_colour, background=_pack_rgb(self.background))
+
+    # ---------------------------------------------------------------- overlays
+    def _overlay(self, image: np.ndarray, camera: Camera, label) -> None:
+        """The legend (when on) and ``label`` (:meth:`render`'s) onto ``image``."""
         if self.legend:
             self._draw_legend(image, camera)
         if label:
@@ -318,9 +435,7 @@ class Renderer:
             else:
                 text = str(label)
             self._draw_text(image, text)
-        return image
 
-    # ---------------------------------------------------------------- overlays
     @staticmethod
     def _cached_patch(cache: dict, key, limit: int, make):
         """The premultiplied patch of ``key`` in ``cache``, made by ``make()`` when missing

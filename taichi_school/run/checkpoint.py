@@ -10,22 +10,24 @@ A checkpoint is a state file of :meth:`Simulation.save_state` (read back through
 It is written atomically, so a run killed at any moment, or a write that fails (disk
 full, file too large: :class:`~taichi_school.errors.OutputError` naming the file),
 leaves the previous one whole. A resume truncates every writer's files to the stored
-record counts.
+record counts. A replica whose state in the checkpoint is not finite (not one the run
+held already) is held from the resume on, as a replica that blows up during a run is,
+while the others go on (:attr:`Resume.held`); a checkpoint with no finite replica left
+is refused.
 """
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..config.identity import identity_json
+from ..engine.sanity import check_replicas
 from ..engine.statefile import read_state_file
 from ..errors import OutputError, RunError, UsageError
-from .meta import RUN_FORMAT, now_iso
-
-CHECKPOINT = "checkpoint.npz"
+from ..runfolder import CHECKPOINT, RUN_FORMAT, now_iso
 
 
 def save_checkpoint(folder, sim, writers, start_step: int, end_step: int) -> dict:
@@ -54,12 +56,16 @@ def save_checkpoint(folder, sim, writers, start_step: int, end_step: int) -> dic
 @dataclass
 class Resume:
     """What :func:`load_checkpoint` found: the simulation at the checkpoint, the run's
-    start step and this session's end step (the config's ``integrator.n_steps`` after the start), every writer's record count and the run.json ``checkpoint`` entry."""
+    start step and this session's end step (the config's ``integrator.n_steps`` after the
+    start), every writer's record count, the run.json ``checkpoint`` entry and ``held``:
+    {replica index: reason} of the replicas held because their state in the checkpoint is
+    not finite (for run.json's ``failed_replicas``)."""
     sim: object
     start_step: int
     end_step: int
     counts: dict
     entry: dict
+    held: dict = field(default_factory=dict)
 
 
 def load_checkpoint(path, cfg, writers) -> Resume:
@@ -91,13 +97,70 @@ def load_checkpoint(path, cfg, writers) -> Resume:
         w.restore_state({k[len(prefix):]: v for k, v in data.items() if k.startswith(prefix)})
     if "run_start_step" not in data or "run_end_step" not in data:
         raise RunError(f"cannot resume: {path} is not a run checkpoint; use --force to start over")
-    sim = Simulation.from_state(path, cfg)
+    held = hold_nonfinite(data, path)
+    sim = Simulation.from_state(data, cfg)
     step = sim.step_count
     entry = {"file": CHECKPOINT, "step": step, "t": float(sim.time_at(step)), "written": None,
              "records": counts}
     start = int(data["run_start_step"])
     # The end is this session's: a later integrator.t_end extends the run.
-    return Resume(sim, start, start + int(cfg.integrator.n_steps), counts, entry)
+    return Resume(sim, start, start + int(cfg.integrator.n_steps), counts, entry, held)
+
+
+#: The per-agent arrays of a checkpoint that a held replica's values are cleared in.
+_AGENT_ARRAYS = ("positions", "wrapped_positions", "velocities", "attraction", "timer")
+
+
+def hold_nonfinite(data: dict, path) -> dict:
+    """Mark the replicas of a checkpoint's arrays whose state is not finite as held.
+
+    Parameters
+    ----------
+    data : dict
+        The checkpoint's arrays (:func:`~taichi_school.engine.statefile.read_state_file`):
+        ``velocities``, ``wrapped_positions`` (R, N, 3), ``attraction``, ``timer`` (R, N) and
+        ``frozen`` (R,), the replicas held already (not checked). Changed in place: a
+        non-finite replica's values become 0, as ``Simulation.freeze_replicas`` makes them,
+        and its ``frozen`` entry True.
+    path : path-like
+        The checkpoint, for the messages.
+
+    Returns
+    -------
+    dict
+        {replica index: reason} of the replicas newly held ({} when every one is finite).
+
+    Raises
+    ------
+    RunError
+        When no replica of the checkpoint is left with a finite state (naming them).
+    """
+    need = ("velocities", "wrapped_positions", "attraction", "timer")
+    if any(key not in data for key in need) or np.ndim(data["velocities"]) != 3:
+        return {}  # not a checkpoint of this layout: the engine's own checks read it
+    R = np.shape(data["velocities"])[0]
+    frozen = np.asarray(data.get("frozen", np.zeros(R, dtype=bool)), dtype=bool)
+    frozen = frozen if frozen.shape == (R,) else np.zeros(R, dtype=bool)
+    bad = check_replicas({**{k: data[k] for k in need}, "frozen": frozen}, 0.0, limit=None)
+    if not bad:
+        return {}
+    t = float(data["time"]) if "time" in data else float("nan")
+    held = {r: f"its state in {CHECKPOINT} (t = {t:.6g}) is not finite: agent {i}: {what}"
+            for r, i, what in bad}
+    if len(bad) + int(frozen.sum()) >= R:
+        which = ", ".join(f"replica {r}: agent {i}: {what}" for r, i, what in bad)
+        raise RunError(f"cannot resume: {path} holds no replica with a finite state (t = {t:.6g}; "
+                       f"{which}); use --force to start over")
+    rows = [r for r, _, _ in bad]
+    for key in _AGENT_ARRAYS:
+        if key in data:
+            values = np.array(data[key])
+            values[rows] = np.nan_to_num(values[rows], nan=0.0, posinf=0.0, neginf=0.0)
+            data[key] = values
+    frozen = frozen.copy()
+    frozen[rows] = True
+    data["frozen"] = frozen
+    return held
 
 
 def _identity_of(canonical: str) -> str | None:

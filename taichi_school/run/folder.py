@@ -2,13 +2,19 @@
 new run, a ``--resume`` and a ``--force`` find and do there (:func:`plan_run`).
 
 A run folder is the run's alone. A run starts only in a folder that does not exist, is
-empty (a ``.lock`` left by a killed run and a sweep job's signac files aside) or holds a run of this project (a run.json
-object of format :data:`~.meta.RUN_FORMAT`); it refuses every other folder, ``--force``
+empty (a ``.lock`` left by a killed run and a sweep job's signac files aside) or holds a
+run of this project (a run.json object of format
+:data:`~taichi_school.runfolder.RUN_FORMAT`); it refuses every other folder, ``--force``
 or not, and changes nothing there. ``--force`` removes only the files the run in the
-folder recorded (run.json ``files``, plus :data:`RUN_FILES` and the temporary files our
-writes leave beside them when killed), never another file, and refuses (removing
-nothing) when the new run would overwrite a file that run did not record. The lock
-file is removed when the run ends or is refused.
+folder recorded (run.json ``files``, plus :data:`~taichi_school.runfolder.RUN_FILES` and
+the temporary files our writes leave beside them when killed), never another file, and
+refuses (removing nothing) when the new run would overwrite a file that run did not
+record. The lock file is removed when the run ends or is refused.
+
+No write leaves the folder: before anything is written, a run refuses (changing nothing)
+a folder where a file it would create, rewrite, replace or remove is a symbolic link or
+not a regular file, or where one it appends to in place (the HDF5 files, the GSD
+trajectories) is a hard link (:func:`refuse_links`); the lock is opened the same way.
 """
 from __future__ import annotations
 
@@ -20,14 +26,20 @@ import socket
 from pathlib import Path
 
 from ..errors import RunError
-from ..files import display_path
-from .checkpoint import CHECKPOINT
-from .meta import CONFIG_YAML, OLD_RUN_FORMATS, RUN_FORMAT, RUN_FORMATS, RUN_JSON, read_run_json
+from ..files import LinkedFileError, check_own_file, display_path, open_own_file
+from ..runfolder import (
+    CHECKPOINT,
+    LOCK,
+    OLD_RUN_FORMATS,
+    RUN_FILES,
+    RUN_FORMAT,
+    RUN_FORMATS,
+    RUN_JSON,
+    RUN_JSON_RESERVE,
+    SIGNAC_PREFIX,
+    read_run_json,
+)
 
-LOCK = ".lock"
-#: The files every run writes, whatever its writers (``--force`` removes them with the
-#: files its run.json lists).
-RUN_FILES = (RUN_JSON, CONFIG_YAML, CHECKPOINT)
 #: How many file names a refusal lists.
 _SHOWN = 5
 
@@ -63,7 +75,10 @@ class FolderLock:
         where = display_path(self.path.parent)
         while True:
             try:
-                handle = open(self.path, "a+")
+                # never through a link: a .lock planted as one would have its target rewritten
+                handle = open(self.path, "a+", opener=open_own_file)
+            except LinkedFileError as exc:
+                raise RunError(str(exc)) from None
             except OSError as exc:
                 raise RunError(f"cannot write in the run folder {where}: {_os_reason(exc)}") from None
             try:
@@ -176,9 +191,10 @@ def _inside(folder: Path, name) -> Path | None:
 
 
 def recorded_files(folder: Path, meta: dict) -> set[Path]:
-    """The files the run of ``meta`` (its run.json) wrote in ``folder``: :data:`RUN_FILES`
-    and every name of run.json ``files`` (a name or a list of names per writer) that
-    stays inside the folder; whether they exist or not."""
+    """The files the run of ``meta`` (its run.json) wrote in ``folder``:
+    :data:`~taichi_school.runfolder.RUN_FILES` and every name of run.json ``files`` (a
+    name or a list of names per writer) that stays inside the folder; whether they exist
+    or not."""
     folder = Path(folder)
     paths = {folder / n for n in RUN_FILES}
     files = meta.get("files")
@@ -211,12 +227,6 @@ def _relative(folder: Path, p) -> Path | None:
         except ValueError:
             pass
     return None
-
-
-#: Files a run folder may hold that are not the run's: a sweep job's signac state point
-#: and document (``signac_statepoint.json``, ``signac_job_document.json``), which a run
-#: leaves alone (``--force`` too).
-SIGNAC_PREFIX = "signac_"
 
 
 def foreign_entries(folder: Path) -> list[str]:
@@ -262,7 +272,7 @@ def clear_run(folder: Path, meta: dict, writers) -> None:
 def read_own_run(folder: Path) -> dict | None:
     """The run.json of the run in ``folder``, None when there is none; :class:`RunError`
     when there is one that is not a run of this project (unreadable, not an object, not
-    of format :data:`~.meta.RUN_FORMAT`): no run may then use the folder."""
+    of format :data:`~taichi_school.runfolder.RUN_FORMAT`): no run may then use the folder."""
     advice = ("it does not say which files here are a run's, so no run can use this folder "
               "(--force neither): choose another folder with --out")
     try:
@@ -306,6 +316,54 @@ def _end_step(prior: dict, cfg) -> int:
     return int(prior.get("start_step", 0)) + int(cfg.integrator.n_steps)
 
 
+def _own(folder: Path, paths) -> set[Path]:
+    """Those of ``paths`` that lie in ``folder``, as ``folder / <relative path>``."""
+    return {q for q in (_relative(folder, p) for p in paths) if q is not None}
+
+
+def refuse_links(folder: Path, writers, prior: dict | None, *, force: bool) -> None:
+    """Refuse, before anything is written, a folder where a run of ``writers`` would
+    write through a link.
+
+    Looked at: run.json, config.yaml, the checkpoint and the reserve beside run.json,
+    every file the writers may write this session (``planned_paths()``), every file the
+    run of ``prior`` (its run.json) recorded, and the temporary files our writes leave
+    beside them when killed. Each must be absent or a regular file (not a symbolic link,
+    a folder, a FIFO ...). Unless ``force`` (which removes the recorded files before the
+    run writes), those a writer writes in place (``appended_paths()``) must also have one
+    name: a hard link would carry the appended records to the file's other names.
+
+    Parameters
+    ----------
+    folder : Path
+        The run folder.
+    writers : list of Writer
+        The writers of the new session.
+    prior : dict or None
+        The run.json of the run in the folder (None: none, or not read yet).
+    force : bool
+        Whether the run starts over (``--force``).
+
+    Raises
+    ------
+    RunError
+        Naming the first such file (in name order) and what it is.
+    """
+    folder = Path(folder)
+    paths = {folder / n for n in RUN_FILES + (RUN_JSON_RESERVE,)}
+    for w in writers:
+        paths |= _own(folder, w.planned_paths())
+    if prior is not None:
+        paths |= recorded_files(folder, prior)
+    in_place = set() if force else {p for w in writers for p in _own(folder, w.appended_paths())}
+    paths |= {q for p in list(paths) for q in _leftovers(p)}
+    for p in sorted(paths):
+        try:
+            check_own_file(p, hard=p in in_place)
+        except LinkedFileError as exc:
+            raise RunError(str(exc)) from None
+
+
 def plan_run(folder: Path, cfg, writers, *, resume: bool, force: bool):
     """Decide what a run of ``cfg`` does in ``folder`` (whose lock the caller holds).
 
@@ -318,9 +376,13 @@ def plan_run(folder: Path, cfg, writers, *, resume: bool, force: bool):
     the folder first (:func:`clear_run`). Raises :class:`RunError`, having changed
     nothing, for every other case (a folder that is not empty and holds no run of this
     project, another config's run, an unfinished run without ``--resume``, a completed
-    one without ``--force`` ...)."""
+    one without ``--force`` ...), a file of the run being a link among them
+    (:func:`refuse_links`)."""
     where = display_path(folder)
+    refuse_links(folder, writers, None, force=force)  # run.json too, before it is read
     prior = read_own_run(folder)
+    if prior is not None:
+        refuse_links(folder, writers, prior, force=force)
     if prior is None:
         if resume:
             raise RunError(f"nothing to resume in {where} (no run.json); run without --resume "

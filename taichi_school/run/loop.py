@@ -23,7 +23,8 @@ At the start
     2. Simulation: a new one from the config (step ``start``), or, on resume
        (:mod:`.checkpoint`), the checkpoint is checked against the config, every
        writer gets its stored state (``restore_state``) and the simulation continues
-       from the checkpoint's state; the record count of every writer is read.
+       from the checkpoint's state (a replica not finite there is held, as in 9, and
+       recorded in run.json ``failed_replicas``); the record count of every writer is read.
     3. Every writer's trigger becomes ``trigger.anchored(start)`` (records at
        ``start + k * stride``, i.e. ``t = 0, every, 2 every, ...``).
     4. run.json (:mod:`.meta`): the base record (new run) or the stored one, status
@@ -34,8 +35,8 @@ At the start
 The loop
     7. The handlers go to their running phase; the progress bar or log starts.
     8. A fresh start checks the initial state; the writers whose trigger fires at
-       ``start`` get it after the first step (|L_i| of the initial state is known
-       then), or at once when the run has no step to take.
+       ``start`` get it after the first step, before its check (|L_i| of that state is
+       known then; a run failing at step 1 keeps it), or at once when there is no step.
     9. Per chunk: step to ``target = min(end, step + cap, every trigger's
        next_after(step))`` (one step while a first record waits, also after a signal),
        sync, get the state and check it (finite, speed <= :data:`SPEED_LIMIT` v0;
@@ -80,21 +81,12 @@ import numpy as np
 
 from ..errors import OutputError, RunError
 from ..files import display_path
+from ..runfolder import CHECKPOINT, CONFIG_YAML, RUN_JSON, write_config_yaml, write_json_atomic
 from ..writers.base import RunContext, Snapshot, check_names
 from ..writers.defaults import default_writers
-from .checkpoint import CHECKPOINT, load_checkpoint, save_checkpoint
+from .checkpoint import load_checkpoint, save_checkpoint
 from .folder import FolderLock, remove_if_empty, default_run_folder, open_folder, plan_run
-from .meta import (
-    CONFIG_YAML,
-    RUN_JSON,
-    base_meta,
-    begin_session,
-    final_summary,
-    session_timing,
-    update_meta,
-    write_config_yaml,
-    write_json_atomic,
-)
+from .meta import base_meta, begin_session, final_summary, session_timing, update_meta
 from .progress import Progress
 from .sanity import SPEED_LIMIT, Blowup, check_replicas, check_state
 from .signals import CLOSING, OPENING, RUNNING, STARTING, HardStop, StopSignals, signal_name
@@ -127,10 +119,8 @@ class _Run:
 
     def __init__(self, cfg, folder: Path, *, resume: bool, force: bool, writers, progress: str,
                  resume_command: str | None, command: list[str] | None, signals=None):
-        self.cfg = cfg
-        self.folder = Path(folder)
-        self.resume = resume
-        self.force = force
+        self.cfg, self.folder = cfg, Path(folder)
+        self.resume, self.force = resume, force
         self.writers = list(writers)
         check_names(self.writers)
         self.progress_mode = progress
@@ -150,6 +140,11 @@ class _Run:
         self.last_checkpoint = None  # its run.json entry
         self.start_step = 0
         self.end_step = 0
+        self.created_folders: list[Path] = []  # by open_folder: removed again if the start fails
+        self.extending = False  # a completed run continued to a later end
+        self._wall0 = 0.0  # perf_counter() at the session's start
+        self._last_ckpt_wall = 0.0  # monotonic() at the last checkpoint
+        self._good_step = 0  # the last step whose state passed the checks
 
     # ------------------------------------------------------------ helpers
     def log(self, msg: str) -> None:
@@ -164,17 +159,14 @@ class _Run:
         return float(self.sim.time_at(step))
 
     def _relative(self, p: Path) -> str:
-        try:
-            return str(Path(p).relative_to(self.folder))
-        except ValueError:
-            return str(p)
+        return str(Path(p).relative_to(self.folder)) if Path(p).is_relative_to(self.folder) else str(p)
 
     # ------------------------------------------------------------ start (1, 2)
     def prepare(self):
         """1: create the folder, take its lock and decide (see :func:`plan_run`). Returns
         the checkpoint to resume from, None (start at t = 0) or "completed"."""
         self.signals.enter(STARTING)  # from here on a signal is served by a clean stop
-        self._created_folder = open_folder(self.folder)
+        self.created_folders = open_folder(self.folder)
         self.lock.acquire()
         plan, prior = plan_run(self.folder, self.cfg, self.writers, resume=self.resume,
                                force=self.force)
@@ -191,6 +183,8 @@ class _Run:
                 resume = load_checkpoint(plan, self.cfg, self.writers)
                 self.sim, self.start_step, self.end_step = resume.sim, resume.start_step, resume.end_step
                 self.last_checkpoint = resume.entry
+                if resume.held:  # not finite in the checkpoint: held, noted in the run's run.json
+                    self._hold(resume.held, self.cfg.n_replicas - int(self.sim.state()["frozen"].sum()))
                 return resume.counts
             self.sim = Simulation(self.cfg)
             self.start_step = self.sim.step_count
@@ -251,6 +245,8 @@ class _Run:
             self._update_meta("running")
             ctx = RunContext(self.cfg, self.folder, self.sim, self.meta)
             try:                                                        # 5
+                for w in self.writers:  # every check that can refuse, before any byte is written
+                    w.prepare(ctx, None if counts is None else counts[w.name])
                 for w in self.writers:
                     w.open(ctx, None if counts is None else counts[w.name])
                     self.opened.append(w)
@@ -281,8 +277,7 @@ class _Run:
     def _state(self) -> dict:
         t0 = time.perf_counter()
         st = self.sim.state()
-        self.timing["state_transfer_s"] = self.timing.get("state_transfer_s", 0.0) + \
-            time.perf_counter() - t0
+        self.timing["state_transfer_s"] = self.timing.get("state_transfer_s", 0.0) + time.perf_counter() - t0
         return st
 
     def _check(self, state: dict, step: int) -> dict:
@@ -307,23 +302,26 @@ class _Run:
             more = f"; {len(bad) - 1} other replica(s) failed with it" if len(bad) > 1 else ""
             raise Blowup(f"replica {r}, agent {i}, t = {t:.6g}: {what} (the state was good at "
                          f"t = {good:.6g}; {kept}){more}")
-        failed = self.meta.setdefault("failed_replicas", {})
-        for r, i, what in bad:
-            failed[str(r)] = f"agent {i}, t = {t:.6g}: {what} (the state was good at t = {good:.6g})"
-            self.log(f"replica {r} failed: {failed[str(r)]}; it is held from here on (its "
-                     f"observables are NaN), the other {len(left)} go on")
+        self._hold({r: f"agent {i}, t = {t:.6g}: {what} (the state was good at t = {good:.6g})"
+                    for r, i, what in bad}, len(left))
         self.sim.freeze_replicas([b[0] for b in bad])
         self._good_step = step
         return self._state()
 
+    def _hold(self, reasons: dict, left: int) -> None:
+        """Record replicas held from here on ({index: why}) in run.json and say so."""
+        for r, why in reasons.items():
+            self.meta.setdefault("failed_replicas", {})[str(r)] = why
+            self.log(f"replica {r} failed: {why}; it is held from here on (its observables are NaN), "
+                     f"the other {left} go on")
+
     def _run_loop(self, fresh_start: bool) -> RunResult:
-        import taichi as ti
+        """7-12: step to the end or a stop, then record the outcome however the loop ended."""
         sim, cfg = self.sim, self.cfg
         sim.check_steps = False  # step(check=False): self._check below checks, speed included
         status, reason, exit_code = "running", None, EXIT_COMPLETED
         self._good_step = sim.step_count
         self._last_ckpt_wall = time.monotonic()
-        ckpt_every = float(cfg.output.checkpoint_every)
         try:
             try:
                 self.signals.enter(RUNNING)                             # 7
@@ -332,51 +330,9 @@ class _Run:
                 self.log(f"{verb} {cfg.name} ({cfg.model.N} agents x {cfg.n_replicas} replica"
                          f"{'s' if cfg.n_replicas != 1 else ''}, t = {self.time_of(sim.step_count):.6g}"
                          f" -> {self.time_of(self.end_step):.6g}) in {display_path(self.folder)}")
-                step = sim.step_count
-                end = self.end_step
-                pending = None
-                if fresh_start:                                         # 8
-                    st = self._check(self._state(), step)
-                    if any(w.trigger(step) for w in self.writers):
-                        snap = Snapshot(step, self.time_of(step), st, cfg, sim)
-                        if step < end:
-                            pending = snap  # |L_i| of this state is known after the first step
-                        else:
-                            snap.state["neighbour_count"] = sim.neighbour_lists()[1]
-                            self._fire(snap)
-                cap = 1
-                # 9; a signal before the first step still lets it give the first record
-                while step < end and (self.signals.stop_signal is None or pending is not None):
-                    target = min([end, step + cap] + [w.trigger.next_after(step) for w in self.writers])
-                    if pending is not None:
-                        target = step + 1
-                    t0 = time.perf_counter()
-                    sim.step(target - step)
-                    ti.sync()
-                    elapsed = time.perf_counter() - t0
-                    self.timing["stepping_s"] += elapsed
-                    per_step = elapsed / (target - step)
-                    step = target
-                    grow = max(4 * cap, 4)
-                    cap = int(min(max(1.0, CHUNK_TARGET_S / per_step), grow)) if per_step > 0 else grow
-                    st = self._check(self._state(), step)
-                    if pending is not None:
-                        pending.state["neighbour_count"] = st["neighbour_count"]
-                        self._fire(pending)
-                        pending = None
-                    self._fire(Snapshot(step, self.time_of(step), st, cfg, sim))
-                    self.progress.update(step)
-                    if time.monotonic() - self._last_ckpt_wall >= ckpt_every and step < end:
-                        self.checkpoint()
-                if step >= end:                                          # 10
-                    status = "completed"
-                else:
-                    signum = self.signals.stop_signal
-                    status, exit_code = "interrupted", 128 + int(signum)
-                    reason = f"{signal_name(signum)} at t = {self.time_of(step):.6g}"
-                    if self.signals.stop_phase != RUNNING:
-                        reason = f"{signal_name(signum)} during the start-up, stopped at " \
-                                 f"t = {self.time_of(step):.6g}"
+                pending = self._first_record() if fresh_start else None  # 8
+                step = self._step_to_end(pending)                        # 9
+                status, reason, exit_code = self._stop_outcome(step)     # 10
                 for w in self.opened:
                     w.flush()
                 self.checkpoint()
@@ -398,22 +354,80 @@ class _Run:
                 reason = f"{type(exc).__name__}: {exc}"
                 self.meta["traceback"] = traceback.format_exc()
         finally:                                                         # 11
-            self.signals.enter(CLOSING)
-            try:
-                if self.progress is not None:
-                    self.progress.close()
-                self.progress = None
-                if status == "running":  # an exception we did not expect left the loop
-                    status, reason, exit_code = "failed", "unexpected stop", EXIT_FAILED
-                self._update_meta(status, reason)
-                self._close_writers(self.meta)
-                try:
-                    self._write_meta()
-                except Exception as exc:  # noqa: BLE001
-                    self.log(f"writing {RUN_JSON} failed: {exc}")
-            finally:
-                self.signals.restore()
+            status, reason, exit_code = self._close(status, reason, exit_code)
         return self._result(status, reason, exit_code)                   # 12
+
+    def _first_record(self) -> Snapshot | None:
+        """8: check the initial state; its record waits for the first step (returned) or is written."""
+        sim, step = self.sim, self.sim.step_count
+        st = self._check(self._state(), step)
+        if not any(w.trigger(step) for w in self.writers):
+            return None
+        snap = Snapshot(step, self.time_of(step), st, self.cfg, sim)
+        if step < self.end_step:
+            return snap  # |L_i| of this state is known after the first step
+        snap.state["neighbour_count"] = sim.neighbour_lists()[1]
+        self._fire(snap)
+        return None
+
+    def _step_to_end(self, pending: Snapshot | None) -> int:
+        """9: step chunk by chunk to the end or a stop (``pending`` gets its step); the step reached."""
+        import taichi as ti
+        sim, end = self.sim, self.end_step
+        ckpt_every = float(self.cfg.output.checkpoint_every)
+        step, cap = sim.step_count, 1
+        while step < end and (self.signals.stop_signal is None or pending is not None):
+            target = min([end, step + cap] + [w.trigger.next_after(step) for w in self.writers])
+            if pending is not None:
+                target = step + 1
+            t0 = time.perf_counter()
+            sim.step(target - step)
+            ti.sync()
+            elapsed = time.perf_counter() - t0
+            self.timing["stepping_s"] += elapsed
+            per_step = elapsed / (target - step)
+            step = target
+            grow = max(4 * cap, 4)
+            cap = int(min(max(1.0, CHUNK_TARGET_S / per_step), grow)) if per_step > 0 else grow
+            st = self._state()
+            if pending is not None:  # before the check: the start's record stays if this step fails
+                pending.state["neighbour_count"] = st["neighbour_count"]
+                self._fire(pending)
+                pending = None
+            st = self._check(st, step)
+            self._fire(Snapshot(step, self.time_of(step), st, self.cfg, sim))
+            self.progress.update(step)
+            if time.monotonic() - self._last_ckpt_wall >= ckpt_every and step < end:
+                self.checkpoint()
+        return step
+
+    def _stop_outcome(self, step: int) -> tuple[str, str | None, int]:
+        """10: (status, reason, exit code) of a loop that stopped at ``step``."""
+        if step >= self.end_step:
+            return "completed", None, EXIT_COMPLETED
+        signum = self.signals.stop_signal
+        during = " during the start-up, stopped" if self.signals.stop_phase != RUNNING else ""
+        when = f"{signal_name(signum)}{during} at t = {self.time_of(step):.6g}"
+        return "interrupted", when, 128 + int(signum)
+
+    def _close(self, status: str, reason: str | None, exit_code: int) -> tuple[str, str | None, int]:
+        """11: close the progress and writers, write the outcome (still "running": failed) to run.json."""
+        self.signals.enter(CLOSING)
+        try:
+            if self.progress is not None:
+                self.progress.close()
+            self.progress = None
+            if status == "running":
+                status, reason, exit_code = "failed", "unexpected stop", EXIT_FAILED
+            self._update_meta(status, reason)
+            self._close_writers(self.meta)
+            try:
+                self._write_meta()
+            except Exception as exc:  # noqa: BLE001
+                self.log(f"writing {RUN_JSON} failed: {exc}")
+        finally:
+            self.signals.restore()
+        return status, reason, exit_code
 
     def stopped_at_start(self, signum: int) -> RunResult:
         """The result of a second signal during the start-up (before any file was written)."""
@@ -474,12 +488,12 @@ def run(cfg, out=None, *, resume: bool = False, force: bool = False, writers=Non
     try:
         result = job.execute()
     except RunError:
-        if getattr(job, "_created_folder", False):
-            remove_if_empty(folder, job._created_folder)
+        if job.created_folders:
+            remove_if_empty(folder, job.created_folders)
         raise
     except HardStop as exc:  # a second signal during the start-up: nothing was written yet
-        if getattr(job, "_created_folder", False):
-            remove_if_empty(folder, job._created_folder)
+        if job.created_folders:
+            remove_if_empty(folder, job.created_folders)
         result = job.stopped_at_start(exc.signum)
     if log_result and result.message:
         print(f"taichi-school: {result.message}", file=sys.stderr, flush=True)

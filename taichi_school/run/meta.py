@@ -1,4 +1,4 @@
-"""``run.json`` and ``config.yaml``: what a run records about itself, written atomically.
+"""What a run records about itself in ``run.json``: the fields and how each session updates them.
 
 ``run.json`` holds the resolved config (as a dict and as YAML text), its hash, the
 replica seeds and control parameters, versions (taichi-school, Taichi, NumPy, Python),
@@ -15,153 +15,19 @@ the next), each with its ``settings`` (the session keys of
 checkpoint interval). The loop writes it at the start, at every checkpoint and at
 the end, interruption or failure.
 
-So that the last word can be written on a full disk, a running run keeps a little
-space in reserve beside run.json (:data:`RUN_JSON_RESERVE`); the final write
-(status not ``running``) gives it up when the disk is full, then removes it. A
-write that fails raises :class:`~taichi_school.errors.OutputError`, naming the file
-and the OS error (the previous run.json is kept whole).
+The file's name, its format ids and its atomic read and write (with the reserve that
+lets the last word be written on a full disk) are the run-folder format's:
+:mod:`taichi_school.runfolder`.
 """
 from __future__ import annotations
 
-import contextlib
-import datetime as _dt
-import errno
-import json
 import os
 import platform
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import OutputError, RunError
-from ..files import atomic_write, display_path
-
-#: The format of run.json written now: a run's ``hash`` is that of its identity (its
-#: physics, :mod:`taichi_school.config.identity`). Format 1 (taichi-school 0.1) hashed the
-#: whole config: its runs are read and analysed, not resumed or extended.
-RUN_FORMAT = "taichi-school-run-2"
-OLD_RUN_FORMATS = ("taichi-school-run-1",)
-#: Every run.json format this version reads.
-RUN_FORMATS = OLD_RUN_FORMATS + (RUN_FORMAT,)
-
-RUN_JSON = "run.json"
-CONFIG_YAML = "config.yaml"
-#: The space kept beside run.json while a run goes on (named like the temporary files of
-#: :func:`~taichi_school.files.atomic_write`, which a ``--force`` removes when a run
-#: killed with SIGKILL left one), and its least size.
-RUN_JSON_RESERVE = ".run.json.reserve.tmp"
-RESERVE_BYTES = 64 * 1024
-_DISK_FULL = {errno.ENOSPC, getattr(errno, "EDQUOT", errno.ENOSPC)}
-
-
-def now_iso() -> str:
-    return _dt.datetime.now(_dt.timezone.utc).astimezone().isoformat(timespec="seconds")
-
-
-def write_json_atomic(path, obj) -> None:
-    """JSON to a temporary file beside ``path``, fsync, then rename over ``path``.
-
-    Raises :class:`~taichi_school.errors.OutputError` (naming ``path`` and the OS
-    error) when it cannot be written; ``path`` is then left as it was. For a run.json
-    (a dict with ``status``): while the status is ``running`` the reserve
-    (:data:`RUN_JSON_RESERVE`) is kept beside it; a write of another status that finds
-    the disk full removes the reserve and tries again, and any such write removes it."""
-    path = Path(path)
-    text = json.dumps(obj, indent=2, allow_nan=True) + "\n"
-    status = obj.get("status") if isinstance(obj, dict) and path.name == RUN_JSON else None
-    reserve = path.with_name(RUN_JSON_RESERVE) if status is not None else None
-    final = status is not None and status != "running"
-    try:
-        try:
-            _write_text_atomic(path, text)
-        except OSError as exc:
-            if not (final and exc.errno in _DISK_FULL and _remove(reserve)):
-                raise
-            _write_text_atomic(path, text)  # in the space of the reserve
-    except OSError as exc:
-        raise OutputError(display_path(path), exc) from None
-    if final:
-        _remove(reserve)
-    elif reserve is not None:
-        _keep_reserve(reserve, max(RESERVE_BYTES, 4 * len(text.encode("utf-8"))))
-
-
-def _remove(path) -> bool:
-    """Remove ``path``; whether it was there."""
-    try:
-        os.unlink(path)
-        return True
-    except OSError:
-        return False
-
-
-def _keep_reserve(path, size: int) -> None:
-    """Make ``path`` a file of at least ``size`` bytes on disk (best effort: on a full
-    disk it stays as large as it got)."""
-    try:
-        if os.stat(path).st_size >= size:
-            return
-    except OSError:
-        pass
-    with contextlib.suppress(OSError):
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
-        try:
-            try:
-                os.posix_fallocate(fd, 0, size)
-                return
-            except AttributeError:  # no posix_fallocate here: write zeros
-                pass
-            except OSError as exc:
-                if exc.errno not in (errno.EOPNOTSUPP, errno.EINVAL, errno.ENOSYS):
-                    return  # the disk is full or the file may not grow: keep what there is
-            block = bytes(64 * 1024)
-            done = os.fstat(fd).st_size
-            while done < size:
-                done += os.pwrite(fd, block[:size - done], done)
-        finally:
-            os.close(fd)
-
-
-def _write_text_atomic(path, text: str) -> None:
-    with atomic_write(path, "w", encoding="utf-8") as handle:
-        handle.write(text)
-
-
-def write_config_yaml(folder, cfg) -> None:
-    """``config.yaml``: the resolved config (the same text as run.json's ``config_yaml``).
-    Raises :class:`~taichi_school.errors.OutputError` when it cannot be written."""
-    path = Path(folder) / CONFIG_YAML
-    try:
-        _write_text_atomic(path, cfg.to_yaml())
-    except OSError as exc:
-        raise OutputError(display_path(path), exc) from None
-
-
-def read_run_json(folder) -> dict | None:
-    """The run.json of a run folder (a dict), or None when there is none.
-
-    Raises :class:`RunError` when it exists but cannot be read or is not a JSON object
-    (the message names the file and says no more: what a user can do about it depends
-    on the command)."""
-    path = Path(folder) / RUN_JSON
-    try:
-        if not path.is_file():
-            return None
-        meta = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise RunError(f"{display_path(path)} cannot be read ({exc})") from None
-    if not isinstance(meta, dict):
-        raise RunError(f"{display_path(path)} is not a run's record: it holds a JSON "
-                       f"{_json_kind(meta)}, not an object")
-    return meta
-
-
-def _json_kind(value) -> str:
-    for kind, types in (("null", type(None)), ("true/false value", bool), ("number", (int, float)),
-                        ("string", str), ("array", list)):
-        if isinstance(value, types):
-            return kind
-    return type(value).__name__
+from ..runfolder import RUN_FORMAT, now_iso
 
 
 def base_meta(cfg, folder, resume_command: str) -> dict:

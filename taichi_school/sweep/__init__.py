@@ -5,6 +5,8 @@
 - :mod:`.plan`: state points and jobs (blocks of samples) in the signac data space; a
   job's state point is its run's identity, its folder an ordinary run folder.
 - :mod:`.worker`: one job in one process (``taichi-school sweep-job``).
+- :mod:`.executor`: the interface of an executor (what runs the jobs); :mod:`.registry`:
+  the executors by name (``--executor``).
 - :mod:`.local`: K worker processes on this machine; :mod:`.slurm`: SLURM job arrays
   through submitit, checkpointed and requeued at the time limit.
 - :mod:`.jobs` and :mod:`.status`: what each job folder says; the status table.

@@ -4,7 +4,7 @@ The time estimate of ``taichi-school sweep --dry-run`` divides each job's agent-
 (samples x N x RK4 steps) by a rate in agent-steps per second: ``--rate`` when given,
 else the mean rate of the sweep's jobs that ran already (run.json
 ``agent_steps_per_s``), else :data:`BENCHMARK_RATES`, the figures of
-``python benchmarks/step.py`` on the 2-core development machine (README, Performance),
+``python benchmarks/step.py`` on the 2-core development machine (docs/performance.md),
 by replicas batched in one job.
 """
 from __future__ import annotations
@@ -12,7 +12,7 @@ from __future__ import annotations
 __all__ = ["BENCHMARK_RATES", "benchmark_rate", "format_duration"]
 
 #: Agent-steps per second of one job on 2 CPU threads (f64, N = 3000, settled school) by
-#: replicas in the job: README "Performance" (2026-12-16; the middle of the measured
+#: replicas in the job: docs/performance.md (2026-12-16; the middle of the measured
 #: ranges, which drift by up to 1.5x on the shared development machine).
 BENCHMARK_RATES = {1: 7.5e5, 8: 1.2e6}
 

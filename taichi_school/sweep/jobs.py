@@ -11,6 +11,7 @@ running it). The states:
   killed without a word (run.json still says running, its process is gone): the next
   ``sweep`` call resumes it;
 - ``failed``: the run failed (every replica blew up, a full disk ...), with its reason;
+- ``corrupt``: its run.json cannot be read (the reason says why);
 - ``completed``: it reached its end. A completed job whose config asks for a later
   end (a sweep extended to a later t_end) is ``pending`` again (it will be extended).
 
@@ -19,24 +20,23 @@ samples.
 """
 from __future__ import annotations
 
-import contextlib
 import os
 import socket
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import RunError
-from ..run.folder import LOCK
-from ..run.meta import read_run_json
+from ..runfolder import LOCK, read_run_json
 
 __all__ = ["JobState", "job_state", "STATES"]
 
-STATES = ("completed", "running", "interrupted", "failed", "pending")
+STATES = ("completed", "running", "interrupted", "failed", "pending", "corrupt", "missing")
 
 
 @dataclass
 class JobState:
-    """``state`` (one of :data:`STATES`), the time ``t`` reached and the run's end ``t_end``,
+    """``state`` (one of :data:`STATES`; ``missing``, a job the sweep file implies that the
+    workspace lacks, is only ``status``'s), the time ``t`` reached and the run's end ``t_end``,
     ``rate`` (agent-steps per second of its sessions), ``failed_replicas`` (replica index
     to reason), ``reason`` (of a failed or interrupted run) and ``samples`` (its replicas)."""
     state: str
@@ -71,13 +71,15 @@ def job_state(folder, samples: int, n_steps: int | None = None) -> JobState:
     """The :class:`JobState` of the run folder ``folder`` of a job of ``samples`` replicas
     whose config runs ``n_steps`` steps (None: the run's own length)."""
     folder = Path(folder)
-    meta = None
-    with contextlib.suppress(RunError):
+    try:
         meta = read_run_json(folder)
+    except RunError as exc:
+        return JobState("corrupt", samples, reason=str(exc))
     if meta is None:
         return JobState("pending", samples)
     status = meta.get("status")
-    failed = {str(k): str(v) for k, v in (meta.get("failed_replicas") or {}).items()}
+    failed = meta.get("failed_replicas") or {}
+    failed = {str(k): str(v) for k, v in failed.items()} if isinstance(failed, dict) else {}
     common = dict(t=meta.get("t"), t_end=meta.get("t_end"), rate=meta.get("agent_steps_per_s"),
                   failed_replicas=failed)
     if status == "running":
@@ -86,7 +88,11 @@ def job_state(folder, samples: int, n_steps: int | None = None) -> JobState:
         return JobState("interrupted", samples, reason="killed (its process ended without a word)",
                         **common)
     if status == "completed":
-        length = int(meta.get("end_step", 0)) - int(meta.get("start_step", 0))
+        try:
+            length = int(meta.get("end_step", 0)) - int(meta.get("start_step", 0))
+        except (TypeError, ValueError):
+            return JobState("corrupt", samples, reason="its run.json gives no whole start_step and "
+                            "end_step", **common)
         if n_steps is not None and length < n_steps:
             return JobState("pending", samples, reason="to be extended to the later end", **common)
         return JobState("completed", samples, **common)

@@ -16,28 +16,36 @@
   later ``integrator.t_end``) keeps the jobs too, which then extend their runs.
 
 The job document (``signac_job_document.json``) holds ``sweep`` (the name), ``point``
-(the grid values as ``[dotted key, value]`` pairs: signac keys may not hold dots), ``samples`` ([first, count]) and ``config`` (the
-run config the job runs, as a dict).
+(the grid values as ``[dotted key, value]`` pairs: signac keys may not hold dots),
+``samples`` ([first, count]) and ``config`` (the run config the job runs, as a dict).
+
+A job folder whose document or state point cannot be read, or whose state point no
+longer gives its id (edited by hand), is corrupt (:func:`read_job`): a sweep refuses
+to plan over it (one line naming the folder), ``status`` lists it with the reason. Two
+grid entries that give one state point are refused, and so is a sweep too large to plan
+(:func:`~.spec.check_size`, before anything is expanded). Writing into the data space
+happens under its lock (:mod:`.space`), so two ``sweep`` calls plan one after the other.
 """
 from __future__ import annotations
 
 import hashlib
 import itertools
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..config import load_config, with_overrides
-from ..config.identity import flatten, identity
-from ..errors import ConfigError
-from .spec import SweepSpec
+from ..config.identity import identity
+from ..errors import ConfigError, OutputError, UsageError
+from ..files import display_path
+from .space import DOCUMENT, STATEPOINT, SWEEP_COPY, TOOL_DIR, check_out_folder, open_space, space_lock
+from .spec import SweepSpec, check_size
 
-__all__ = ["Job", "Plan", "make_plan", "point_seed", "open_project", "SWEEP_FILE"]
-
-#: The sweep file as last used, kept in the data space (for ``status`` and a later call).
-SWEEP_FILE = "sweep.yaml"
+__all__ = ["Job", "Plan", "JobRecord", "make_plan", "plan_jobs", "point_configs", "read_job",
+           "read_jobs", "point_seed", "open_project", "point_label", "document_point"]
 
 
 @dataclass
@@ -86,6 +94,38 @@ class Plan:
         return sum(j.agent_steps for j in self.jobs)
 
 
+@dataclass
+class JobRecord:
+    """What one job folder of the data space holds.
+
+    Attributes
+    ----------
+    job : signac.job.Job
+    doc : dict or None
+        Its document ({} when it has none yet; None when it cannot be read).
+    cfg : RunConfig or None
+        The run config of its document, when that is valid.
+    reason : str or None
+        Why the folder is corrupt (its document or state point cannot be read, or the
+        state point no longer gives its id); None when it is not.
+    problem : str or None
+        Why a readable document gives no config (none yet, or one not valid here).
+    """
+    job: object
+    doc: dict | None
+    cfg: object = None
+    reason: str | None = None
+    problem: str | None = None
+
+    @property
+    def id(self) -> str:
+        return self.job.id
+
+    @property
+    def path(self) -> Path:
+        return Path(self.job.path)
+
+
 def point_seed(seed: int, physics: dict) -> int:
     """The seed of one state point: ``SeedSequence([seed, h])`` with h the first 8 hex
     digits of the SHA-256 of the point's identity without its ``ensemble`` section, so it
@@ -128,15 +168,35 @@ def _point_config(spec: SweepSpec, point: dict):
     return with_overrides(cfg, {"name": name, "ensemble.seed": point_seed(spec.seed, identity(cfg))})
 
 
+def point_configs(spec: SweepSpec) -> list[tuple[dict, object]]:
+    """Every state point of ``spec`` with its config (one sample), in grid order.
+
+    Raises
+    ------
+    ConfigError
+        For a sweep too large to plan, a state point whose config is not valid (naming
+        it), and two grid entries that make one state point (naming both).
+    """
+    check_size(spec)
+    out, seen = [], {}
+    for point in _points(spec):
+        cfg = _point_config(spec, point)
+        key = _coverage_key(cfg)
+        if key in seen:
+            raise ConfigError(f"grid: the state points {point_label(seen[key])} and {point_label(point)} "
+                              "are one state point (their configs are equal); list it once")
+        seen[key] = point
+        out.append((point, cfg))
+    return out
+
+
 def open_project(folder: Path):
-    """The signac project (data space) in ``folder``, created when missing."""
-    import signac
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    try:
-        return signac.get_project(str(folder), search=False)
-    except LookupError:
-        return signac.init_project(str(folder))
+    """The signac project (data space) in ``folder``, created when missing (under the
+    data space's lock, atomically: see :mod:`.space`)."""
+    folder = check_out_folder(folder)
+    made = not os.path.lexists(folder)
+    with space_lock(folder) as lock:
+        return open_space(folder, create=True, lock=lock, made_folder=made)
 
 
 def _coverage_key(cfg) -> str:
@@ -158,31 +218,91 @@ def _blocks(indices: list[int], size: int) -> list[tuple[int, int]]:
     return out
 
 
-def make_plan(spec: SweepSpec, folder, *, create: bool = True) -> Plan:
-    """The jobs of ``spec`` in the data space ``folder``: the jobs there that hold samples
-    below ``spec.samples`` of a state point of the grid, and new jobs for the samples no
-    job holds. ``create``: write them into the data space (signac jobs with their
-    documents, and the sweep file); otherwise only plan (``--dry-run``).
+def _read_json(path: Path):
+    return json.loads(path.read_text(encoding="utf-8"))
 
-    Raises :class:`ConfigError` for a state point whose config is not valid (naming the
-    point) and for a job over ``max_agents_per_job``."""
-    folder = Path(folder)
-    plan = Plan(spec, folder)
-    project = open_project(folder) if create or (folder / ".signac").is_dir() else None
+
+def read_job(job) -> JobRecord:
+    """What the folder of the signac job ``job`` holds (:class:`JobRecord`); never raises
+    for what is in the folder. The files are read as they are (nothing is written)."""
+    from signac.job import calc_id
+    path = Path(job.path)
+    reason = None
+    try:
+        sp = _read_json(path / STATEPOINT)
+        if not isinstance(sp, dict) or calc_id(sp) != job.id:
+            reason = (f"its state point ({STATEPOINT}) no longer gives its id {job.id} (edited by "
+                      "hand?)")
+    except (OSError, ValueError, TypeError) as exc:
+        reason = f"its {STATEPOINT} cannot be read ({exc})"
+    try:
+        doc = _read_json(path / DOCUMENT)
+    except FileNotFoundError:
+        doc = {}
+    except (OSError, ValueError) as exc:
+        return JobRecord(job, None, reason=reason or f"its {DOCUMENT} cannot be read ({exc})")
+    if not isinstance(doc, dict):
+        return JobRecord(job, None, reason=reason or f"its {DOCUMENT} is not a JSON object")
+    if not isinstance(doc.get("config"), dict):
+        return JobRecord(job, doc, reason=reason, problem=f"its {DOCUMENT} holds no run config")
+    try:
+        cfg = load_config(doc["config"])
+    except ConfigError as exc:
+        return JobRecord(job, doc, reason=reason,
+                         problem=f"the run config of its {DOCUMENT} is not valid here ({exc.problems[0]})")
+    return JobRecord(job, doc, cfg, reason)
+
+
+def read_jobs(project) -> list[JobRecord]:
+    """:func:`read_job` of every job folder of ``project`` (None: no project, no jobs)."""
+    return [] if project is None else [read_job(job) for job in project]
+
+
+def _refuse_corrupt(records: list[JobRecord]) -> None:
+    bad = [r for r in records if r.reason is not None]
+    if not bad:
+        return
+    more = (f" (and {len(bad) - 1} more job folder(s) so; taichi-school status lists them)"
+            if len(bad) > 1 else "")
+    raise UsageError(f"job folder {display_path(bad[0].path)}: {bad[0].reason}{more}; restore the file, "
+                     "or move the folder out of the workspace (its samples then run again)")
+
+
+def plan_jobs(spec: SweepSpec, folder, records: list[JobRecord], points=None) -> Plan:
+    """The jobs of ``spec`` given the job folders ``records`` of its data space: those that
+    hold samples below ``spec.samples`` of a state point of the grid, and new jobs (no
+    signac job yet) for the samples no job holds. Corrupt records hold no samples.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+    folder : str or Path
+        The data space.
+    records : list of JobRecord
+        Its job folders (:func:`read_jobs`).
+    points : list, optional
+        :func:`point_configs` of ``spec``, when already made.
+
+    Returns
+    -------
+    Plan
+
+    Raises
+    ------
+    ConfigError
+        As :func:`point_configs`, and for a job over ``max_agents_per_job``.
+    """
+    plan = Plan(spec, Path(folder))
+    points = point_configs(spec) if points is None else points
+    widest = min(spec.replicas_per_job, spec.samples)
+    for point, base in points:  # before any job is made: the samples of a job are few
+        if int(base.model.N) * widest > spec.max_agents_per_job:
+            raise _too_big(spec, int(base.model.N), widest)
     held: dict[str, list] = {}
-    if project is not None:
-        for job in project:
-            cfg_dict = job.doc().get("config")
-            if not isinstance(cfg_dict, dict):
-                continue
-            try:
-                cfg = load_config(cfg_dict)
-            except ConfigError:
-                continue
-            held.setdefault(_coverage_key(cfg), []).append((job, cfg))
-    points = _points(spec)
-    for point in points:
-        base = _point_config(spec, point)
+    for r in records:
+        if r.reason is None and r.cfg is not None:
+            held.setdefault(_coverage_key(r.cfg), []).append((r.job, r.cfg))
+    for point, base in points:
         key = _coverage_key(base)
         taken = set()
         for job, cfg in sorted(held.get(key, []), key=lambda jc: jc[1].ensemble.first_sample):
@@ -197,39 +317,92 @@ def make_plan(spec: SweepSpec, folder, *, create: bool = True) -> Plan:
         for first, count in _blocks(missing, spec.replicas_per_job):
             cfg = with_overrides(base, {"ensemble.replicas": count, "ensemble.first_sample": first})
             plan.jobs.append(Job(point, first, count, cfg))
-    order = {json.dumps(p, sort_keys=True): k for k, p in enumerate(points)}
+    order = {json.dumps(p, sort_keys=True): k for k, (p, _) in enumerate(points)}
     plan.jobs.sort(key=lambda j: (order[json.dumps(j.point, sort_keys=True)], j.first))
     too_big = [j for j in plan.jobs if j.agents > spec.max_agents_per_job]
     if too_big:
-        j = too_big[0]
-        fit = max(1, spec.max_agents_per_job // int(j.config.model.N))
-        raise ConfigError(f"replicas_per_job = {spec.replicas_per_job}: a job of {j.count} samples x "
-                          f"N = {j.config.model.N} = {j.agents} agents is over max_agents_per_job = "
-                          f"{spec.max_agents_per_job}; split it: replicas_per_job <= {fit} (or raise "
-                          "max_agents_per_job if the machine's memory allows)")
-    if create:
+        raise _too_big(spec, int(too_big[0].config.model.N), too_big[0].count)
+    return plan
+
+
+def _too_big(spec: SweepSpec, N: int, count: int) -> ConfigError:
+    fit = max(1, spec.max_agents_per_job // N)
+    return ConfigError(f"replicas_per_job = {spec.replicas_per_job}: a job of {count} samples x "
+                       f"N = {N} = {count * N} agents is over max_agents_per_job = "
+                       f"{spec.max_agents_per_job}; split it: replicas_per_job <= {fit} (or raise "
+                       "max_agents_per_job if the machine's memory allows)")
+
+
+def make_plan(spec: SweepSpec, folder, *, create: bool = True, log=None) -> Plan:
+    """The jobs of ``spec`` in the data space ``folder`` (:func:`plan_jobs`). ``create``:
+    write them into the data space (made when missing; signac jobs with their documents,
+    and the tool's copy of the sweep file), under its lock; otherwise only plan
+    (``--dry-run``: nothing is written, but for an empty signac config written again).
+
+    Parameters
+    ----------
+    spec : SweepSpec
+    folder : str or Path
+        The data space.
+    create : bool
+    log : callable, optional
+        ``log(message)`` for a repair of the data space.
+
+    Returns
+    -------
+    Plan
+
+    Raises
+    ------
+    ConfigError
+        As :func:`plan_jobs` (before anything is written).
+    UsageError
+        For a folder that cannot be a data space, a signac config signac cannot read, or a
+        corrupt job folder (naming it).
+    OutputError
+        When the data space cannot be written (full disk, read-only ...).
+    """
+    points = point_configs(spec)
+    folder = check_out_folder(folder)
+    if not create:
+        project = open_space(folder, log=log)
+        records = read_jobs(project)
+        _refuse_corrupt(records)
+        return plan_jobs(spec, folder, records, points)
+    made = not os.path.lexists(folder)
+    with space_lock(folder) as lock:
+        project = open_space(folder, create=True, lock=lock, log=log, made_folder=made)
+        records = read_jobs(project)
+        _refuse_corrupt(records)
+        plan = plan_jobs(spec, folder, records, points)
         _write(plan, project)
     return plan
 
 
 def _write(plan: Plan, project) -> None:
     from ..files import atomic_write
-    for j in plan.jobs:
-        if j.job is None:
-            j.job = project.open_job(identity(j.config))
-            j.job.init()
-        doc = {"sweep": plan.spec.name, "point": [[k, v] for k, v in j.point.items()],
-               "samples": [j.first, j.count],
-               "config": j.config.to_dict()}
-        if {k: j.job.doc().get(k) for k in doc} != doc:
-            j.job.doc.update(doc)
-
-    import yaml
-    data = plan.spec.model_dump(mode="json", exclude={"folder"})
-    data["base"] = load_config(_base_source(plan.spec)).to_dict()  # the file stands on its own
-    text = yaml.safe_dump(data, sort_keys=False)
-    with atomic_write(plan.folder / SWEEP_FILE, "w", encoding="utf-8") as handle:
-        handle.write(text)
+    where = plan.folder / "workspace"
+    try:
+        for j in plan.jobs:
+            if j.job is None:
+                j.job = project.open_job(identity(j.config))
+                where = j.path
+                j.job.init()
+            where = j.path / DOCUMENT
+            doc = {"sweep": plan.spec.name, "point": [[k, v] for k, v in j.point.items()],
+                   "samples": [j.first, j.count],
+                   "config": j.config.to_dict()}
+            if {k: j.job.doc().get(k) for k in doc} != doc:
+                j.job.doc.update(doc)
+        import yaml
+        data = plan.spec.model_dump(mode="json", exclude={"folder"})
+        data["base"] = load_config(_base_source(plan.spec)).to_dict()  # the file stands on its own
+        text = yaml.safe_dump(data, sort_keys=False)
+        where = plan.folder / TOOL_DIR / SWEEP_COPY
+        with atomic_write(where, "w", encoding="utf-8") as handle:
+            handle.write(text)
+    except OSError as exc:
+        raise OutputError(display_path(where), exc) from None
 
 
 def point_label(point: dict) -> str:
@@ -237,15 +410,10 @@ def point_label(point: dict) -> str:
     return ", ".join(f"{k.removeprefix('model.')} = {v}" for k, v in point.items()) or "(one point)"
 
 
-def varying_keys(state_points: list[dict]) -> list[str]:
-    """The dotted identity keys whose values differ between ``state_points``."""
-    flat = [flatten(sp) for sp in state_points]
-    keys = sorted({k for f in flat for k in f})
-    return [k for k in keys if len({json.dumps(f.get(k), sort_keys=True) for f in flat}) > 1]
-
-
 def document_point(doc) -> dict | None:
     """The grid point of a job document (see the module), or None."""
+    if not isinstance(doc, dict):
+        return None
     pairs = doc.get("point")
     if not isinstance(pairs, list) or not all(isinstance(p, list) and len(p) == 2 for p in pairs):
         return None

@@ -18,9 +18,12 @@ A job that dies without a result (killed, node failure, out of memory ...) is fo
 ``taichi-school status`` through ``sacct`` (:func:`slurm_job_states`) and reported
 failed; the next ``sweep`` call submits it again, and it resumes from its last checkpoint.
 
-Options (sweep file ``slurm:`` or command-line flags): partition, time_min,
-cpus_per_task, mem_gb, account, array_parallelism, signal_delay_s and any other sbatch
-option (``sbatch: {qos: normal}``). submitit's logs are in ``slurm/`` of the sweep folder.
+Options (the sweep file's ``slurm:`` section, :class:`SlurmOptions`; the flags
+``--partition``, ``--time-min``, ``--cpus-per-task``, ``--mem-gb`` and ``--account``
+override it): partition, time_min, cpus_per_task, mem_gb, account, array_parallelism,
+signal_delay_s and any other sbatch option (``sbatch: {qos: normal}``). ``--wait`` blocks
+until every job of the sweep has ended. submitit's logs are in ``slurm/`` of the sweep
+folder. submitit is imported only when jobs are submitted or checkpointed.
 """
 from __future__ import annotations
 
@@ -29,18 +32,56 @@ import signal
 import subprocess
 import time
 from pathlib import Path
+from typing import Any, Optional
 
+from pydantic import Field, model_validator
+
+from ..config.fields import PosFloat, PosInt
 from ..errors import UsageError
+from .executor import Argument, Executor, ExecutorOptions, QueueState, Submission
 
-__all__ = ["SweepTask", "submit_slurm", "slurm_job_states", "wait_slurm", "SLURM_LOGS",
-           "ACTIVE_STATES"]
+__all__ = ["SlurmExecutor", "SlurmOptions", "SweepTask", "submit_slurm", "slurm_job_id",
+           "slurm_job_states", "wait_slurm", "SLURM_LOGS", "ACTIVE_STATES", "ENDED_STATES"]
 
 SLURM_LOGS = "slurm"
 #: SLURM states in which a job will still run (or is running).
 ACTIVE_STATES = ("PENDING", "RUNNING", "REQUEUED", "RESIZING", "SUSPENDED", "CONFIGURING",
                  "COMPLETING", "REQUEUE_HOLD", "REQUEUE_FED", "SIGNALING", "STAGE_OUT")
+#: SLURM states after which a job will not run again by itself (``status`` counts a job
+#: that ended so before its run did as failed).
+ENDED_STATES = ("FAILED", "CANCELLED", "TIMEOUT", "NODE_FAIL", "OUT_OF_MEMORY", "BOOT_FAIL",
+                "DEADLINE", "PREEMPTED")
 #: How long a checkpoint request waits for the worker's clean stop.
 STOP_WAIT_S = 60.0
+#: The key of a job's signac document that holds its SLURM job id, and the name of the
+#: executor.
+NAME = "slurm"
+
+
+class SlurmOptions(ExecutorOptions):
+    """The sweep file's ``slurm:`` section (passed to submitit's ``update_parameters``):
+    ``partition``, ``time_min`` (the job's time limit [min]), ``cpus_per_task`` (also the
+    worker's threads), ``mem_gb``, ``account``, ``array_parallelism`` (array tasks at once),
+    ``signal_delay_s`` (the checkpoint-and-requeue warning before the time limit [s]) and
+    ``sbatch`` (any other sbatch option, e.g. ``{qos: normal}``)."""
+
+    partition: Optional[str] = None
+    time_min: PosInt = 60
+    cpus_per_task: PosInt = 2
+    mem_gb: PosFloat = 4.0
+    account: Optional[str] = None
+    array_parallelism: PosInt = 256
+    signal_delay_s: PosInt = 120
+    sbatch: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _signal_in_time(self):
+        # slurmctld looks at signal times every 30 s: the warning may come 30 s early
+        if self.time_min * 60 - self.signal_delay_s < 40:
+            raise ValueError(f"slurm.signal_delay_s = {self.signal_delay_s}: must leave at least 40 s "
+                             f"of slurm.time_min = {self.time_min} min (time_min * 60 - "
+                             "signal_delay_s >= 40; SLURM sends the warning up to 30 s early)")
+        return self
 
 
 def _submitit():
@@ -116,36 +157,58 @@ class SweepTask:
         return submitit.helpers.DelayedSubmission(SweepTask(self.folder, self.threads))
 
 
-def _executor(folder: Path, spec, options: dict):
+def _executor(folder: Path, sweep_name: str, o: SlurmOptions):
+    """submitit's executor for the sweep ``sweep_name`` in the data space ``folder``, with the
+    options ``o``."""
     submitit = _submitit()
     if shutil.which("sbatch") is None:
         raise UsageError("--executor slurm: no sbatch on this machine's PATH (SLURM is not "
                          "installed here); use --executor local, or run on the cluster's login node")
-    o = spec.slurm.model_copy(update={k: v for k, v in options.items() if v is not None})
     executor = submitit.SlurmExecutor(folder=str(folder / SLURM_LOGS / "%j"), max_num_timeout=1000)
     params = dict(time=int(o.time_min), cpus_per_task=int(o.cpus_per_task),
                   mem=f"{int(round(o.mem_gb * 1024))}M", array_parallelism=int(o.array_parallelism),
-                  signal_delay_s=int(o.signal_delay_s), job_name=f"taichi-school-{spec.name}",
+                  signal_delay_s=int(o.signal_delay_s), job_name=f"taichi-school-{sweep_name}",
                   additional_parameters=dict(o.sbatch))
     if o.partition:
         params["partition"] = o.partition
     if o.account:
         params["account"] = o.account
     executor.update_parameters(**params)
-    return executor, o
+    return executor
 
 
-def submit_slurm(plan, todo, options: dict) -> list:
-    """Submit the jobs ``todo`` of ``plan`` as one job array; records each SLURM job id in
-    its signac document (``slurm``); returns the submitit jobs."""
-    from ..run.meta import now_iso
-    executor, o = _executor(Path(plan.folder), plan.spec, options)
+def submit_slurm(plan, todo: list, options: SlurmOptions) -> list:
+    """Submit jobs as one SLURM job array.
+
+    Parameters
+    ----------
+    plan : Plan
+        The sweep (its ``folder`` gets ``slurm/``, submitit's logs).
+    todo : list of Job
+        The jobs to submit, one array task each.
+    options : SlurmOptions
+        The sweep file's ``slurm:`` section with the command line's flags over it.
+
+    Returns
+    -------
+    list of submitit.Job
+        One per job of ``todo``; each job's SLURM id (``123_4``) is recorded in its signac
+        document, ``slurm: {job_id, submitted, logs}``.
+    """
+    from ..runfolder import now_iso
+    executor = _executor(Path(plan.folder), plan.spec.name, options)
     with executor.batch():
-        handles = [executor.submit(SweepTask(str(j.path), o.cpus_per_task)) for j in todo]
+        handles = [executor.submit(SweepTask(str(j.path), options.cpus_per_task)) for j in todo]
     for job, handle in zip(todo, handles):
-        job.job.doc["slurm"] = {"job_id": str(handle.job_id), "submitted": now_iso(),
-                                "logs": str(Path(plan.folder) / SLURM_LOGS / str(handle.job_id))}
+        job.job.doc[NAME] = {"job_id": str(handle.job_id), "submitted": now_iso(),
+                             "logs": str(Path(plan.folder) / SLURM_LOGS / str(handle.job_id))}
     return handles
+
+
+def slurm_job_id(job) -> str | None:
+    """The SLURM job id recorded in the document of the signac job ``job``, or None."""
+    info = job.doc().get(NAME)
+    return str(info["job_id"]) if isinstance(info, dict) and info.get("job_id") else None
 
 
 def _expand(jid: str) -> list[str]:
@@ -203,3 +266,90 @@ def wait_slurm(job_ids, poll_s: float = 5.0, log=None) -> dict:
         if not active:
             return states
         time.sleep(poll_s)
+
+
+class SlurmExecutor(Executor):
+    """``--executor slurm``: the jobs as one SLURM job array (see the module).
+
+    Settings: ``wait`` (``--wait``: block until every job of the sweep has ended) and the
+    keys of :class:`SlurmOptions` that have a flag (``partition``, ``time_min``,
+    ``cpus_per_task``, ``mem_gb``, ``account``), over the sweep file's values.
+    """
+
+    name = NAME
+    help = "a SLURM job array"
+    Options = SlurmOptions
+    arguments = (
+        Argument("--wait", action="store_true",
+                 help="block until every job has ended (sweep then prints the status table, "
+                      "reproduce draws the figure)"),
+        Argument("--partition", help="the partition to submit to"),
+        Argument("--time-min", type=int, metavar="MIN", help="each job's time limit [min]"),
+        Argument("--cpus-per-task", type=int, metavar="N", help="cores per job (its worker's threads)"),
+        Argument("--mem-gb", type=float, metavar="GB", help="memory per job [GB]"),
+        Argument("--account", help="the account to charge"),
+    )
+
+    def submit(self, plan, jobs: list, log) -> Submission:
+        """Submit ``jobs`` as one job array (none: nothing is submitted, and submitit is not
+        imported) and, with ``wait``, wait until every job of ``plan`` SLURM was given has
+        ended (see :class:`Executor`).
+
+        Returns
+        -------
+        Submission
+            Exit code 0, the SLURM job ids (``123_4``), finished only with ``wait``.
+        """
+        handles = submit_slurm(plan, jobs, self.options(plan.spec)) if jobs else []
+        ids = [str(h.job_id) for h in handles]
+        log(f"submitted {len(ids)} job(s) of sweep {plan.spec.name} to SLURM"
+            + (f" (array {ids[0].split('_')[0]})" if ids else "")
+            + f"; see taichi-school status {plan.folder}")
+        if self.settings["wait"]:
+            queued = [slurm_job_id(j.job) for j in plan.jobs if j.job is not None]
+            wait_slurm([q for q in queued if q], log=log)
+        return Submission(0, ids, finished=bool(self.settings["wait"]))
+
+    def states(self, jobs: list) -> dict:
+        """SLURM's state of each of ``jobs`` submitted to it (one ``squeue`` and one ``sacct``
+        call; see :func:`slurm_job_states`).
+
+        Returns
+        -------
+        dict
+            :class:`QueueState` by signac job id: ``active`` in :data:`ACTIVE_STATES`,
+            ``ended`` in :data:`ENDED_STATES`; jobs SLURM does not know are left out.
+        """
+        ids = {}
+        for job in jobs:
+            jid = slurm_job_id(job)
+            if jid:
+                ids[jid] = job.id
+        if not ids:
+            return {}
+        known = slurm_job_states(list(ids))
+        return {ids[k]: QueueState(v, active=v.rstrip("+") in ACTIVE_STATES, ended=v in ENDED_STATES,
+                                   label="SLURM job")
+                for k, v in known.items() if k in ids}
+
+    def cancel(self, jobs: list) -> list:
+        """``scancel`` the SLURM jobs of ``jobs`` that are still queued or running (a running
+        worker gets SIGTERM from SLURM: it checkpoints and stops, and the job ends
+        CANCELLED; ``status`` then counts it failed until the next ``sweep`` call submits
+        it again).
+
+        Returns
+        -------
+        list of str
+            The signac ids of the jobs it cancelled.
+        """
+        states = self.states(jobs)
+        active = {job.id: slurm_job_id(job) for job in jobs if job.id in states and states[job.id].active}
+        if not active:
+            return []
+        if shutil.which("scancel") is None:
+            raise UsageError("no scancel on this machine's PATH: cancel on the cluster's login node")
+        p = subprocess.run(["scancel", *active.values()], capture_output=True, text=True, timeout=60)
+        if p.returncode != 0:
+            raise UsageError(f"scancel {' '.join(active.values())}: {p.stderr.strip() or p.returncode}")
+        return list(active)

@@ -17,72 +17,62 @@ line naming the key)::
     seed: 0                        # base seed (each point gets its own, each sample its own)
     max_agents_per_job: 2000000    # refuse a job of more agents (memory)
     measure: {window: [2500, 3000], fit_range: [5, 50]}   # how reproduce measures it
-    local: {jobs: 2}               # the local executor's worker processes (default: 1)
-    slurm:                         # the SLURM executor (submitit job arrays)
+    local: {jobs: 2}               # an executor's options: one section per executor, named
+    slurm:                         #   after it (see taichi_school.sweep.local and .slurm)
       partition: debug
       time_min: 60
-      cpus_per_task: 2
-      mem_gb: 4
-      account: null
-      array_parallelism: 64
-      signal_delay_s: 120          # the checkpoint-and-requeue warning before the time limit
-      sbatch: {qos: normal}        # any other sbatch option
+      signal_delay_s: 120
+      sbatch: {qos: normal}
     scales:                        # named variants (taichi-school sweep FILE --scale smoke)
       smoke: {set: {model.N: 30}, samples: 1}
 
+Two values of one grid key that are equal are refused (each value is one state point; more
+samples of it are ``samples``), and so is a sweep too large to plan, from the lengths of
+its lists alone (:func:`check_size`): at most :data:`MAX_JOBS` jobs and
+:data:`MAX_SAMPLES` samples in one sweep.
+
 A scale is merged into the file before it is validated: its ``set`` and ``grid`` entries
 replace those of the same key, any other key replaces the file's value.
+
+The sections of the executors come from the registry (:mod:`.registry`): each registered
+executor with :attr:`~.executor.Executor.Options` has one, validated by that model.
+:func:`sweep_spec_model` is :class:`SweepSpec` with them.
 """
 from __future__ import annotations
 
+import json
+import math
 from collections.abc import Mapping
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, Optional, Union
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator
 
-from ..config.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, Range, list_of
+from ..config.fields import NonNegFloat, NonNegInt, PosInt, Range, list_of
 from ..config.identity import is_identity_key
 from ..config.load import SWEEPS_FOLDER, configs_root, read_yaml_file
 from ..errors import ConfigError
 
-__all__ = ["SweepSpec", "SlurmOptions", "LocalOptions", "MeasureOptions", "load_sweep_spec", "grid_key",
-           "list_shipped_sweeps", "shipped_sweep_path",
-           "DEFAULT_REPLICAS_PER_JOB", "DEFAULT_MAX_AGENTS_PER_JOB"]
+__all__ = ["SweepSpec", "MeasureOptions", "load_sweep_spec", "sweep_spec_model", "grid_key",
+           "list_shipped_sweeps", "shipped_sweep_path", "check_size", "sweep_size",
+           "DEFAULT_REPLICAS_PER_JOB", "DEFAULT_MAX_AGENTS_PER_JOB", "MAX_JOBS", "MAX_SAMPLES"]
 
 #: Samples per job when the file does not say: the engine's batch of 8 replicas runs
-#: about twice as many agent-steps per second as one (README, Performance).
+#: about twice as many agent-steps per second as one (docs/performance.md).
 DEFAULT_REPLICAS_PER_JOB = 8
 #: The agent budget of one job (R x N), about 1.2 GB of fields in float64.
 DEFAULT_MAX_AGENTS_PER_JOB = 2_000_000
+#: The most jobs one sweep plans (each is a folder of its own, planned one by one).
+MAX_JOBS = 100_000
+#: The most samples (state points x samples) one sweep plans.
+MAX_SAMPLES = 1_000_000
 #: Keys a sweep sets itself in every job, so neither the grid nor ``set`` may.
 SWEEP_OWNS = ("ensemble.replicas", "ensemble.first_sample", "ensemble.seed", "ensemble.grid")
 
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class SlurmOptions(_Strict):
-    """Options of ``--executor slurm`` (passed to submitit's ``update_parameters``)."""
-
-    partition: Optional[str] = None
-    time_min: PosInt = 60
-    cpus_per_task: PosInt = 2
-    mem_gb: PosFloat = 4.0
-    account: Optional[str] = None
-    array_parallelism: PosInt = 256
-    signal_delay_s: PosInt = 120
-    sbatch: dict[str, Any] = Field(default_factory=dict)
-
-    @model_validator(mode="after")
-    def _signal_in_time(self):
-        # slurmctld looks at signal times every 30 s: the warning may come 30 s early
-        if self.time_min * 60 - self.signal_delay_s < 40:
-            raise ValueError(f"slurm.signal_delay_s = {self.signal_delay_s}: must leave at least 40 s "
-                             f"of slurm.time_min = {self.time_min} min (time_min * 60 - "
-                             "signal_delay_s >= 40; SLURM sends the warning up to 30 s early)")
-        return self
 
 
 class MeasureOptions(_Strict):
@@ -96,21 +86,19 @@ class MeasureOptions(_Strict):
     single_since: Optional[NonNegFloat] = None
 
 
-class LocalOptions(_Strict):
-    """Options of ``--executor local``: ``jobs`` worker processes (default: one per core,
-    at most one per job to run, the cores split between them; on 2 cores two jobs of one
-    thread each run 1.3-1.4x the agent-steps per second of one job of two threads)."""
-
-    jobs: Optional[PosInt] = None
-
-
 def grid_key(key: str) -> str:
     """The dotted config key of a grid entry: a key without a dot is a model key."""
     return key if "." in key else f"model.{key}"
 
 
 class SweepSpec(_Strict):
-    """A validated sweep file (see the module)."""
+    """A validated sweep file (see the module): the keys every sweep file has.
+
+    :func:`load_sweep_spec` returns an instance of :func:`sweep_spec_model`, its subclass
+    that adds, after ``measure``, one section per registered executor (an attribute named
+    after it: ``spec.local.jobs``), then ``scales`` and ``folder`` (where the file is:
+    relative ``base`` paths are relative to it; not a key of the file).
+    """
 
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
     base: Union[str, dict[str, Any]]
@@ -121,11 +109,6 @@ class SweepSpec(_Strict):
     seed: NonNegInt = 0
     max_agents_per_job: PosInt = DEFAULT_MAX_AGENTS_PER_JOB
     measure: MeasureOptions = Field(default_factory=MeasureOptions)
-    local: LocalOptions = Field(default_factory=LocalOptions)
-    slurm: SlurmOptions = Field(default_factory=SlurmOptions)
-    scales: dict[str, dict[str, Any]] = Field(default_factory=dict)
-    #: Where the file is (relative ``base`` paths are relative to it); not a key of the file.
-    folder: Optional[str] = Field(default=None, exclude=True)
 
     @field_validator("grid")
     @classmethod
@@ -136,6 +119,14 @@ class SweepSpec(_Strict):
             if full in seen:
                 lines.append(f"grid.{key}: the same key as grid.{seen[full]}")
             seen[full] = key
+            seen_values: set = set()
+            for value in grid[key]:
+                text = json.dumps(value, sort_keys=True, default=str)
+                if text in seen_values:
+                    lines.append(f"grid.{key}: {value!r} is listed twice; each value is one state "
+                                 "point, so list it once (more samples of it: samples)")
+                    break
+                seen_values.add(text)
             if full in SWEEP_OWNS:
                 lines.append(f"grid.{key}: set by the sweep itself (use samples and seed)")
             elif not is_identity_key(full):
@@ -160,6 +151,77 @@ class SweepSpec(_Strict):
     def grid_keys(self) -> list[str]:
         """The grid's dotted config keys, in file order."""
         return [grid_key(k) for k in self.grid]
+
+
+def sweep_size(spec: SweepSpec) -> tuple[int, int, int]:
+    """The state points, samples and jobs of ``spec``, from the lengths of its grid's lists
+    (nothing is expanded).
+
+    Returns
+    -------
+    tuple of int
+        (points, samples, jobs): the product of the grid's lengths, that times ``samples``,
+        and that times the blocks of ``replicas_per_job`` one point's samples make.
+    """
+    points = math.prod(len(values) for values in spec.grid.values())
+    blocks = -(-spec.samples // spec.replicas_per_job)
+    return points, points * spec.samples, points * blocks
+
+
+def check_size(spec: SweepSpec) -> None:
+    """Refuse a sweep of more than :data:`MAX_JOBS` jobs or :data:`MAX_SAMPLES` samples,
+    before anything is expanded.
+
+    Raises
+    ------
+    ConfigError
+        Naming the grid's keys with their lengths, ``samples`` and ``replicas_per_job``.
+    """
+    points, samples, jobs = sweep_size(spec)
+    if jobs <= MAX_JOBS and samples <= MAX_SAMPLES:
+        return
+    grid = " x ".join(f"grid.{k} ({len(v)} values)" for k, v in spec.grid.items())
+    what = f"{grid} = {points} state points" if spec.grid else "1 state point (no grid)"
+    what += f" x samples = {spec.samples}"
+    if jobs > MAX_JOBS:
+        raise ConfigError(f"{what}, in jobs of replicas_per_job = {spec.replicas_per_job}: {jobs} jobs, "
+                          f"over the {MAX_JOBS} one sweep may hold; use fewer values or samples, more "
+                          "replicas_per_job, or split it into sweeps of their own names")
+    raise ConfigError(f"{what} = {samples} samples, over the {MAX_SAMPLES} one sweep may hold; use "
+                      "fewer values or samples, or split it into sweeps of their own names")
+
+
+def _last_fields() -> dict:
+    """The keys after the executors' sections (the data space's copy of the file, written
+    from the model, keeps this order)."""
+    return {"scales": (dict[str, dict[str, Any]], Field(default_factory=dict)),
+            "folder": (Optional[str], Field(default=None, exclude=True))}
+
+
+@lru_cache(maxsize=None)
+def _spec_model(executors: tuple) -> type:
+    sections, last = {}, _last_fields()
+    for cls in executors:
+        if cls.Options is None:
+            continue
+        if cls.name in SweepSpec.model_fields or cls.name in last:
+            raise ValueError(f"executor {cls.name!r}: its name is a key of every sweep file, so it "
+                             "cannot name the executor's section")
+        sections[cls.name] = (cls.Options, Field(default_factory=cls.Options))
+    return create_model("SweepSpec", __base__=SweepSpec, **sections, **last)
+
+
+def sweep_spec_model() -> type:
+    """The model of a sweep file: :class:`SweepSpec` with a section for each registered
+    executor that has options (in the registry's order), then ``scales`` and ``folder``.
+
+    Returns
+    -------
+    type
+        A subclass of :class:`SweepSpec` (the same class while the registry is unchanged).
+    """
+    from .registry import executor_classes
+    return _spec_model(executor_classes())
 
 
 def shipped_sweep_path(name: str):
@@ -192,7 +254,7 @@ def list_shipped_sweeps() -> list[str]:
     return sorted(names)
 
 
-def _problems(exc: ValidationError, prefix: str = "") -> list[str]:
+def _problems(exc: ValidationError, model: type, prefix: str = "") -> list[str]:
     lines = []
     for err in exc.errors():
         where = ".".join(str(x) for x in err["loc"])
@@ -202,7 +264,7 @@ def _problems(exc: ValidationError, prefix: str = "") -> list[str]:
                 lines.append(f"{prefix}{part}")
             elif err["type"] == "extra_forbidden":
                 lines.append(f"{prefix}{where}: unknown key; allowed keys: "
-                             f"{', '.join(k for k in SweepSpec.model_fields if k != 'folder')}")
+                             f"{', '.join(k for k in model.model_fields if k != 'folder')}")
                 break
             elif "input" in err and not isinstance(err["input"], (dict, list)):
                 lines.append(f"{prefix}{where} = {err['input']!r}: {part[:1].lower()}{part[1:]}")
@@ -251,7 +313,10 @@ def load_sweep_spec(source, scale: str | None = None) -> SweepSpec:
             raise ConfigError(f"{source}: a sweep file is a mapping of keys (name, base, grid, "
                               "samples, ...)")
     data = _merge_scale(dict(data), scale, name)
+    model = sweep_spec_model()
     try:
-        return SweepSpec(**data, folder=folder)
+        spec = model(**data, folder=folder)
     except ValidationError as exc:
-        raise ConfigError("\n".join(_problems(exc))) from None
+        raise ConfigError("\n".join(_problems(exc, model))) from None
+    check_size(spec)
+    return spec

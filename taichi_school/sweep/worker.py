@@ -18,10 +18,9 @@ import sys
 from pathlib import Path
 
 from ..errors import UsageError
+from .space import DOCUMENT
 
 __all__ = ["run_job", "worker_command", "DOCUMENT"]
-
-DOCUMENT = "signac_job_document.json"
 
 
 def worker_command(folder, threads: int) -> list[str]:
@@ -35,7 +34,7 @@ def run_job(folder, threads: int | None = None, progress: str = "log", signals=N
     :class:`UsageError` when its document cannot be read, the run's own errors otherwise."""
     from ..config import load_config
     from ..run.loop import run
-    from ..run.meta import read_run_json
+    from ..runfolder import read_run_json
     folder = Path(folder)
     try:
         doc = json.loads((folder / DOCUMENT).read_text(encoding="utf-8"))

@@ -20,8 +20,8 @@ while the run goes on, switched on by the config's ``analysis`` section
 ``analysis.h5`` (in the run folder; opened without HDF5 file locking, so it
 can be read during the run: its results are refreshed at every checkpoint):
 
-- root attributes ``format`` (= :data:`ANALYSIS_FORMAT`), ``name``, ``hash``,
-  ``dt``, ``start``, ``config`` (canonical JSON); ``replicas/N_u``,
+- root attributes ``format`` (= :data:`~taichi_school.runfolder.ANALYSIS_FORMAT`),
+  ``name``, ``hash``, ``dt``, ``start``, ``config`` (canonical JSON); ``replicas/N_u``,
   ``replicas/lambda``, ``replicas/zeta``, ``replicas/seed``, each (R,);
 - ``msd/`` (analysis.msd_every set): ``lags`` (n_lags,) [tau0],
   ``msd`` (R, n_lags) [r_e^2] = Delta_z per replica, ``counts`` (n_lags,)
@@ -74,21 +74,18 @@ from ..analysis.msd import MultipleTauCorrelator
 from ..engine.geometry import relative_positions
 from ..errors import RunError
 from ..observables import polar_order, rotational_order
+from ..runfolder import ANALYSIS_FORMAT, ANALYSIS_H5, CHECKPOINT, MEASUREMENTS
 from .base import Periodic, Writer
 from .h5 import (
     RecordFile,
     attach_dims,
+    check_h5_for_resume,
     coordinate,
     describe,
     refresh_session_attrs,
     reopen_h5_for_resume,
     write_replica_table,
 )
-
-ANALYSIS_FORMAT = "taichi-school-analysis-1"
-ANALYSIS_FILE = "analysis.h5"
-#: The measurements, each a group of analysis.h5 and a stride ``analysis.<name>_every``.
-MEASUREMENTS = ("msd", "density", "swirl")
 
 
 def _put(group, name: str, value, dims=None, units: str | None = None,
@@ -183,7 +180,7 @@ class OnlineAnalysisWriter(Writer):
     or holds fewer swirl records.
     """
     name = "analysis"
-    filename = ANALYSIS_FILE
+    filename = ANALYSIS_H5
 
     def __init__(self, cfg, folder):
         self.strides = {key: cfg.analysis_stride(f"{key}_every") for key in MEASUREMENTS}
@@ -232,7 +229,7 @@ class OnlineAnalysisWriter(Writer):
         self._restored = dict(state)
 
     def _load_state(self, state: dict, resume_count: int) -> None:
-        where = self.path.parent / "checkpoint.npz"
+        where = self.path.parent / CHECKPOINT
         if "count" not in state:
             raise RunError(f"cannot resume: {where} holds no state of the online analysis "
                            "(analysis.h5); use --force to start over")
@@ -256,12 +253,25 @@ class OnlineAnalysisWriter(Writer):
                 self.density = DensityMapAccumulator.from_state_dict(sub)
 
     # ------------------------------------------------------------ files
+    def prepare(self, ctx, resume_count):
+        """On a resume: check the stored state and, reading only, the file
+        (:func:`~taichi_school.writers.h5.check_h5_for_resume`)."""
+        if resume_count:
+            self._load_state(self._restored or {}, int(resume_count))
+            check_h5_for_resume(self.path, resume_count, **self._resume_clock())
+
+    def _resume_clock(self) -> dict:
+        """How a resume counts the file's records: by ``swirl/t`` (the swirl records of
+        the stored state) when swirl is measured, else not at all."""
+        swirl = bool(self.strides["swirl"])
+        return {"clock": "swirl/t" if swirl else None, "keep": self.swirl_count,
+                "what": "swirl records"}
+
     def open(self, ctx, resume_count):
         if resume_count:
             self._load_state(self._restored or {}, int(resume_count))
             swirl = bool(self.strides["swirl"])
-            out = reopen_h5_for_resume(self.path, resume_count, clock="swirl/t" if swirl else None,
-                                       keep=self.swirl_count, what="swirl records")
+            out = reopen_h5_for_resume(self.path, resume_count, **self._resume_clock())
             self._out, self._file = out, out.h5
             refresh_session_attrs(out.h5, self.cfg, getattr(ctx, "meta", None))
             if swirl:

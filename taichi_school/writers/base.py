@@ -162,8 +162,13 @@ class Writer:
 
     The loop calls, in this order:
 
+    0. ``planned_paths()`` and ``appended_paths()``, before anything is written: the
+       run refuses to start where one of those files is a link (see
+       :func:`taichi_school.run.folder.refuse_links`);
     1. ``restore_state(state)`` (resume only): the arrays ``checkpoint_state``
        returned when the checkpoint was written (an empty dict when it holds none);
+       then ``prepare(ctx, resume_count)`` of every writer before the first ``open``:
+       every check that can refuse the run, reading only, so a refusal changes nothing;
     2. ``open(ctx, resume_count)`` with a :class:`RunContext`, after ``trigger`` was
        replaced by ``trigger.anchored(run start step)``: ``resume_count`` None starts
        new files; an int means "continue: keep exactly that many records" (truncate the
@@ -209,6 +214,17 @@ class Writer:
         self.seconds = 0.0
 
     # ------------------------------------------------------------ lifecycle
+    def prepare(self, ctx: RunContext, resume_count: int | None) -> None:
+        """Every check that can refuse :meth:`open` (``resume_count`` as there), done
+        for all writers before any writer opens, so that a refused resume or extension
+        leaves every file as it was: it reads, never writes.
+
+        Raises
+        ------
+        RunError
+            When :meth:`open` could not continue the files (default: no check).
+        """
+
     def open(self, ctx: RunContext, resume_count: int | None) -> None:  # pragma: no cover
         raise NotImplementedError
 
@@ -233,6 +249,19 @@ class Writer:
     def output_paths(self) -> list[Path]:
         """The files this writer writes in this session (run.json ``files.<name>``)."""
         return []
+
+    def planned_paths(self) -> list[Path]:
+        """Every file this writer may create, rewrite or replace in this session
+        (temporary files with fixed names included), known before :meth:`open`: the
+        run refuses to start when one is a symbolic link or not a regular file.
+        Default: :meth:`output_paths`."""
+        return self.output_paths()
+
+    def appended_paths(self) -> list[Path]:
+        """Those of :meth:`planned_paths` written in place (appended to, truncated)
+        rather than replaced by a rename: the run refuses also a hard link there.
+        Default: :meth:`output_paths`."""
+        return self.output_paths()
 
     def session_timing(self) -> dict:
         """Seconds of this session to add to run.json ``timing`` (default: none)."""

@@ -1,6 +1,6 @@
-"""HDF5 helpers shared by every HDF5 writer and reader: the one opener, the files a run
-appends records to (:class:`RecordFile`), the reopening for a resume, chunk sizes, the
-replica table.
+"""HDF5 helpers shared by the HDF5 writers: the files a run appends records to
+(:class:`RecordFile`), the reopening for a resume, chunk sizes, the replica table. (The
+one opener for reading is :func:`taichi_school.runfolder.open_h5`.)
 
 Writes that cannot corrupt what was already recorded
 ----------------------------------------------------
@@ -25,19 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config.ensemble import control_parameters
 from ..errors import OutputError, RunError
-
-
-def open_h5(path, mode: str = "r"):
-    """``h5py.File(path, mode)`` without HDF5 file locking, so that a file a run is
-    writing can be read at the same time (up to its last flush); h5py versions
-    without the ``locking`` option open it with their default. (A run writes its
-    files as :class:`RecordFile`; this opener is for reading.)"""
-    import h5py
-    try:
-        return h5py.File(path, mode, locking=False)
-    except TypeError:  # h5py without the locking option
-        return h5py.File(path, mode)
+from ..files import LinkedFileError, check_own_file, open_own_file
+from ..runfolder import open_h5
 
 
 def ignore_sigxfsz() -> None:
@@ -83,7 +74,8 @@ class _OverlayFile:
 
     def __init__(self, path, create: bool):
         flags = os.O_RDWR | (os.O_CREAT | os.O_TRUNC if create else 0)
-        self.fd = os.open(path, flags | getattr(os, "O_CLOEXEC", 0), 0o666)
+        # written in place: never through a symbolic link, nor into a file of several names
+        self.fd = open_own_file(path, flags)
         self.disk_size = os.fstat(self.fd).st_size  # the file on disk
         self.valid = self.disk_size   # its prefix still part of the file (after truncations)
         self.size = self.disk_size    # the file HDF5 sees
@@ -226,7 +218,10 @@ class RecordFile:
         ignore_sigxfsz()
         self.path = Path(path)
         self.error: OutputError | None = None
-        self._store = _OverlayFile(self.path, create=mode == "w")
+        try:
+            self._store = _OverlayFile(self.path, create=mode == "w")
+        except OSError as exc:  # a link there (LinkedFileError), no permission ...
+            raise OutputError(self.path, exc) from None
         try:
             try:
                 self.h5 = h5py.File(self._store, mode, locking=False)
@@ -276,37 +271,69 @@ class RecordFile:
             self._store.close()
 
 
-def reopen_h5_for_resume(path, resume_count: int, *, clock: str | None = "t",
-                         keep: int | None = None, what: str = "records"):
-    """The HDF5 file ``path`` of a run being resumed, opened to append to: a
-    :class:`RecordFile` (``r+``).
+def check_h5_for_resume(path, resume_count: int, *, clock: str | None = "t",
+                        keep: int | None = None, what: str = "records", series=None) -> None:
+    """Check, reading only, that the HDF5 file ``path`` of a resumed run can go on.
 
-    ``resume_count`` is the writer's record count in the checkpoint. ``clock`` is the
-    time series whose length tells how many records the file holds (None: do not
-    look); it must hold at least ``keep`` of them (default ``resume_count``; ``what``
-    names them in the message). Raises :class:`~taichi_school.errors.RunError`,
-    pointing at ``--force``, when the file is missing, cannot be opened or holds too
-    few records; the file is closed again then. The caller cuts its time series
-    back to ``keep`` records: what lies beyond was written after the checkpoint
-    (by a run killed before its next one) and would be written again.
+    Parameters
+    ----------
+    path : str or Path
+        The file.
+    resume_count : int
+        The writer's record count in the checkpoint.
+    clock : str or None
+        The series whose length is the file's record count (None: not looked at); it
+        must be at least ``keep`` (default ``resume_count``; ``what`` names them).
+    series : callable, optional
+        ``series(h5) -> names`` of datasets that must each hold ``resume_count``
+        records (resizing a shorter one would pad it with records that never were).
+
+    Raises
+    ------
+    RunError
+        Pointing at ``--force``, when the file is missing, a link or a file of several
+        names, cannot be opened or holds too few records.
     """
     path = Path(path)
-    if not path.is_file():
+    try:
+        there = check_own_file(path, hard=True)
+    except LinkedFileError as exc:
+        raise RunError(f"cannot resume: {exc}") from None
+    if not there:
         raise RunError(f"cannot resume: {path} is missing but the checkpoint counts "
                        f"{resume_count} records in it; use --force to start over")
     try:
-        f = RecordFile(path, "r+")
+        f = open_h5(path, "r")
     except OSError as exc:
         raise RunError(f"cannot resume: {path} cannot be opened ({exc}); use --force "
                        "to start over") from None
     keep = resume_count if keep is None else keep
-    if clock is not None:
-        have = f.h5[clock].shape[0] if clock in f.h5 else 0
-        if have < keep:
-            f.close()
-            raise RunError(f"cannot resume: {path} holds {have} {what} but the checkpoint "
-                           f"counts {keep}; use --force to start over")
-    return f
+    with f:
+        if clock is not None:
+            have = f[clock].shape[0] if clock in f else 0
+            if have < keep:
+                raise RunError(f"cannot resume: {path} holds {have} {what} but the checkpoint "
+                               f"counts {keep}; use --force to start over")
+        for name in (series(f) if series is not None else ()):
+            have = f[name].shape[0]
+            if have < resume_count:
+                raise RunError(f"cannot resume: {path}: dataset {name} holds {have} "
+                               f"records, the checkpoint counts {resume_count}; use --force")
+
+
+def reopen_h5_for_resume(path, resume_count: int, *, clock: str | None = "t",
+                         keep: int | None = None, what: str = "records", series=None):
+    """The HDF5 file ``path`` of a resumed run as a :class:`RecordFile` (``r+``) to
+    append to, once :func:`check_h5_for_resume` (the same arguments) passed; raises
+    :class:`~taichi_school.errors.RunError` as it does, or when the file cannot be
+    opened to write. The caller cuts its series back to ``keep`` records (default
+    ``resume_count``): those beyond were written after the checkpoint."""
+    check_h5_for_resume(path, resume_count, clock=clock, keep=keep, what=what, series=series)
+    try:
+        return RecordFile(path, "r+")
+    except (OSError, OutputError) as exc:
+        raise RunError(f"cannot resume: {path} cannot be opened ({exc}); use --force "
+                       "to start over") from None
 
 
 def chunk_rows(row_bytes: int) -> int:
@@ -327,14 +354,9 @@ def chunk_rows(row_bytes: int) -> int:
 #: (netCDF-4's own marker, followed by the size in 10 characters).
 NOT_A_VARIABLE = b"This is a netCDF dimension but not a netCDF variable."
 
-#: Control parameters without a description of their own in :data:`PARAMETER_DESCRIPTIONS`
-#: are described as "control parameter <key> (model.<key>)".
-PARAMETER_DESCRIPTIONS = {
-    "N_u": "number of nearest neighbours an agent is attracted to (model.N_u)",
-    "lambda": "strength lambda of the attraction (model.lambda)",
-    "zeta": "strength zeta of the alignment (model.zeta)",
-    "seed": "32-bit seed of the replica's random numbers (its initial state)",
-}
+#: The ``description`` of a replica's seed in the replica table (a control parameter's is
+#: its schema field's, :func:`parameter_description`).
+SEED_DESCRIPTION = "32-bit seed of the replica's random numbers (its initial state)"
 
 
 def describe(ds, units: str, description: str, **attrs) -> None:
@@ -409,21 +431,55 @@ def is_record_series(ds) -> bool:
     return dims.split(",")[0].strip() == "t"
 
 
+def parameter_description(parameter) -> str:
+    """The ``description`` attribute of a control parameter's dataset in the replica table.
+
+    Parameters
+    ----------
+    parameter : taichi_school.config.ensemble.ControlParameter
+        The parameter (its schema field's description, e.g. of ``model.zeta``).
+
+    Returns
+    -------
+    str
+        ``"<the field's description> (model.<key>)"``; ``"control parameter <key>
+        (model.<key>)"`` for a field without a description.
+    """
+    return f"{parameter.description or 'control parameter ' + parameter.key} (model.{parameter.key})"
+
+
 def write_replica_table(h5, cfg):
-    """The replica axis of an HDF5 file: the coordinate ``replica`` (R,) = 0 .. R-1 in the
-    root, every per-replica control parameter of ``cfg.replica_parameters()`` (N_u, lambda,
-    zeta, in the config's table order) and the seed, each (R,) along it, both in the root
-    (coordinates of the root's datasets, named by the root attribute ``coordinates``) and in
-    the ``replicas`` group (its attribute ``coordinates`` names them too). Returns the group."""
+    """Write the replica axis of an HDF5 file.
+
+    The coordinate ``replica`` (R,) = 0 .. R-1 in the root; every per-replica control
+    parameter of ``cfg.replica_parameters()`` (N_u, lambda, zeta, in the config's table
+    order; its ``description`` from :func:`parameter_description`) and the seed, each (R,)
+    along it, both in the root (coordinates of the root's datasets, named by the root
+    attribute ``coordinates``) and in the ``replicas`` group (its ``coordinates`` names them too).
+
+    Parameters
+    ----------
+    h5 : h5py.File or h5py.Group
+        The open file, writable, without these datasets yet.
+    cfg : taichi_school.config.RunConfig
+        The run's config (R = ``cfg.n_replicas``).
+
+    Returns
+    -------
+    h5py.Group
+        The ``replicas`` group.
+    """
     coordinate(h5, "replica", np.arange(cfg.n_replicas, dtype=np.int64), "1",
                      "replica index r (the R axis of every time series)")
     table = dict(cfg.replica_parameters())
     table["seed"] = np.asarray(cfg.replica_seeds(), dtype=np.uint32)
+    descriptions = {p.key: parameter_description(p) for p in control_parameters(type(cfg.model))}
+    descriptions["seed"] = SEED_DESCRIPTION
     g = h5.create_group("replicas")
     for where in (h5, g):
         for key, values in table.items():
             ds = where.create_dataset(key, data=np.asarray(values))
-            describe(ds, "1", PARAMETER_DESCRIPTIONS.get(key, f"control parameter {key} (model.{key})"))
+            describe(ds, "1", descriptions[key])
             attach_dims(ds, ("replica",))
         where.attrs["coordinates"] = " ".join(table)
     g.attrs["description"] = ("control parameters and seed of every replica r (the R axis of "

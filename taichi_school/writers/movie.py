@@ -37,7 +37,7 @@ run folder it writes:
     around the cluster (a fresh camera fit, unlike the movie's steady zoom).
 
 Camera: ``render.camera``, a preset of
-:data:`taichi_school.render.presets.CAMERA_PRESETS` (default ``default``: the
+:data:`taichi_school.cameras.CAMERA_PRESETS` (default ``default``: the
 orbit camera from the front left, a little above, perspective) or a mapping
 such as ``{preset: top, distance: 30}``
 (:func:`~taichi_school.render.camera.parse_camera`); the movie and the stills
@@ -79,22 +79,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import RunError
+from ..errors import OutputError, RunError
 from ..render.annotate import picture_label
 from ..render.camera import SteadyCamera, parse_camera
-from ..render.media import (
-    SNAPSHOT_COMPRESS_LEVEL,
-    MovieWriter,
-    next_movie_path,
-    picture_names,
-    time_text,
-    write_png_atomic,
-)
+from ..render.media import SNAPSHOT_COMPRESS_LEVEL, MovieWriter, next_movie_path, write_png_atomic
 from ..render.renderer import SUPERSAMPLE
+from ..runfolder import picture_names, time_text
 from .base import AtSteps, Or, Periodic, Writer
 
-MOVIE = "movie.mp4"
-LATEST = "latest.png"
 #: latest.png is rewritten at most this often (wall-clock seconds); see the module docstring.
 LATEST_MIN_INTERVAL_S = 1.0
 #: zlib level of latest.png (fast; snapshots use render.media.SNAPSHOT_COMPRESS_LEVEL).
@@ -178,8 +170,35 @@ class MovieFrames(Writer):
             if Path(name).name == name and path.is_file():  # a plain name inside the folder
                 path.unlink()
 
+    def planned_paths(self):
+        """Every picture this session may write: the movie (a resume's next part is a
+        name no file has), ``latest.png``, the snapshots and the final still."""
+        paths = []
+        for r in self.replicas:
+            names = self.names[r]
+            if self.stride:
+                paths += [self.folder / names["movie"], self.folder / names["latest"]]
+            paths += [self.folder / names["snapshot"](t) for t in self.cfg.render.snapshot_times]
+            paths.append(self.folder / names["final"])
+        return paths
+
+    def appended_paths(self):
+        """None: the pictures are replaced by a rename and a movie part is a new file."""
+        return []
+
+    def prepare(self, ctx, resume_count):
+        """Refuse the run when a movie is asked for and there is no ffmpeg to encode it."""
+        if self.stride:
+            try:
+                import imageio_ffmpeg
+                imageio_ffmpeg.get_ffmpeg_exe()
+            except Exception as exc:  # noqa: BLE001
+                raise RunError(f"render.every is set but no ffmpeg was found for the movie ({exc}); "
+                               "install imageio-ffmpeg, or set render.every to null") from None
+
     def open(self, ctx, resume_count):
         from ..render.renderer import Renderer
+        self.prepare(ctx, resume_count)
         meta = ctx.meta
         self._meta = meta
         start = int(meta.get("start_step", ctx.sim.step_count))
@@ -210,13 +229,6 @@ class MovieFrames(Writer):
             if part.get("status") == "writing":  # that session was killed before closing it
                 part["status"] = "unfinalised (the run was killed while writing it)"
         meta["movie"] = info
-        if self.stride:
-            try:
-                import imageio_ffmpeg
-                imageio_ffmpeg.get_ffmpeg_exe()
-            except Exception as exc:  # noqa: BLE001
-                raise RunError(f"render.every is set but no ffmpeg was found for the movie ({exc}); "
-                               "install imageio-ffmpeg, or set render.every to null") from None
         try:
             self.renderer = Renderer(self.size[0], self.size[1], supersample=SUPERSAMPLE,
                                      camera=self.camera)
@@ -229,8 +241,12 @@ class MovieFrames(Writer):
             for r in self.replicas:
                 base = self.folder / self.names[r]["movie"]
                 path = base if resume_count is None else next_movie_path(base)
-                self.movies[r] = MovieWriter(path, fps=self.cfg.render.fps,
-                                             quality=self.cfg.render.quality, size=self.size)
+                try:
+                    self.movies[r] = MovieWriter(path, fps=self.cfg.render.fps,
+                                                 quality=self.cfg.render.quality, size=self.size)
+                except OSError as exc:  # a link there (LinkedFileError) ...
+                    self.close()
+                    raise OutputError(path, exc) from None
                 entry = {"file": path.name, "replica": r, "session": session, "frames": 0,
                          "t_first": None, "t_last": None, "status": "writing"}
                 if resume_count is not None:

@@ -7,23 +7,21 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import RunError
+from ..runfolder import OBSERVABLES_FORMAT, OBSERVABLES_H5, open_h5
 from .base import Periodic, Writer
 from .h5 import (
     RecordFile,
     attach_dims,
+    check_h5_for_resume,
     chunk_rows,
     coordinate,
     describe,
     dimension,
     is_record_series,
-    open_h5,
     refresh_session_attrs,
     reopen_h5_for_resume,
     write_replica_table,
 )
-
-OBSERVABLES_FORMAT = "taichi-school-observables-1"
 
 #: The frame of ``centre_of_mass`` (its ``frame`` attribute).
 COM_FRAME = ("taichi-school's: the box [0, L) plus whole images, continuous in time (the "
@@ -139,7 +137,7 @@ class ObservablesWriter(Writer):
     opened or holds fewer records.
     """
     name = "observables"
-    filename = "observables.h5"
+    filename = OBSERVABLES_H5
 
     def __init__(self, cfg, folder):
         super().__init__(Periodic(cfg.observe_stride))
@@ -156,19 +154,18 @@ class ObservablesWriter(Writer):
         return (f"the file stays readable with its first {n} record{'s' if n != 1 else ''}" if n
                 else "the file stays readable, with no record")
 
+    def prepare(self, ctx, resume_count):
+        """On a resume: check, reading only, that the file holds the checkpoint's records
+        in every time series (:func:`~taichi_school.writers.h5.check_h5_for_resume`)."""
+        if resume_count:
+            check_h5_for_resume(self.path, resume_count, series=self._series)
+
     def open(self, ctx, resume_count):
         if resume_count:
-            out = reopen_h5_for_resume(self.path, resume_count)
+            out = reopen_h5_for_resume(self.path, resume_count, series=self._series)
             f = out.h5
             for name in self._series(f):  # the time series only, not the coordinates
-                ds = f[name]
-                # resize would pad a short dataset with zeros, records that never were
-                if ds.shape[0] < resume_count:
-                    have = ds.shape[0]  # read before closing: a closed file's datasets are gone
-                    out.close()
-                    raise RunError(f"cannot resume: {self.path}: dataset {name} holds {have} "
-                                   f"records, the checkpoint counts {resume_count}; use --force")
-                ds.resize(resume_count, axis=0)
+                f[name].resize(resume_count, axis=0)
             self._out, self._file = out, f
             self.count = resume_count
             refresh_session_attrs(f, self.cfg, getattr(ctx, "meta", None))

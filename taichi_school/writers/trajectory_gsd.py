@@ -1,9 +1,10 @@
-"""``trajectory.gsd``: HOOMD-schema frames (OVITO, VMD, freud read them), the writer and the one reader.
+"""``trajectory.gsd``: HOOMD-schema frames (OVITO, VMD, freud read them), the writer.
 
 - :class:`TrajectoryWriter` (the run's ``trajectory`` writer, made by :func:`trajectory_writer`);
-- :class:`TrajectoryReader`: frames of one such file (``taichi-school render`` and
-  :func:`taichi_school.analysis.rundata.read_trajectory` read through it);
-- :func:`trajectory_paths` (the file names) and :func:`truncate_gsd` (resume).
+- :func:`truncate_gsd` (resume).
+
+The file names (:func:`taichi_school.runfolder.trajectory_paths`) and the one reader
+(:class:`taichi_school.runfolder.TrajectoryReader`) are the run-folder format's.
 """
 from __future__ import annotations
 
@@ -12,14 +13,14 @@ import os
 import struct
 import time
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 
 from ..engine.geometry import relative_positions
-from ..errors import OutputError, RunError, UsageError
-from ..files import give_usual_mode
+from ..errors import OutputError, RunError
+from ..files import LinkedFileError, check_own_file, claim_own_file, give_usual_mode
 from ..observables import polar_order, rotational_order
+from ..runfolder import trajectory_paths
 from .base import Periodic, Writer
 from .h5 import ignore_sigxfsz
 
@@ -54,24 +55,26 @@ def heading_quaternions(velocities) -> np.ndarray:
     return q
 
 
-def trajectory_paths(folder, n_replicas: int) -> list[Path]:
-    """``trajectory.gsd`` for one replica, ``trajectory-r000.gsd`` ... for R > 1."""
-    folder = Path(folder)
-    if n_replicas == 1:
-        return [folder / "trajectory.gsd"]
-    return [folder / f"trajectory-r{r:03d}.gsd" for r in range(n_replicas)]
-
-
 def truncate_gsd(path, n_frames: int) -> int:
     """Keep the first ``n_frames`` frames of a GSD file (rewritten atomically,
-    chunk by chunk, when it holds more). Returns the frames it held before."""
+    chunk by chunk, when it holds more). Returns the frames it held before.
+
+    The copy goes to ``<name>.truncate.tmp`` (:func:`_truncate_tmp`), created anew (one
+    a killed truncation left is removed first), never through a link; the rename then
+    replaces ``path``. Raises :class:`~taichi_school.files.LinkedFileError` when
+    ``path`` or the temporary name is a link or not a regular file.
+    """
     import gsd.fl
     path = Path(path)
+    check_own_file(path)
     with gsd.fl.open(str(path), "r") as src:
         have = src.nframes
         if have <= n_frames:
             return have
-        tmp = path.with_name(path.name + ".truncate.tmp")
+        tmp = _truncate_tmp(path)
+        if check_own_file(tmp):
+            os.unlink(tmp)  # a copy a killed truncation left
+        claim_own_file(tmp)
         names = src.find_matching_chunk_names("")
         with gsd.fl.open(str(tmp), "w", application=src.application, schema=src.schema,
                          schema_version=src.schema_version) as dst:
@@ -86,6 +89,18 @@ def truncate_gsd(path, n_frames: int) -> int:
         os.fsync(handle.fileno())
     os.replace(tmp, path)
     return have
+
+
+def _truncate_tmp(path: Path) -> Path:
+    """The temporary copy :func:`truncate_gsd` makes of ``path``."""
+    return path.with_name(path.name + ".truncate.tmp")
+
+
+def gsd_frames(path) -> int:
+    """The frames the GSD file ``path`` holds (opened to read only)."""
+    import gsd.fl
+    with gsd.fl.open(str(path), "r") as f:
+        return int(f.nframes)
 
 
 # --------------------------------------------------------------------------- room for a frame
@@ -163,7 +178,7 @@ def no_room_for(fd: int, data_bytes: int) -> OSError | None:
 class TrajectoryWriter(Writer):
     """Write HOOMD-schema GSD frames (``gsd.hoomd``) of every replica to the run folder:
     ``trajectory.gsd`` for one replica, ``trajectory-r000.gsd`` ... for R > 1 (see
-    :func:`trajectory_paths`).
+    :func:`~taichi_school.runfolder.trajectory_paths`).
 
     Trigger: :class:`~taichi_school.writers.base.Periodic`, every
     ``output.trajectory_every / dt`` steps from the run's start (no writer when it is
@@ -199,7 +214,8 @@ class TrajectoryWriter(Writer):
 
     Positions follow HOOMD's box [-L/2, L/2) (taichi-school's [0, L) minus L/2), and
     ``position + image * L`` is the continuous position minus L/2. The files open in
-    OVITO, VMD, freud and ``gsd.hoomd.open``; :class:`TrajectoryReader` reads them back.
+    OVITO, VMD, freud and ``gsd.hoomd.open``;
+    :class:`~taichi_school.runfolder.TrajectoryReader` reads them back.
 
     Resume: every file is cut back to the checkpoint's frame count
     (:func:`truncate_gsd`) and appended to; :class:`~taichi_school.errors.RunError`
@@ -224,28 +240,55 @@ class TrajectoryWriter(Writer):
         self._fds = []  # read-only, to look at each file's size and index
         self.error: OutputError | None = None
 
+    def _check_for_resume(self, path: Path, resume_count: int) -> None:
+        """RunError unless ``path`` is a plain file of one name holding at least
+        ``resume_count`` frames (reading only)."""
+        try:
+            there = check_own_file(path, hard=True)  # appended to in place
+        except LinkedFileError as exc:
+            raise RunError(f"cannot resume: {exc}") from None
+        if not there:
+            raise RunError(f"cannot resume: {path} is missing but the checkpoint counts "
+                           f"{resume_count} frames in it; use --force to start over")
+        try:
+            have = gsd_frames(path)
+        except (OSError, RuntimeError, ValueError) as exc:
+            raise RunError(f"cannot resume: {path} cannot be read ({exc}); use --force "
+                           "to start over") from None
+        if have < resume_count:
+            raise RunError(f"cannot resume: {path} holds {have} frames but the checkpoint "
+                           f"counts {resume_count}; use --force to start over")
+
+    def prepare(self, ctx, resume_count):
+        """On a resume: check, reading only, every file (:meth:`_check_for_resume`)."""
+        if resume_count:
+            for path in self.paths:
+                self._check_for_resume(path, resume_count)
+
     def open(self, ctx, resume_count):
         import gsd.hoomd
         ignore_sigxfsz()
         self.error = None
         if resume_count:
             for path in self.paths:
-                if not path.is_file():
-                    raise RunError(f"cannot resume: {path} is missing but the checkpoint counts "
-                                   f"{resume_count} frames in it; use --force to start over")
+                self._check_for_resume(path, resume_count)
                 try:
-                    have = truncate_gsd(path, resume_count)
+                    truncate_gsd(path, resume_count)
+                except LinkedFileError as exc:
+                    raise RunError(f"cannot resume: {exc}") from None
                 except (OSError, RuntimeError, ValueError) as exc:
                     raise RunError(f"cannot resume: {path} cannot be read ({exc}); use --force "
                                    "to start over") from None
-                if have < resume_count:
-                    raise RunError(f"cannot resume: {path} holds {have} frames but the checkpoint "
-                                   f"counts {resume_count}; use --force to start over")
             self._files = [gsd.hoomd.open(str(p), "r+") for p in self.paths]
             self.count = resume_count
         else:
             self._files = []
             for p in self.paths:
+                try:
+                    claim_own_file(p)  # GSD opens by name: make the name a plain file of ours
+                except OSError as exc:
+                    self.close()
+                    raise OutputError(p, exc) from None
                 self._files.append(gsd.hoomd.open(str(p), "w"))
                 give_usual_mode(p)  # GSD creates its files 0640, whatever the umask
             self.count = 0
@@ -342,6 +385,13 @@ class TrajectoryWriter(Writer):
     def output_paths(self):
         return list(self.paths)
 
+    def planned_paths(self):
+        """The trajectories and the temporary copies a resume's truncation makes."""
+        return list(self.paths) + [_truncate_tmp(p) for p in self.paths]
+
+    def appended_paths(self):
+        return list(self.paths)
+
     def close(self, meta=None):
         """Close every file (after a failed write too: GSD then writes nothing it had
         not already taken); raises :class:`~taichi_school.errors.OutputError` when a
@@ -366,75 +416,3 @@ def trajectory_writer(cfg, folder):
     if cfg.trajectory_stride is None:
         return None
     return TrajectoryWriter(cfg, folder)
-
-
-# --------------------------------------------------------------------------- reading
-
-class TrajectoryFrame(NamedTuple):
-    """One frame of a trajectory: ``positions`` are continuous (GSD position plus image
-    times the box, float64, in HOOMD's convention: add L/2 for taichi-school's [0, L)),
-    ``velocities`` float64, ``box`` the frame's (L_x, L_y, L_z)."""
-    step: int
-    time: float
-    positions: np.ndarray
-    velocities: np.ndarray
-    box: np.ndarray
-
-
-class TrajectoryReader:
-    """The frames of one GSD file written by :class:`TrajectoryWriter` (or any
-    HOOMD-schema GSD file)::
-
-        with TrajectoryReader(path) as traj:
-            times = traj.times              # (T,) tau0
-            last = traj.frame(len(traj) - 1)
-
-    ``times`` come from ``log/taichi_school/time``; a file without them gets
-    ``step * dt`` (NaN when ``dt`` is None). Raises
-    :class:`~taichi_school.errors.UsageError` when the file cannot be read.
-    """
-
-    def __init__(self, path, dt: float | None = None):
-        import gsd.hoomd
-        self.path = Path(path)
-        try:
-            self._traj = gsd.hoomd.open(str(path), "r")
-        except Exception as exc:  # noqa: BLE001 - any unreadable file
-            raise UsageError(f"{path}: cannot be read as a GSD trajectory ({exc})") from None
-        f = self._traj.file
-        times = []
-        for i in range(len(self._traj)):
-            if f.chunk_exists(frame=i, name="log/taichi_school/time"):
-                times.append(float(f.read_chunk(frame=i, name="log/taichi_school/time")[0]))
-            elif dt is None:
-                times.append(float("nan"))
-            else:
-                step = f.read_chunk(frame=i, name="configuration/step") if \
-                    f.chunk_exists(frame=i, name="configuration/step") else [i]
-                times.append(float(step[0]) * dt)
-        self.times = np.asarray(times, dtype=np.float64)
-
-    def __len__(self) -> int:
-        return len(self._traj)
-
-    def frame(self, i: int, box=None) -> TrajectoryFrame:
-        """Frame ``i``, its positions unwrapped with ``box`` (default: the frame's own
-        box, which GSD stores in float32)."""
-        frame = self._traj[int(i)]
-        L = np.asarray(frame.configuration.box[:3], dtype=np.float64)
-        unwrap = L if box is None else np.asarray(box, dtype=np.float64)
-        pos = np.asarray(frame.particles.position, dtype=np.float64)
-        img = frame.particles.image
-        if img is not None and len(img) == len(pos):
-            pos = pos + np.asarray(img, dtype=np.float64) * unwrap
-        return TrajectoryFrame(int(frame.configuration.step), float(self.times[int(i)]), pos,
-                               np.asarray(frame.particles.velocity, dtype=np.float64), L)
-
-    def close(self) -> None:
-        self._traj.close()
-
-    def __enter__(self) -> "TrajectoryReader":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()

@@ -1,8 +1,8 @@
-"""The named camera views and the grammar of camera specs, in plain Python.
+"""The named camera views and the grammar of camera specs, as plain data.
 
-This module imports only the standard library (and the package's
-``__init__`` loads no Taichi or Pillow), so the config checks ``render.camera``
-with it; :mod:`.camera` builds
+A leaf of the package: it imports only the standard library, so the config checks
+``render.camera`` with it without loading the renderer (no Taichi, no Pillow);
+:mod:`taichi_school.render.camera` builds
 :class:`~taichi_school.render.camera.Camera` objects from what
 :func:`camera_settings` returns.
 
