@@ -17,6 +17,7 @@ from taichi_school import cli
 from taichi_school.config import with_overrides
 from taichi_school.config.identity import identity, recording_changes, recording_settings
 from taichi_school.engine.simulation import Simulation
+from taichi_school.engine.statefile import HELD_KEY
 
 TINY = {
     "name": "ident",
@@ -213,7 +214,7 @@ def test_a_failed_replica_is_held_and_the_others_finish(tmp_path, monkeypatch, c
     assert meta["status"] == "completed" and list(meta["failed_replicas"]) == ["1"]
     assert "agent 7" in meta["failed_replicas"]["1"] and "not finite" in meta["failed_replicas"]["1"]
     with np.load(out / "checkpoint.npz") as ck:
-        assert ck["frozen"].tolist() == [False, True, False]
+        assert ck[HELD_KEY].tolist() == [False, True, False]
         assert np.all(np.isfinite(ck["velocities"]))
     with h5py.File(out / "observables.h5", "r") as f:
         t, P, k = f["t"][()], f["P_abs"][()], f["n_clusters"][()]
@@ -248,16 +249,16 @@ def test_all_replicas_failing_fails_the_run(tmp_path, monkeypatch, capsys):
     assert json.loads((out / "run.json").read_text())["status"] == "failed"
 
 
-def test_freeze_replicas_keeps_the_others_bit_for_bit():
+def test_hold_replicas_keeps_the_others_bit_for_bit():
     cfg = ts.load_config({**TINY, "ensemble": {"replicas": 2}})
     a, b = ts.Simulation(cfg), ts.Simulation(cfg)
-    a.freeze_replicas([0])
+    a.hold_replicas([0])
     held = a.state()
     a.step(30)
     b.step(30)
     sa, sb = a.state(), b.state()
     assert np.array_equal(sa["positions"][1], sb["positions"][1])
     assert np.array_equal(sa["positions"][0], held["positions"][0])  # held where it was
-    assert sa["frozen"].tolist() == [True, False]
+    assert sa["held"].tolist() == [True, False]
     with pytest.raises(ValueError, match="replica indices"):
-        a.freeze_replicas([2])
+        a.hold_replicas([2])

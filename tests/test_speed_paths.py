@@ -1,6 +1,6 @@
 """The fast paths of the stepping kernels give the bits of the plain ones.
 
-- a held replica changes nothing in the others, with attraction on (``state()["frozen"]``
+- a held replica changes nothing in the others, with attraction on (``state()["held"]``
   marks it);
 - the kernel cache lives in a folder of its own, per Taichi version.
 """
@@ -28,7 +28,7 @@ def _run(steps: int, hold=None):
     sim = ts.Simulation(ts.load_config(CFG))
     if hold is not None:
         sim.step(5)
-        sim.freeze_replicas([hold])
+        sim.hold_replicas([hold])
         steps -= 5
     sim.step(steps)
     return sim
@@ -37,7 +37,7 @@ def _run(steps: int, hold=None):
 def test_a_held_replica_leaves_the_others_bit_for_bit():
     clean = _run(40).state()
     held = _run(40, hold=1).state()
-    assert held["frozen"].tolist() == [False, True, False]
+    assert held["held"].tolist() == [False, True, False]
     for r in (0, 2):
         for key in ("positions", "velocities", "attraction", "timer"):
             assert np.array_equal(clean[key][r], held[key][r]), (r, key)
@@ -94,13 +94,13 @@ def test_whole_steps_per_replica_give_the_bits_of_launches_per_stage(N):
         velocities[1, 0] *= 40.0 / np.linalg.norm(velocities[1, 0])  # outruns the skin: exact mode
         sim.set_state(st["positions"], velocities, attraction=st["attraction"], timer=st["timer"])
         sim.step(30)
-        sim.freeze_replicas([2])
+        sim.hold_replicas([2])
         sim.step(17)
         sim.step(53)
         assert sim.exact_steps_taken > 0
         results[path] = sim.state()
         assert results[path]["attraction"].any()
-    for key in ("positions", "velocities", "attraction", "timer", "images", "frozen"):
+    for key in ("positions", "velocities", "attraction", "timer", "images", "held"):
         assert np.array_equal(results["replicas"][key], results["agents"][key]), key
 
 

@@ -151,8 +151,9 @@ def test_duplicate_state_points_are_refused_naming_them(tmp_path):
 
 
 @pytest.mark.parametrize("grid, samples, words", [
-    ({"zeta": [round(0.001 * k, 3) for k in range(1000)], "N_u": list(range(1, 1001))}, "1",
-     ["grid.zeta (1000 values) x grid.N_u (1000 values) = 1000000 state points", "1000000 jobs",
+    ({"zeta": [round(0.001 * k, 3) for k in range(1000)],
+      "lambda": [round(1 + 0.01 * k, 2) for k in range(1000)]}, "1",
+     ["grid.zeta (1000 values) x grid.lambda (1000 values) = 1000000 state points", "1000000 jobs",
       "100000"]),
     ({}, "1e9", ["1 state point (no grid) x samples = 1000000000", "replicas_per_job = 8: 125000000 jobs"]),
     ({}, "1000000000\nreplicas_per_job: 1000000000",

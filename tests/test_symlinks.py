@@ -163,11 +163,11 @@ def test_a_file_planted_as_a_symlink_is_refused_and_never_followed(here, runs, c
     before, outside = folder_hash(r), file_hash(target)
     capsys.readouterr()
     rc = main(cmd)
+    assert file_hash(target) == outside, "written through the link"
+    assert folder_hash(r) == before, "the folder changed"
     line = error_line(capsys)
     assert rc == 2
     assert f"r/{name} is a symbolic link" in line, line
-    assert file_hash(target) == outside  # nothing written through the link
-    assert folder_hash(r) == before       # and nothing else changed
 
 
 @pytest.mark.parametrize("mode", ["resume", "extend"])
@@ -183,11 +183,11 @@ def test_a_hard_link_where_a_file_is_appended_to_is_refused(here, runs, capsys, 
     before, outside = folder_hash(r), file_hash(target)
     capsys.readouterr()
     rc = main(cmd)
+    assert file_hash(target) == outside, "written into the file's other name"
+    assert folder_hash(r) == before, "the folder changed"
     line = error_line(capsys)
     assert rc == 2
     assert f"r/{name} is a hard link (2 names" in line, line
-    assert file_hash(target) == outside
-    assert folder_hash(r) == before
 
 
 # --------------------------------------------------------------------------- refusals change nothing
@@ -228,7 +228,7 @@ def _one_record(p: Path) -> None:
 #: (file, how it is spoiled, what the one line says), for a resume and an extension.
 SPOILED = {
     "bad-gsd": ("trajectory.gsd", _garbage, "trajectory.gsd cannot be read"),
-    "half-gsd": ("trajectory.gsd", _half, "trajectory.gsd"),
+    "half-gsd": ("trajectory.gsd", _half, "trajectory.gsd cannot be read"),
     "short-gsd": ("trajectory.gsd", _one_frame, "holds 1 frames but the checkpoint"),
     "no-gsd": ("trajectory.gsd", None, "trajectory.gsd is missing"),
     "empty-observables": ("observables.h5", _empty, "observables.h5 cannot be opened"),
@@ -250,10 +250,10 @@ def test_a_refused_resume_or_extension_changes_nothing(here, runs, capsys, case,
     before = folder_hash(r)
     capsys.readouterr()
     rc = main(cmd)
+    assert folder_hash(r) == before, "the refused run changed the folder"
     line = error_line(capsys)
     assert rc == 2
     assert says in line, line
-    assert folder_hash(r) == before
 
 
 @pytest.mark.parametrize("how", [["--set", "model.zeta=0.7"], ["--set", "output.observe_every=0.1"]],
@@ -263,8 +263,8 @@ def test_an_extension_refused_for_other_settings_changes_nothing(here, runs, cap
     before = folder_hash(r)
     capsys.readouterr()
     assert main(["run", "r", "--set", "integrator.t_end=0.2", *how]) == 2
-    error_line(capsys)
     assert folder_hash(r) == before
+    error_line(capsys)
 
 
 # --------------------------------------------------------------------------- render
@@ -317,10 +317,11 @@ def test_render_into_a_read_only_run_folder_is_one_line(here, runs, capsys, read
     ro = read_only()
     before = folder_hash(ro)
     capsys.readouterr()
-    assert main(["render", "ro", "--size", "64x48"]) == 2
-    line = error_line(capsys)
-    assert "cannot write ro/render" in line and "Read-only file system" in line, line
+    rc = main(["render", "ro", "--size", "64x48"])
     assert folder_hash(ro) == before
+    line = error_line(capsys)
+    assert rc == 2
+    assert "cannot write ro/render" in line and "Read-only file system" in line, line
 
 
 @pytest.mark.parametrize("name", ["movie.mp4", ".movie.partial.mp4", "snapshot-final.png"])
@@ -332,8 +333,9 @@ def test_render_never_writes_through_a_link_in_its_folder(here, runs, capsys, na
     (here / "r" / "render" / name).symlink_to(target)
     outside = file_hash(target)
     capsys.readouterr()
-    assert main(["render", "r", "--size", "64x48"]) == 2
-    line = error_line(capsys)
-    assert f"r/render/{name}" in line and "symbolic link" in line, line
-    assert file_hash(target) == outside
+    rc = main(["render", "r", "--size", "64x48"])
+    assert file_hash(target) == outside, "written through the link"
     assert (here / "r" / "render" / name).is_symlink()
+    line = error_line(capsys)
+    assert rc == 2
+    assert f"r/render/{name}" in line and "symbolic link" in line, line

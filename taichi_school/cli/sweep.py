@@ -40,7 +40,8 @@ def executor_settings(args: argparse.Namespace) -> dict:
 
 def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", metavar="FILE", help="sweep file (YAML: base config, grid, samples ...)")
-    p.add_argument("--out", metavar="DIR", help="the sweep's data space (default: renders/sweeps/<name>)")
+    p.add_argument("--out", metavar="DIR", help="the sweep's data space (default: renders/sweeps/<name>); "
+                   "it may hold your own files: the tool's own are in DIR/.taichi-school/")
     p.add_argument("--scale", metavar="NAME", help="a named scale of the file (its scales: section)")
     p.add_argument("--dry-run", action="store_true",
                    help="print the jobs, their agent-steps and the time estimate; run nothing")

@@ -48,7 +48,7 @@ def check_state(state: dict, v0: float, limit: float | None = SPEED_LIMIT):
     ----------
     state : dict
         ``velocities`` and ``wrapped_positions`` (R, N, 3), ``attraction`` and ``timer``
-        (R, N); ``frozen`` (R,) marks held replicas, which are not checked.
+        (R, N); ``held`` (R,) marks held replicas, which are not checked.
     v0 : float
         The preferred speed, in r_e/tau0.
     limit : float or None, optional
@@ -72,7 +72,7 @@ def check_replicas(state: dict, v0: float, limit: float | None = SPEED_LIMIT) ->
     list of tuple
         ``(replica, agent, description)`` in replica order: the replica's first
         non-finite agent, or when all are finite its first agent faster than ``limit *
-        v0``; empty when all pass. Held replicas (``state["frozen"]``) are not checked.
+        v0``; empty when all pass. Held replicas (``state["held"]``) are not checked.
     """
     v = state["velocities"]
     bad_v = ~np.all(np.isfinite(v), axis=-1)
@@ -84,7 +84,7 @@ def check_replicas(state: dict, v0: float, limit: float | None = SPEED_LIMIT) ->
         speed = np.sqrt(np.sum(np.asarray(v, dtype=np.float64) ** 2, axis=-1))
         with np.errstate(invalid="ignore"):
             fast = speed > limit * v0
-    held = np.asarray(state.get("frozen", np.zeros(bad.shape[0], dtype=bool)), dtype=bool)
+    held = np.asarray(state.get("held", np.zeros(bad.shape[0], dtype=bool)), dtype=bool)
     found = []
     for r in range(bad.shape[0]):
         if held[r]:

@@ -34,7 +34,7 @@ from .sanity import (
     field_bytes,
 )
 from .state import SchoolState
-from .statefile import StateArrays, read_state_file
+from .statefile import HELD_KEY, StateArrays, read_state_file
 
 STATE_FORMAT = "taichi-school-state-1"
 
@@ -228,7 +228,7 @@ class Simulation(Diagnostics):
             ``positions`` (R, N, 3) continuous (unwrapped) and ``wrapped_positions`` in
             [0, L), r_e; ``velocities`` (R, N, 3), r_e/tau0; ``attraction`` (R, N),
             Lambda_i; ``timer`` (R, N), tau0; ``images`` (R, N, 3) int; ``neighbour_count``
-            (R, N), |L_i| at the start of the last step; ``frozen`` (R,) bool, the held
+            (R, N), |L_i| at the start of the last step; ``held`` (R,) bool, the held
             replicas; ``time`` (tau0) and ``step``.
         """
         f = self._school.fields
@@ -242,18 +242,18 @@ class Simulation(Diagnostics):
             "timer": f.timer.to_numpy(),
             "images": images,
             "neighbour_count": self._school.work.neighbour_count.to_numpy(),
-            "frozen": self._held.copy(),
+            "held": self._held.copy(),
             "time": self.time,
             "step": self.step_count,
         }
 
-    def freeze_replicas(self, replicas) -> None:
+    def hold_replicas(self, replicas) -> None:
         """Hold ``replicas`` where they are from now on: the stepping kernels skip them.
 
         A replica whose state blew up so cannot touch the others (each replica's result
         never depends on the others). Its NaN and infinite values become 0 (a position 0
         lies in the box), so that binning it stays safe; the other replicas' state is left
-        bit for bit as it is. ``state()["frozen"]`` says which replicas are held; it is
+        bit for bit as it is. ``state()["held"]`` says which replicas are held; it is
         saved and loaded with the state; :meth:`set_state` releases them all.
 
         Parameters
@@ -270,7 +270,7 @@ class Simulation(Diagnostics):
         if not replicas:
             return
         if replicas[0] < 0 or replicas[-1] >= self.n_replicas:
-            raise ValueError(f"freeze_replicas: replica indices must lie in [0, {self.n_replicas})")
+            raise ValueError(f"hold_replicas: replica indices must lie in [0, {self.n_replicas})")
         f = self._school.fields
         for field in (f.positions, f.velocities, f.attraction, f.timer):
             values = field.to_numpy()
@@ -407,7 +407,7 @@ class Simulation(Diagnostics):
             "time_origin": np.array(self._time_origin),
             "step_origin": np.array(self._step_origin),
             "step": np.array(self.step_count),
-            "frozen": self._held.copy(),  # the held replicas (the file's key keeps its name)
+            HELD_KEY: self._held.copy(),
             "box": self.box,
             "precision": np.array(self.cfg.backend.precision),
             "config": np.array(self.cfg.canonical_json()),
@@ -434,9 +434,9 @@ class Simulation(Diagnostics):
                                data["timer"], images=data["images"],
                                time=float(data["time_origin"]), step=int(data["step_origin"]))
                 self.step_count = self._finite_step = int(data["step"])
-                if "frozen" in data and np.shape(data["frozen"]) == (self.n_replicas,) and \
-                        np.any(data["frozen"]):
-                    self.freeze_replicas(np.flatnonzero(np.asarray(data["frozen"])))
+                if HELD_KEY in data and np.shape(data[HELD_KEY]) == (self.n_replicas,) and \
+                        np.any(data[HELD_KEY]):
+                    self.hold_replicas(np.flatnonzero(np.asarray(data[HELD_KEY])))
             else:
                 self.set_state(data["positions"], data["velocities"],
                                data["attraction"] if "attraction" in data else None,

@@ -10,9 +10,9 @@ Host-side shapes (what :meth:`SchoolState.to_numpy` returns and
 - ``images`` (R, N, 3) int: periodic image counters, so that
   unwrapped = wrapped + images * L;
 - ``time`` (float) and ``step`` (int), shared by all replicas;
-- ``frozen`` (R,) bool: the held replicas, kept where they are and out of the stepping
-  after they failed (``Simulation.freeze_replicas``; the key, in ``state()`` and in state
-  files, keeps its name).
+- ``held`` (R,) bool: the held replicas, kept where they are and out of the stepping
+  after they failed (``Simulation.hold_replicas``; state files store them under
+  :data:`~taichi_school.engine.statefile.HELD_KEY`).
 
 On the device positions are held wrapped into [0, L) (``positions`` field)
 next to ``images``; the wrapped values and the counters together are saved

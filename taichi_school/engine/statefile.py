@@ -23,6 +23,10 @@ import numpy as np
 from ..errors import UsageError
 
 #: The vectors of a state, each (N, 3) or (R, N, 3).
+#: The key of a state file that marks the held replicas ((R,) bool); the files keep the
+#: name they had before the engine said "held", so that every state file written loads.
+HELD_KEY = "frozen"
+
 VECTORS = ("positions", "wrapped_positions", "velocities", "images")
 
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from ..config.identity import identity_json
 from ..engine.sanity import check_replicas
-from ..engine.statefile import read_state_file
+from ..engine.statefile import HELD_KEY, read_state_file
 from ..errors import OutputError, RunError, UsageError
 from ..runfolder import CHECKPOINT, RUN_FORMAT, now_iso
 
@@ -71,9 +71,11 @@ class Resume:
 def load_checkpoint(path, cfg, writers) -> Resume:
     """Read the checkpoint ``path`` of a run of ``cfg``: check it, hand every writer
     its stored state (:meth:`~taichi_school.writers.base.Writer.restore_state`) and
-    make the :class:`Simulation` that continues from it.
+    make the :class:`Simulation` that continues from it (a replica not finite in it held:
+    :func:`hold_nonfinite`, :attr:`Resume.held`).
 
-    Raises :class:`RunError` when it cannot be read or belongs to another run."""
+    Raises :class:`RunError` when it cannot be read, belongs to another run or holds no
+    replica with a finite state."""
     from ..engine.simulation import Simulation
     path = Path(path)
     try:
@@ -119,9 +121,9 @@ def hold_nonfinite(data: dict, path) -> dict:
     data : dict
         The checkpoint's arrays (:func:`~taichi_school.engine.statefile.read_state_file`):
         ``velocities``, ``wrapped_positions`` (R, N, 3), ``attraction``, ``timer`` (R, N) and
-        ``frozen`` (R,), the replicas held already (not checked). Changed in place: a
-        non-finite replica's values become 0, as ``Simulation.freeze_replicas`` makes them,
-        and its ``frozen`` entry True.
+        the held replicas under ``HELD_KEY`` (R,), not checked. Changed in place: a
+        non-finite replica's values become 0, as ``Simulation.hold_replicas`` makes them,
+        and its ``HELD_KEY`` entry True.
     path : path-like
         The checkpoint, for the messages.
 
@@ -139,15 +141,15 @@ def hold_nonfinite(data: dict, path) -> dict:
     if any(key not in data for key in need) or np.ndim(data["velocities"]) != 3:
         return {}  # not a checkpoint of this layout: the engine's own checks read it
     R = np.shape(data["velocities"])[0]
-    frozen = np.asarray(data.get("frozen", np.zeros(R, dtype=bool)), dtype=bool)
-    frozen = frozen if frozen.shape == (R,) else np.zeros(R, dtype=bool)
-    bad = check_replicas({**{k: data[k] for k in need}, "frozen": frozen}, 0.0, limit=None)
+    held_before = np.asarray(data.get(HELD_KEY, np.zeros(R, dtype=bool)), dtype=bool)
+    held_before = held_before if held_before.shape == (R,) else np.zeros(R, dtype=bool)
+    bad = check_replicas({**{k: data[k] for k in need}, "held": held_before}, 0.0, limit=None)
     if not bad:
         return {}
     t = float(data["time"]) if "time" in data else float("nan")
     held = {r: f"its state in {CHECKPOINT} (t = {t:.6g}) is not finite: agent {i}: {what}"
             for r, i, what in bad}
-    if len(bad) + int(frozen.sum()) >= R:
+    if len(bad) + int(held_before.sum()) >= R:
         which = ", ".join(f"replica {r}: agent {i}: {what}" for r, i, what in bad)
         raise RunError(f"cannot resume: {path} holds no replica with a finite state (t = {t:.6g}; "
                        f"{which}); use --force to start over")
@@ -157,9 +159,9 @@ def hold_nonfinite(data: dict, path) -> dict:
             values = np.array(data[key])
             values[rows] = np.nan_to_num(values[rows], nan=0.0, posinf=0.0, neginf=0.0)
             data[key] = values
-    frozen = frozen.copy()
-    frozen[rows] = True
-    data["frozen"] = frozen
+    held_now = held_before.copy()
+    held_now[rows] = True
+    data[HELD_KEY] = held_now
     return held
 
 

@@ -184,7 +184,7 @@ class _Run:
                 self.sim, self.start_step, self.end_step = resume.sim, resume.start_step, resume.end_step
                 self.last_checkpoint = resume.entry
                 if resume.held:  # not finite in the checkpoint: held, noted in the run's run.json
-                    self._hold(resume.held, self.cfg.n_replicas - int(self.sim.state()["frozen"].sum()))
+                    self._hold(resume.held, self.cfg.n_replicas - int(self.sim.state()["held"].sum()))
                 return resume.counts
             self.sim = Simulation(self.cfg)
             self.start_step = self.sim.step_count
@@ -283,8 +283,8 @@ class _Run:
     def _check(self, state: dict, step: int) -> dict:
         """Check ``state`` (:func:`check_replicas`). A replica that fails while others of
         the batch go on is recorded in run.json ``failed_replicas`` and held
-        (``Simulation.freeze_replicas``); when none is left the run fails
-        (:class:`Blowup`). Returns the state to record (fresh after a freeze)."""
+        (``Simulation.hold_replicas``); when none is left the run fails
+        (:class:`Blowup`). Returns the state to record (fresh after a hold)."""
         t0 = time.perf_counter()
         bad = check_replicas(state, float(self.cfg.model.v0))
         self.timing["checking_s"] += time.perf_counter() - t0
@@ -292,7 +292,7 @@ class _Run:
             self._good_step = step
             return state
         t, good = self.time_of(step), self.time_of(self._good_step)
-        held = set(np.flatnonzero(state["frozen"])) if "frozen" in state else set()
+        held = set(np.flatnonzero(state["held"])) if "held" in state else set()
         left = [r for r in range(self.cfg.n_replicas) if r not in held and r not in {b[0] for b in bad}]
         if not left:
             r, i, what = bad[0]
@@ -304,7 +304,7 @@ class _Run:
                          f"t = {good:.6g}; {kept}){more}")
         self._hold({r: f"agent {i}, t = {t:.6g}: {what} (the state was good at t = {good:.6g})"
                     for r, i, what in bad}, len(left))
-        self.sim.freeze_replicas([b[0] for b in bad])
+        self.sim.hold_replicas([b[0] for b in bad])
         self._good_step = step
         return self._state()
 

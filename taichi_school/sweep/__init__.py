@@ -9,6 +9,9 @@
   the executors by name (``--executor``).
 - :mod:`.local`: K worker processes on this machine; :mod:`.slurm`: SLURM job arrays
   through submitit, checkpointed and requeued at the time limit.
+- :mod:`.space`: the data space on disk: made atomically, its lock, the tool's own folder
+  ``.taichi-school/`` (the copy of the sweep file), the claims that keep two ``sweep``
+  commands from running one job twice.
 - :mod:`.jobs` and :mod:`.status`: what each job folder says; the status table.
 - :mod:`.cost`: agent-steps and time estimates.
 

@@ -60,7 +60,7 @@ DIMENSIONS = {
 
 def blank_held_replicas(values: dict, held) -> dict:
     """``values`` (name -> (R, ...) arrays) with the entries of the replicas ``held``
-    ((R,) bool: failed and held where they were, see ``Simulation.freeze_replicas``)
+    ((R,) bool: failed and held where they were, see ``Simulation.hold_replicas``)
     blanked: NaN for a float observable, -1 for an integer one (``n_clusters``)."""
     if held is None or not np.any(held):
         return values
@@ -247,7 +247,7 @@ class ObservablesWriter(Writer):
         st = snap.state
         values = observe(st["positions"], st["velocities"], self.L, self.link,
                          attraction=st["attraction"], neighbour_counts=st["neighbour_count"])
-        values = blank_held_replicas(values, st.get("frozen"))
+        values = blank_held_replicas(values, st.get("held"))
         snap.cache["observables"] = values
         t1 = time.perf_counter()
         f = self._file
