@@ -53,7 +53,15 @@ FOV_RANGE = (0.0, 179.0)
 
 
 class CameraSpecError(ValueError):
-    """A bad camera spec: ``item`` (the offending part, as given) and ``reason``."""
+    """A bad camera spec; the message is ``"<item>: <reason>"``.
+
+    Parameters
+    ----------
+    item : str, dict or object
+        The offending part of the spec, as given (kept as ``item``).
+    reason : str
+        Why it is refused, naming what is allowed (kept as ``reason``).
+    """
 
     def __init__(self, item, reason: str):
         self.item = item
@@ -62,12 +70,24 @@ class CameraSpecError(ValueError):
 
 
 def preset_names() -> str:
-    """``"default, top, side, front"``: the presets for messages and help texts."""
+    """The names of the presets, for messages and help texts.
+
+    Returns
+    -------
+    str
+        The keys of :data:`CAMERA_PRESETS`, comma-separated: ``"default, top, side, front"``.
+    """
     return ", ".join(CAMERA_PRESETS)
 
 
 def describe_camera_specs() -> str:
-    """One sentence on what a camera spec may hold (for errors and help texts)."""
+    """What a camera spec may hold, for errors and help texts.
+
+    Returns
+    -------
+    str
+        One sentence naming the presets, the projections and the ``KEY=VALUE`` keys.
+    """
     return (f"a preset ({preset_names()}), a projection (perspective, orthographic) or "
             f"KEY=VALUE with KEY one of {', '.join(CAMERA_KEYS[1:])}")
 
@@ -116,10 +136,24 @@ def _item_setting(item: str) -> dict:
 
 
 def camera_settings(spec) -> dict:
-    """The Camera keyword arguments (any of projection, azimuth, elevation,
-    distance, fov) that a camera spec (see the module docstring) sets.
+    """The Camera keyword arguments that a camera spec sets.
 
-    Raises :class:`CameraSpecError` naming the offending item and why.
+    Parameters
+    ----------
+    spec : str, list of str, dict or None
+        A camera spec (see the module docstring): comma-separated items, a list of such
+        strings, a mapping of :data:`CAMERA_KEYS` (or their :data:`KEY_ALIASES`), or None.
+
+    Returns
+    -------
+    dict
+        Any of ``projection`` (str), ``azimuth`` and ``elevation`` (degrees), ``distance``
+        (r_e) and ``fov`` (degrees), as floats; empty for None or an empty spec.
+
+    Raises
+    ------
+    CameraSpecError
+        Naming the offending item and why.
     """
     settings: dict = {}
     if spec is None:
@@ -141,10 +175,22 @@ def camera_settings(spec) -> dict:
 def check_run_camera(value):
     """The ``render.camera`` of a config, checked and normalised.
 
-    A preset name stays a (lower-case) name; a mapping gets full key names,
-    numbers as floats and full projection names, and a mapping of a preset
-    alone becomes that name (``{preset: top}`` -> ``"top"``, ``{}`` ->
-    ``"default"``). Raises ValueError with one line naming what is allowed.
+    Parameters
+    ----------
+    value : str or dict
+        A preset name, or a mapping of :data:`CAMERA_KEYS` (or their :data:`KEY_ALIASES`).
+
+    Returns
+    -------
+    str or dict
+        A preset name stays a (lower-case) name; a mapping gets full key names, numbers as
+        floats and full projection names, and a mapping of a preset alone becomes that name
+        (``{preset: top}`` -> ``"top"``, ``{}`` -> ``"default"``).
+
+    Raises
+    ------
+    ValueError
+        One line naming what is allowed; the config check makes it a line of its ConfigError.
     """
     allowed = (f"must be a camera preset ({preset_names()}) or a mapping of "
                f"{', '.join(CAMERA_KEYS)}")

@@ -23,9 +23,23 @@ __all__ = ["clusters", "cluster_labels", "cluster_counts", "check_link_distance"
 
 
 def wrap_into_box(x: np.ndarray, L: np.ndarray) -> np.ndarray:
-    """Positions x (..., 3) [r_e] wrapped into [0, L_a) componentwise, as ``cKDTree(boxsize=L)``
-    requires: x - L floor(x / L), and a coordinate that rounds to exactly L_a (a tiny negative
-    x, e.g. -1e-17 mod 10 = 10.0) is put at 0, its periodic image."""
+    """Positions wrapped into [0, L_a) componentwise, as ``cKDTree(boxsize=L)`` requires.
+
+    x - L floor(x / L), and a coordinate that rounds to exactly L_a (a tiny negative x, e.g.
+    -1e-17 mod 10 = 10.0) is put at 0, its periodic image.
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        Positions (..., 3), in r_e.
+    L : numpy.ndarray
+        The box lengths (3,), in r_e.
+
+    Returns
+    -------
+    numpy.ndarray
+        The shape of ``x``, every component in [0, L_a), in r_e.
+    """
     w = np.mod(x, L)
     return np.where(w >= L, w - L, w)
 
@@ -64,7 +78,23 @@ def _cluster_labels_raw(x: np.ndarray, L: np.ndarray, d: float):
 
 
 def check_link_distance(link_distance) -> float:
-    """``link_distance`` as a float; ValueError unless it is positive and finite."""
+    """The link distance of a cluster search, checked.
+
+    Parameters
+    ----------
+    link_distance : float
+        The link distance, in r_e.
+
+    Returns
+    -------
+    float
+        ``link_distance`` as a float.
+
+    Raises
+    ------
+    ValueError
+        Unless it is positive and finite.
+    """
     d = float(link_distance)
     if not (d > 0 and math.isfinite(d)):
         raise ValueError(f"link_distance must be positive and finite, got {link_distance}")
@@ -72,8 +102,30 @@ def check_link_distance(link_distance) -> float:
 
 
 def cluster_counts(x: np.ndarray, L: np.ndarray, d: float) -> tuple[np.ndarray, np.ndarray]:
-    """(n_clusters (R,) int, largest cluster's share of agents (R,)) for batched positions
-    x (R, N, 3) [r_e], box L (3,) and a checked link distance d [r_e]."""
+    """Cluster counts of batched positions, without the checks of :func:`clusters`.
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        Positions (R, N, 3), in r_e, finite.
+    L : numpy.ndarray
+        The box lengths (3,), in r_e (as :func:`~taichi_school.engine.geometry.box_lengths`
+        gives them).
+    d : float
+        The link distance, in r_e, checked (:func:`check_link_distance`).
+
+    Returns
+    -------
+    n_clusters : numpy.ndarray
+        (R,) int, the number of clusters of each replica.
+    largest_fraction : numpy.ndarray
+        (R,) float64 in (0, 1], the largest cluster's share of agents.
+
+    Raises
+    ------
+    ValueError
+        Positions that are not finite.
+    """
     _, n_clusters, largest = _cluster_labels_raw(x, L, d)
     return n_clusters, largest / x.shape[1]
 
@@ -82,14 +134,31 @@ def clusters(positions, L, link_distance) -> tuple[np.ndarray, np.ndarray]:
     """Number of clusters and the largest cluster's share of agents.
 
     Clusters are the connected components of the graph that links agents i, j
-    with |mi(r_i - r_j)| <= link_distance (minimum image in the box L); the
-    default link distance of a run is r_a (Ito & Uchida's attraction range).
-    SciPy's periodic cKDTree + csgraph (see the module docstring); about 11 ms
-    per replica for N = 3000 at link distance 1.
+    with |mi(r_i - r_j)| <= link_distance (minimum image in the box L; docs/model.md
+    §6.7); the default link distance of a run is r_a (Ito & Uchida's attraction
+    range). SciPy's periodic cKDTree + csgraph (see the module docstring).
 
-    positions: (N, 3) or (R, N, 3) in r_e (wrapped or not); L: (3,);
-    link_distance in r_e. Returns ``(n_clusters, largest_fraction)``:
-    int () or (R,), and float () or (R,) in (0, 1].
+    Parameters
+    ----------
+    positions : array_like
+        (N, 3) or (R, N, 3), in r_e, wrapped or not.
+    L : array_like
+        The box lengths, (3,) or a number, in r_e.
+    link_distance : float
+        The link distance, in r_e, positive and finite.
+
+    Returns
+    -------
+    n_clusters : numpy.ndarray
+        int, () or (R,).
+    largest_fraction : numpy.ndarray
+        float64, () or (R,), in (0, 1].
+
+    Raises
+    ------
+    ValueError
+        Positions of another shape or not finite, a box or link distance that is not
+        positive and finite.
     """
     x, squeeze = batched(positions, "positions")
     n_clusters, fraction = cluster_counts(x, box_lengths(L), check_link_distance(link_distance))
@@ -100,8 +169,26 @@ def cluster_labels(positions, L, link_distance) -> np.ndarray:
     """Cluster label of every agent: 0 for the largest cluster, 1 for the next, ...
 
     Same clusters as :func:`clusters`; ties in size are ordered by the
-    smallest member index. positions: (N, 3) or (R, N, 3). Returns int (N,)
-    or (R, N).
+    smallest member index.
+
+    Parameters
+    ----------
+    positions : array_like
+        (N, 3) or (R, N, 3), in r_e, wrapped or not.
+    L : array_like
+        The box lengths, (3,) or a number, in r_e.
+    link_distance : float
+        The link distance, in r_e, positive and finite.
+
+    Returns
+    -------
+    numpy.ndarray
+        int64, (N,) or (R, N).
+
+    Raises
+    ------
+    ValueError
+        As :func:`clusters`.
     """
     x, squeeze = batched(positions, "positions")
     R, N, _ = x.shape

@@ -32,8 +32,17 @@ class StaleSimulationError(UsageError, RuntimeError):
 
 
 class ConfigError(TaichiSchoolError, ValueError):
-    """A config mistake. ``problems`` holds one line per mistake, each naming the
-    dotted key, the bad value and what is allowed; ``source`` the file (or None)."""
+    """A config mistake: one line per mistake, each naming the dotted key, the bad value
+    and what is allowed.
+
+    Parameters
+    ----------
+    problems : str or iterable of str
+        The mistakes, one line each (kept as the list ``problems``).
+    source : str or None, optional
+        The file the config came from (kept as ``source``), named at the start of the
+        message.
+    """
 
     def __init__(self, problems, source: str | None = None):
         if isinstance(problems, str):

@@ -1,29 +1,26 @@
 """Per-snapshot measurements of a fish school, in NumPy (float64).
 
-The definitions are those of S. Ito and N. Uchida, "Emergence of a giant
-rotating cluster of fish in three dimensions by local interactions",
-J. Phys. Soc. Jpn. 91, 064806 (2022), arXiv:2106.05892, and S. Ito and
-N. Uchida, "Effect of gravitational field on collective motion of fish" (EPL);
-see ``docs/model.md`` §6 "Measurements".
+The definitions are those of S. Ito and N. Uchida, "Emergence of a giant rotating cluster of
+fish in three dimensions by local interactions", J. Phys. Soc. Jpn. 91, 064806 (2022),
+arXiv:2106.05892, and S. Ito and N. Uchida, "Effect of gravitational field on collective
+motion of fish" (EPL); see ``docs/model.md`` §6 "Measurements".
 
 Units: lengths in r_e (1.5 body lengths), times in tau0, speeds in r_e/tau0.
 
-Shapes: every function accepts one snapshot, positions ``(N, 3)``, or a batch
-of R independent replicas, ``(R, N, 3)``, and returns its result with a
-leading R axis only when it was given one. ``L`` is the periodic box
-``(L_x, L_y, L_z)`` (a scalar means a cubic box). Positions may be wrapped in
-the box or unwrapped (continuous); every measurement uses minimum-image
-displacements, so both give the same answer.
+Shapes: every function accepts one snapshot, positions ``(N, 3)``, or a batch of R independent
+replicas, ``(R, N, 3)``, and returns its result with a leading R axis only when it was given
+one. ``L`` is the periodic box ``(L_x, L_y, L_z)`` (a scalar means a cubic box). Positions may
+be wrapped in the box or unwrapped (continuous); every measurement uses minimum-image
+displacements, so both give the same answer. An array of another shape is a ValueError.
 
-Everything is vectorised over replicas; the run loop calls :func:`observe` on
-host arrays at observe time. :data:`OBSERVABLES` is the one table of what
-:func:`observe` returns, ``observables.h5`` records and ``taichi-school analyze``
-averages: name, function, units, formula, dims and analyze columns.
+Everything is vectorised over replicas; the run loop calls :func:`observe` on host arrays at
+observe time. :data:`OBSERVABLES` is the one table of what :func:`observe` returns,
+``observables.h5`` records and ``taichi-school analyze`` averages: name, function, units,
+formula, dims and analyze columns.
 
-Degenerate states never produce NaN: an agent with zero velocity (no heading)
-or at zero distance from the centre contributes 0 to P and M, and when
-M = 0 exactly the vortex axis is undefined and e_z is used in its place
-(this affects R_o and Theta_z only).
+Degenerate states never produce NaN: an agent with zero velocity (no heading) or at zero
+distance from the centre contributes 0 to P and M, and when M = 0 exactly the vortex axis is
+undefined and e_z is used in its place (this affects R_o and Theta_z only).
 """
 from __future__ import annotations
 
@@ -88,11 +85,18 @@ def _unit_axes(M: np.ndarray) -> np.ndarray:
 
 # --------------------------------------------------------------------------- order parameters
 def polar_order(velocities) -> np.ndarray:
-    """Polar order vector P = (1/N) sum_i v_i/|v_i| (Ito & Uchida).
+    """Polar order vector P = (1/N) sum_i v_i/|v_i| (Ito & Uchida; docs/model.md §6).
 
-    velocities: (N, 3) or (R, N, 3) in r_e/tau0. Returns (3,) or (R, 3),
-    dimensionless, |P| <= 1; |P| = 1 for an aligned school. An agent with
-    v_i = 0 has no heading and contributes 0.
+    Parameters
+    ----------
+    velocities : array_like
+        (N, 3) or (R, N, 3), in r_e/tau0.
+
+    Returns
+    -------
+    numpy.ndarray
+        (3,) or (R, 3), dimensionless, |P| <= 1; |P| = 1 for an aligned school. An agent
+        with v_i = 0 has no heading and contributes 0.
     """
     v, squeeze = batched(velocities, "velocities")
     inv_speed = _safe_inverse(np.sqrt(np.einsum("rni,rni->rn", v, v)))
@@ -103,11 +107,20 @@ def polar_order(velocities) -> np.ndarray:
 def rotational_order(c, velocities) -> np.ndarray:
     """Rotational order vector M = (1/N) sum_i (c_i x v_i)/(|c_i| |v_i|) (Ito & Uchida).
 
-    c: cluster-relative positions (N, 3) or (R, N, 3) in r_e (see
-    :func:`relative_positions`); velocities: same shape, in r_e/tau0.
-    Returns (3,) or (R, 3), dimensionless, |M| <= 1; a rigid ring rotating
-    counter-clockwise about +e_z (seen from above) gives M = +e_z. Agents
-    with c_i = 0 or v_i = 0 contribute 0.
+    Parameters
+    ----------
+    c : array_like
+        Cluster-relative positions (N, 3) or (R, N, 3), in r_e (see
+        :func:`relative_positions`).
+    velocities : array_like
+        The shape of ``c``, in r_e/tau0.
+
+    Returns
+    -------
+    numpy.ndarray
+        (3,) or (R, 3), dimensionless, |M| <= 1; a rigid ring rotating
+        counter-clockwise about +e_z (seen from above) gives M = +e_z. Agents with
+        c_i = 0 or v_i = 0 contribute 0.
     """
     c, squeeze = batched(c, "c")
     v, _ = batched(velocities, "velocities")
@@ -128,7 +141,18 @@ def rotational_order(c, velocities) -> np.ndarray:
 
 
 def vortex_axis(M) -> np.ndarray:
-    """Unit vortex axis M/|M|, (3,) or (R, 3); e_z where |M| = 0 (axis undefined)."""
+    """Unit vortex axis M/|M|; e_z where |M| = 0 (axis undefined).
+
+    Parameters
+    ----------
+    M : array_like
+        Rotational order vectors (3,) or (R, 3) (:func:`rotational_order`).
+
+    Returns
+    -------
+    numpy.ndarray
+        (3,) or (R, 3), unit vectors.
+    """
     Mb, squeeze = batched_vectors(M, "M")
     return unbatch(_unit_axes(Mb), squeeze)
 
@@ -136,9 +160,19 @@ def vortex_axis(M) -> np.ndarray:
 def outer_radius(c, M) -> np.ndarray:
     """Outer radius R_o = max_i |c_i,perp|, c_i,perp the part of c_i perpendicular to M.
 
-    |c_perp|^2 = |c|^2 - (c . m)^2 with m = M/|M| (m = e_z when |M| = 0).
-    c: (N, 3) or (R, N, 3) in r_e; M: (3,) or (R, 3). Returns () or (R,) in
-    r_e (Ito & Uchida).
+    |c_perp|^2 = |c|^2 - (c . m)^2 with m = M/|M| (m = e_z when |M| = 0) (Ito & Uchida).
+
+    Parameters
+    ----------
+    c : array_like
+        Cluster-relative positions (N, 3) or (R, N, 3), in r_e.
+    M : array_like
+        Rotational order vectors (3,) or (R, 3).
+
+    Returns
+    -------
+    numpy.ndarray
+        () or (R,), in r_e.
     """
     c, squeeze = batched(c, "c")
     Mb, _ = batched_vectors(M, "M")
@@ -157,11 +191,20 @@ def inertia_sizes(c) -> tuple[np.ndarray, np.ndarray]:
     S_a = max_i |c_i . u_a|. S_3 is the semi-major axis of a rod and the
     outer radius of a torus.
 
-    c: (N, 3) or (R, N, 3) in r_e. Returns ``(sizes, axes)``: sizes (3,) or
-    (R, 3) = (S_1, S_2, S_3) in r_e, axes (3, 3) or (R, 3, 3) with
-    ``axes[..., a, :] = u_a`` (rows). Each u_a's sign is fixed so that its
-    component of largest magnitude is positive. Degenerate eigenvalues
-    (e.g. a sphere) leave the axes within their eigenspace arbitrary.
+    Parameters
+    ----------
+    c : array_like
+        Cluster-relative positions (N, 3) or (R, N, 3), in r_e.
+
+    Returns
+    -------
+    sizes : numpy.ndarray
+        (3,) or (R, 3): (S_1, S_2, S_3), in r_e.
+    axes : numpy.ndarray
+        (3, 3) or (R, 3, 3), dimensionless, with ``axes[..., a, :] = u_a`` (rows). Each
+        u_a's sign is fixed so that its component of largest magnitude is positive.
+        Degenerate eigenvalues (e.g. a sphere) leave the axes within their eigenspace
+        arbitrary.
     """
     c, squeeze = batched(c, "c")
     second = np.matmul(c.transpose(0, 2, 1), c)  # sum_i c_mu c_nu, (R, 3, 3)
@@ -184,7 +227,15 @@ def vortex_axis_angle(M) -> np.ndarray:
     For a randomly wandering axis the long-time mean of |Theta_z| is
     :data:`THETA_0`. When |M| = 0 the axis is taken as e_z (Theta_z = -1/2).
 
-    M: (3,) or (R, 3). Returns () or (R,), dimensionless.
+    Parameters
+    ----------
+    M : array_like
+        Rotational order vectors (3,) or (R, 3).
+
+    Returns
+    -------
+    numpy.ndarray
+        () or (R,), dimensionless, in [-1/2, 1/2].
     """
     Mb, squeeze = batched_vectors(M, "M")
     cos_theta = np.clip(_unit_axes(Mb)[:, 2], -1.0, 1.0)
@@ -195,22 +246,30 @@ def vortex_axis_angle(M) -> np.ndarray:
 # --------------------------------------------------------------------------- the table of observables
 
 class SchoolState:
-    """One recorded state of R replicas, the input of every :data:`OBSERVABLES` function.
+    """One recorded state of R replicas of N agents, the input of every :data:`OBSERVABLES` function.
 
-    Attributes (R replicas of N agents; lengths in r_e, speeds in r_e/tau0):
+    The intermediate results (``centre``, ``c``, ``P``, ``M``, ``inertia``, ``clusters``) are
+    computed once, on first use, and shared by the observables.
 
-    - ``x``: positions (R, N, 3), wrapped or unwrapped; ``v``: velocities (R, N, 3);
-    - ``L``: box (3,); ``link_distance``: link distance of :func:`clusters`;
-    - ``R``, ``N``: numbers of replicas and agents;
-    - ``attraction``: Lambda_i (R, N) float64, or None when :func:`observe` was not given it;
-      ``neighbour_counts``: |L_i| (R, N) float64, or None likewise.
+    Parameters
+    ----------
+    x : numpy.ndarray
+        Positions (R, N, 3), in r_e, wrapped or unwrapped.
+    v : numpy.ndarray
+        Velocities (R, N, 3), in r_e/tau0.
+    L : numpy.ndarray
+        The box lengths (3,), in r_e.
+    link_distance : float
+        The link distance of :func:`clusters`, in r_e.
+    attraction, neighbour_counts : array_like, optional
+        Lambda_i and |L_i|, (R, N) or R * N values each; None when :func:`observe` was not given it.
 
-    Intermediate results, computed once on first use and shared by the observables:
-
-    - ``centre`` (R, 3) r_G and ``c`` (R, N, 3) c_i = mi(r_i - r_G) (:func:`relative_positions`);
-    - ``P`` (R, 3) and ``M`` (R, 3), the order vectors (:func:`polar_order`, :func:`rotational_order`);
-    - ``inertia``: (sizes (R, 3), axes (R, 3, 3)) of :func:`inertia_sizes`;
-    - ``clusters``: (n_clusters (R,) int, largest_fraction (R,)) of :func:`clusters`.
+    Attributes
+    ----------
+    R, N : int
+        The numbers of replicas and agents.
+    attraction, neighbour_counts : numpy.ndarray or None
+        (R, N) float64, or None when not given.
     """
 
     def __init__(self, x, v, L, link_distance, attraction=None, neighbour_counts=None):
@@ -227,26 +286,32 @@ class SchoolState:
 
     @property
     def centre(self) -> np.ndarray:
+        """r_G (R, 3), in r_e: the periodic centre of mass (:func:`periodic_centre_of_mass`)."""
         return self._centre_and_c[0]
 
     @property
     def c(self) -> np.ndarray:
+        """c_i = mi(r_i - r_G) (R, N, 3), in r_e (:func:`relative_positions`)."""
         return self._centre_and_c[1]
 
     @cached_property
     def P(self) -> np.ndarray:
+        """The polar order vector (R, 3), dimensionless (:func:`polar_order`)."""
         return polar_order(self.v)
 
     @cached_property
     def M(self) -> np.ndarray:
+        """The rotational order vector (R, 3), dimensionless (:func:`rotational_order`)."""
         return rotational_order(self.c, self.v)
 
     @cached_property
     def inertia(self) -> tuple[np.ndarray, np.ndarray]:
+        """(sizes (R, 3) in r_e, axes (R, 3, 3)) of :func:`inertia_sizes`."""
         return inertia_sizes(self.c)
 
     @cached_property
     def clusters(self) -> tuple[np.ndarray, np.ndarray]:
+        """(n_clusters (R,) int, largest_fraction (R,)) of :func:`clusters`."""
         return cluster_counts(self.x, self.L, self.link_distance)
 
 
@@ -256,23 +321,38 @@ class WindowMean:
 
     mean X = (1/K) sum_k X(t_k) and std X = sqrt((1/K) sum_k (X(t_k) - mean X)^2) over the K
     records in the window (docs/model.md §6.9, :func:`taichi_school.analysis.window_mean`).
-
-    - ``column``: the name of the mean in the rows (CSV and JSON) and, with ``_std`` and
-      ``_n``, of its mean, standard deviation and count over the used samples of a group;
-    - ``description``: the JSON's ``descriptions`` entry; ``units``: its ``units`` entry
-      (None: the observable's units);
-    - ``of``: ``"value"`` averages X, ``"abs"`` averages |X|;
-    - ``component``: for a vector observable ((R, 3) per record), the index of the
-      component averaged; None for a scalar one;
-    - ``std``: whether the rows also hold ``<column>_std``, the time standard deviation;
-    - ``label``: header in the printed tables (None: ``column``);
-    - ``in_group_table``: whether the printed group table shows it (as mean +- std);
-    - ``after_msd``: where its columns stand in the rows and group tables: next to P, M,
-      R_o and S_a, before the rotating/single-cluster and MSD-fit columns (False, the
-      default), or after the MSD fit, like |Theta_z| (True).
-
     A window mean that is not finite excludes its sample from p_m and the group means
     (docs/model.md §6.9).
+
+    Attributes
+    ----------
+    column : str
+        The name of the mean in the rows (CSV and JSON) and, with ``_std`` and ``_n``, of
+        its mean, standard deviation and count over the used samples of a group.
+    description : str
+        The JSON's ``descriptions`` entry.
+    units : str or None
+        The JSON's ``units`` entry (None: the observable's units).
+    of : {"value", "abs"}
+        ``"value"`` averages X, ``"abs"`` averages |X|.
+    component : int or None
+        For a vector observable ((R, 3) per record), the index of the component
+        averaged; None for a scalar one.
+    std : bool
+        Whether the rows also hold ``<column>_std``, the time standard deviation.
+    label : str or None
+        Header in the printed tables (None: ``column``).
+    in_group_table : bool
+        Whether the printed group table shows it (as mean +- std).
+    after_msd : bool
+        Where its columns stand in the rows and group tables: next to P, M, R_o and S_a,
+        before the rotating/single-cluster and MSD-fit columns (False, the default), or
+        after the MSD fit, like |Theta_z| (True).
+
+    Raises
+    ------
+    ValueError
+        ``of`` is neither "value" nor "abs".
     """
     column: str
     description: str
@@ -293,17 +373,23 @@ class WindowMean:
 class Observable:
     """One per-snapshot measurement: a row of :data:`OBSERVABLES`.
 
-    - ``name``: its key in :func:`observe`'s result and its dataset in ``observables.h5``;
-    - ``compute``: ``compute(s) -> array`` for a :class:`SchoolState` ``s``, with a leading
-      replica axis: (R,) or (R, ...);
-    - ``units``, ``formula``: the dataset's ``units`` and ``formula`` attributes
-      (docs/model.md §6);
-    - ``dims``: names of the axes after the replica axis (``("component",)`` for (R, 3));
-      the dataset's ``dims`` attribute is ``"t, replica"`` followed by them;
-    - ``needs``: ``"attraction"`` or ``"neighbour_counts"`` when it needs that optional
-      input of :func:`observe` (and is left out without it); None otherwise;
-    - ``analyze``: how ``taichi-school analyze`` reports it (:class:`WindowMean`, one per
-      column; empty: not reported).
+    Attributes
+    ----------
+    name : str
+        Its key in :func:`observe`'s result and its dataset in ``observables.h5``.
+    compute : callable
+        ``compute(s) -> array`` for a :class:`SchoolState` ``s``, with a leading replica
+        axis: (R,) or (R, ...).
+    units, formula : str
+        The dataset's ``units`` and ``formula`` attributes (docs/model.md §6).
+    dims : tuple of str
+        Names of the axes after the replica axis (``("component",)`` for (R, 3)); the
+        dataset's ``dims`` attribute is ``"t, replica"`` followed by them.
+    needs : str or None
+        ``"attraction"`` or ``"neighbour_counts"`` when it needs that optional input of
+        :func:`observe` (and is left out without it); None otherwise.
+    analyze : tuple of WindowMean
+        How ``taichi-school analyze`` reports it (one per column; empty: not reported).
     """
     name: str
     compute: Callable[[SchoolState], np.ndarray]
@@ -379,18 +465,28 @@ def observe(positions, velocities, L, link_distance, attraction=None,
             neighbour_counts=None) -> dict[str, np.ndarray]:
     """Every per-snapshot observable at once (Ito & Uchida; docs/model.md §6).
 
-    positions: (N, 3) or (R, N, 3) in r_e, wrapped or unwrapped;
-    velocities: same shape, r_e/tau0; L: (3,); link_distance for
-    :func:`clusters` (r_a by default in a run); attraction: optional
-    Lambda_i, (N,) or (R, N); neighbour_counts: optional |L_i|, (N,) or (R, N).
+    Parameters
+    ----------
+    positions : array_like
+        (N, 3) or (R, N, 3), in r_e, wrapped or unwrapped.
+    velocities : array_like
+        The shape of ``positions``, in r_e/tau0.
+    L : array_like
+        The box lengths, (3,) or a number, in r_e.
+    link_distance : float
+        The link distance of :func:`clusters`, in r_e (r_a by default in a run).
+    attraction, neighbour_counts : array_like, optional
+        Lambda_i and |L_i|, (N,) or (R, N) each.
 
-    Returns a dict with one entry per row of :data:`OBSERVABLES`, in its order (a row that
-    ``needs`` an optional input only when it is given), with a leading R axis only when one
-    was given: "P" (R, 3), "P_abs" (R,), "M" (R, 3), "M_abs" (R,), "R_o" (R,),
-    "S" (R, 3), "axes" (R, 3, 3), "Theta_z" (R,), "centre_of_mass" (R, 3),
-    "n_clusters" (R,) int, "largest_cluster_fraction" (R,), and when given
-    "attraction_on_fraction" (R,) and "mean_neighbour_count" (R,). Units and formulas are
-    in the table.
+    Returns
+    -------
+    dict of str to numpy.ndarray
+        One entry per row of :data:`OBSERVABLES`, in its order (a row that ``needs`` an
+        optional input only when it is given), with a leading R axis only when one was
+        given: "P" (R, 3), "P_abs" (R,), "M" (R, 3), "M_abs" (R,), "R_o" (R,), "S" (R, 3),
+        "axes" (R, 3, 3), "Theta_z" (R,), "centre_of_mass" (R, 3), "n_clusters" (R,) int,
+        "largest_cluster_fraction" (R,), and when given "attraction_on_fraction" (R,) and
+        "mean_neighbour_count" (R,). Units and formulas are in the table.
     """
     x, squeeze = batched(positions, "positions")
     v, _ = batched(velocities, "velocities")

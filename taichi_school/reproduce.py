@@ -43,11 +43,24 @@ SCALES = ("smoke", "laptop", "paper")
 
 @dataclass(frozen=True)
 class FigureSpec:
-    """One figure: its ``name``, ``what`` it shows, the plot ``kind``
-    (:data:`taichi_school.analysis.plots.FIGURES`, or "snapshots"), the group ``columns``
-    of its table.csv, the ``sweep`` whose runs it draws (``configs/sweeps/paper/<sweep>.yaml``;
-    default: its own name) and ``N_u`` (the N_u values it shows; None: every one of the
-    sweep)."""
+    """One figure of the paper and how it is made.
+
+    Parameters
+    ----------
+    name : str
+        ``fig1`` ... ``fig6``.
+    what : str
+        What it shows.
+    kind : str
+        The plot (:data:`taichi_school.analysis.plots.FIGURES`), or "snapshots".
+    columns : tuple of str
+        The group columns of its table.csv.
+    sweep : str, optional
+        The sweep whose runs it draws (``configs/sweeps/paper/<sweep>.yaml``); "" for
+        its own name.
+    N_u : tuple of int or None, optional
+        The N_u values it shows; None: every one of the sweep.
+    """
     name: str
     what: str
     kind: str
@@ -57,10 +70,12 @@ class FigureSpec:
 
     @property
     def sweep_name(self) -> str:
+        """The sweep whose runs the figure draws."""
         return self.sweep or self.name
 
     @property
     def shares_runs(self) -> bool:
+        """Whether the figure draws another figure's runs (Fig. 3: Fig. 2's)."""
         return self.sweep_name != self.name
 
 
@@ -68,14 +83,14 @@ class FigureSpec:
 class Execution:
     """How the sweeps of :func:`reproduce` run.
 
-    Attributes
+    Parameters
     ----------
-    executor : str
+    executor : str, optional
         A registered executor's name (:func:`taichi_school.sweep.registry.executor_names`).
-    settings : mapping
+    settings : mapping, optional
         Its settings by name (``jobs``, ``progress``; ``wait``, ``partition`` ...), passed to
         :func:`taichi_school.sweep.run.run_sweep`.
-    dry_run : bool
+    dry_run : bool, optional
         Only print each figure's jobs and time estimate.
     """
     executor: str = DEFAULT_EXECUTOR
@@ -129,15 +144,43 @@ FIGURES = {
 
 
 def reproduction_folder(fig: str, scale: str) -> Path:
-    """``renders/reproduce/<fig>-<scale>`` relative to the current directory."""
+    """The default output folder of a figure.
+
+    Parameters
+    ----------
+    fig : str
+        ``fig1`` ... ``fig6``.
+    scale : str
+        ``smoke``, ``laptop`` or ``paper``.
+
+    Returns
+    -------
+    pathlib.Path
+        ``renders/reproduce/<fig>-<scale>``, relative to the current directory.
+    """
     return Path("renders") / "reproduce" / f"{fig}-{scale}"
 
 
 def data_space(spec: FigureSpec, scale: str, folder: Path, *, own: bool = False) -> Path:
-    """The sweep data space of figure ``spec`` drawn into ``folder``: ``folder/sweep``,
-    or for a figure that draws another figure's runs (Fig. 3: Fig. 2's) that figure's,
-    ``<folder's parent>/<sweep>-<scale>/sweep``; ``own`` (a single figure with ``--out``):
-    always ``folder/sweep``."""
+    """The sweep data space of figure ``spec`` drawn into ``folder``.
+
+    Parameters
+    ----------
+    spec : FigureSpec
+        The figure.
+    scale : str
+        ``smoke``, ``laptop`` or ``paper``.
+    folder : pathlib.Path
+        The figure's output folder.
+    own : bool, optional
+        A single figure with ``--out``: always ``folder/sweep``.
+
+    Returns
+    -------
+    pathlib.Path
+        ``folder/sweep``, or for a figure that draws another figure's runs (Fig. 3:
+        Fig. 2's) that figure's, ``<folder's parent>/<sweep>-<scale>/sweep``.
+    """
     if own or not spec.shares_runs:
         return Path(folder) / "sweep"
     return Path(folder).parent / f"{spec.sweep_name}-{scale}" / "sweep"
@@ -161,13 +204,14 @@ def reproduce(fig: str, scale: str = "smoke", *, out=None, executor: str = DEFAU
     ----------
     fig : str
         ``fig1`` ... ``fig6``, or ``all``.
-    scale : {"smoke", "laptop", "paper"}
+    scale : {"smoke", "laptop", "paper"}, optional
+        The sweep's scale.
     out : str or Path, optional
         The output folder (default: ``renders/reproduce/<fig>-<scale>``; the runs go to
         ``out/sweep``); with ``all``, ``out/<fig>-<scale>`` per figure.
-    executor : str
+    executor : str, optional
         A registered executor's name.
-    dry_run : bool
+    dry_run : bool, optional
         Only print each figure's jobs, agent-steps and time estimate.
     log : callable, optional
         ``log(message)`` for the lines of progress (default: ``taichi-school: ...`` on stderr).

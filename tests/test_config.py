@@ -579,7 +579,7 @@ def test_an_empty_config_file_is_one_line_and_exit_2_on_the_command_line(tmp_pat
 def test_an_oversized_config_file_is_refused_before_it_is_parsed(tmp_path, monkeypatch):
     import time
 
-    from taichi_school.config import load
+    from taichi_school.config import yamlfile as load
 
     def no_parsing(*args, **kwargs):
         raise AssertionError("the file was parsed")

@@ -16,7 +16,6 @@ directory, so they read the same on any layout of the package.
 """
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import os
 import shutil
@@ -89,7 +88,8 @@ def runs(tmp_path_factory) -> Path:
     SIGTERM at step 10 of 20 (t = 0.05), as a user or a batch system would."""
     base = tmp_path_factory.mktemp("links")
     (base / "cfg.yaml").write_text(yaml.safe_dump(CFG), encoding="utf-8")
-    with contextlib.chdir(base) if hasattr(contextlib, "chdir") else _chdir(base):
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(base)
         assert main(["run", "cfg.yaml", "--out", "done"]) == 0
         original = ts.Simulation.step
         sent = []
@@ -101,20 +101,9 @@ def runs(tmp_path_factory) -> Path:
                 os.kill(os.getpid(), signal.SIGTERM)
             return out
 
-        with pytest.MonkeyPatch.context() as mp:
-            mp.setattr(ts.Simulation, "step", step)
-            assert main(["run", "cfg.yaml", "--out", "stopped"]) == 128 + signal.SIGTERM
+        mp.setattr(ts.Simulation, "step", step)
+        assert main(["run", "cfg.yaml", "--out", "stopped"]) == 128 + signal.SIGTERM
     return base
-
-
-@contextlib.contextmanager
-def _chdir(path):
-    old = os.getcwd()
-    os.chdir(path)
-    try:
-        yield
-    finally:
-        os.chdir(old)
 
 
 @pytest.fixture

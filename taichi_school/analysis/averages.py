@@ -58,11 +58,25 @@ WILSON_Z = 1.959963984540054
 
 
 def window_mask(t, window=DEFAULT_WINDOW, rtol: float = 0.0) -> np.ndarray:
-    """Boolean mask (T,) of the samples with window[0] - tol <= t <= window[1] + tol.
+    """Boolean mask of the samples with window[0] - tol <= t <= window[1] + tol.
 
-    t: (T,) times in tau0. ``window=None`` selects every sample. tol =
-    rtol * max(1, |window[1]|) widens both ends (0 by default; ``analyze`` uses 1e-9,
-    so that a record time rounded below an end still counts).
+    tol = rtol * max(1, |window[1]|) widens both ends.
+
+    Parameters
+    ----------
+    t : array_like, shape (T,)
+        Record times [tau0].
+    window : tuple of float (start, end) or None, optional
+        Averaging window [tau0]; None selects every sample. Default
+        :data:`DEFAULT_WINDOW`.
+    rtol : float, optional
+        Relative tolerance of both ends [1]; 0 by default (``analyze`` uses
+        :data:`WINDOW_RTOL`, so that a record time rounded below an end still counts).
+
+    Returns
+    -------
+    numpy.ndarray of bool, shape (T,)
+        True for the samples inside the window.
     """
     t = np.asarray(t, dtype=np.float64)
     if t.ndim != 1:
@@ -84,10 +98,27 @@ def window_mean(t, series, window=DEFAULT_WINDOW, axis: int = 0) -> tuple[np.nda
     over the T_w samples with window[0] <= t_k <= window[1] (inclusive).
     Samples are weighted equally, so ``t`` should be evenly spaced.
 
-    t: (T,) in tau0; series: any array whose ``axis`` has length T (e.g.
-    (T,) or (T, R) or (T, R, 3)); window: (start, end) in tau0, or None for
-    all samples. Returns (mean, std) with ``axis`` removed, in the series'
-    units. Raises ValueError when no sample lies in the window.
+    Parameters
+    ----------
+    t : array_like, shape (T,)
+        Record times [tau0].
+    series : array_like
+        Recorded values whose ``axis`` has length T, e.g. shape (T,), (T, R) or
+        (T, R, 3); any units.
+    window : tuple of float (start, end) or None, optional
+        Averaging window [tau0]; None averages over all samples.
+    axis : int, optional
+        The time axis of ``series``.
+
+    Returns
+    -------
+    mean, std : numpy.ndarray
+        Shape of ``series`` with ``axis`` removed, in the series' units.
+
+    Raises
+    ------
+    ValueError
+        When ``series`` and ``t`` differ in length or no sample lies in the window.
     """
     series = np.asarray(series, dtype=np.float64)
     mask = window_mask(t, window)
@@ -107,8 +138,22 @@ def ensemble_mean(values, axis: int = 0, ddof: int = 1) -> tuple[np.ndarray, np.
     for ddof = 1; NaN where n <= ddof). For the standard error of the mean
     use std / sqrt(count).
 
-    values: array with samples along ``axis``. Returns (mean, std, count)
-    with ``axis`` removed; count is an int array.
+    Parameters
+    ----------
+    values : array_like
+        Samples along ``axis``, e.g. shape (S,) or (S, ...); any units.
+    axis : int, optional
+        The sample axis.
+    ddof : int, optional
+        Delta degrees of freedom of the standard deviation.
+
+    Returns
+    -------
+    mean, std : numpy.ndarray of float
+        Shape of ``values`` with ``axis`` removed, in the units of ``values``; NaN
+        where there are too few finite samples.
+    count : numpy.ndarray of int
+        The number of finite samples, same shape.
     """
     values = np.asarray(values, dtype=np.float64)
     finite = np.isfinite(values)
@@ -126,8 +171,15 @@ def ensemble_mean(values, axis: int = 0, ddof: int = 1) -> tuple[np.ndarray, np.
 def is_rotating(mean_M, mean_P) -> np.ndarray:
     """Rotating-cluster criterion of Ito & Uchida: mean(M) > mean(P).
 
-    mean_M, mean_P: time averages of |M| and |P| over the window (see
-    :func:`window_mean`), same shape. Returns a boolean array.
+    Parameters
+    ----------
+    mean_M, mean_P : array_like, same shape (e.g. (R,))
+        Time averages of |M| and |P| over the window (see :func:`window_mean`) [1].
+
+    Returns
+    -------
+    numpy.ndarray of bool
+        True where the sample is a rotating cluster, same shape.
     """
     return np.asarray(mean_M, dtype=np.float64) > np.asarray(mean_P, dtype=np.float64)
 
@@ -135,9 +187,21 @@ def is_rotating(mean_M, mean_P) -> np.ndarray:
 def kept_single_cluster(n_clusters, t=None, since: float | None = None, axis: int = 0) -> np.ndarray:
     """Whether a sample stayed one cluster: n_clusters == 1 at every recorded time (>= since).
 
-    n_clusters: recorded cluster counts with time along ``axis`` (e.g.
-    (T,) or (T, R)); t: (T,) times, needed only with ``since`` (in tau0).
-    Returns a boolean array with ``axis`` removed.
+    Parameters
+    ----------
+    n_clusters : array_like of int
+        Recorded cluster counts with time along ``axis``, e.g. shape (T,) or (T, R).
+    t : array_like, shape (T,), optional
+        Record times [tau0]; needed only with ``since``.
+    since : float, optional
+        Only the records with t >= since count [tau0]; None counts every record.
+    axis : int, optional
+        The time axis of ``n_clusters``.
+
+    Returns
+    -------
+    numpy.ndarray of bool
+        Shape of ``n_clusters`` with ``axis`` removed.
     """
     n_clusters = np.asarray(n_clusters)
     if since is not None:
@@ -155,7 +219,21 @@ def wilson_interval(k, n, z: float = WILSON_Z) -> tuple[float, float]:
     z / (1 + z^2/n) sqrt(p (1 - p)/n + z^2/(4 n^2)); (centre - half, centre + half),
     inside [0, 1] and never of zero width (n = 1, k = 0 gives [0, 0.793]). z = 1.96 (the
     default, :data:`WILSON_Z`) is the 95 % interval, the same as
-    ``scipy.stats.binomtest(k, n).proportion_ci(0.95, method="wilson")``. (NaN, NaN) for n = 0.
+    ``scipy.stats.binomtest(k, n).proportion_ci(0.95, method="wilson")``.
+
+    Parameters
+    ----------
+    k : int
+        Successes, 0 <= k <= n.
+    n : int
+        Trials.
+    z : float, optional
+        Standard normal quantile of the interval's confidence.
+
+    Returns
+    -------
+    low, high : float
+        The interval [1]; (NaN, NaN) for n = 0.
     """
     k, n = int(k), int(n)
     if not 0 <= k <= n:
@@ -178,14 +256,21 @@ def rotating_fraction(rotating, single_cluster) -> dict:
     score interval (:func:`wilson_interval` of n_rotating out of n_used). The standard
     error is 0 for p_m = 0 or 1 whatever n_used; quote the interval.
 
-    rotating, single_cluster: boolean arrays over samples (same shape), from
-    :func:`is_rotating` and :func:`kept_single_cluster` (a sample excluded for another
-    reason is passed with single_cluster False).
+    Parameters
+    ----------
+    rotating : array_like of bool, shape (S,) or any shape
+        Rotating samples, from :func:`is_rotating`.
+    single_cluster : array_like of bool, same shape as ``rotating``
+        Samples that kept a single cluster, from :func:`kept_single_cluster` (a sample
+        excluded for another reason is passed with single_cluster False).
 
-    Returns a dict: "p_m" (NaN when no sample is usable), "p_m_err", "p_m_low" and
-    "p_m_high" (the interval; NaN when no sample is usable), "n_rotating", "n_used",
-    "n_excluded", "excluded" (flat indices of the excluded samples) and "reasons"
-    (reason -> count, only reasons that occurred).
+    Returns
+    -------
+    dict
+        "p_m" (NaN when no sample is usable), "p_m_err", "p_m_low" and "p_m_high" (the
+        interval; NaN when no sample is usable), "n_rotating", "n_used", "n_excluded",
+        "excluded" (flat indices of the excluded samples) and "reasons" (reason -> count,
+        only reasons that occurred).
     """
     rotating = np.asarray(rotating, dtype=bool).ravel()
     single = np.asarray(single_cluster, dtype=bool).ravel()
@@ -218,14 +303,34 @@ def rotating_fraction(rotating, single_cluster) -> dict:
 def resolve_window(t, window=DEFAULT_WINDOW, strict: bool = False, label: str = "the run"):
     """The averaging window for a run recorded at times ``t``: (window, note).
 
-    t: (T,) record times [tau0]; window: (start, end) [tau0]; label: the run's name in
-    messages. Returns ((start, end), note): ``window`` when the run reaches its end, note
-    None; otherwise (the run is shorter than the window) the last sixth of the recorded
-    run, [t_first + 5/6 (t_last - t_first), t_last], with a note saying so (docs/model.md
-    §6.9), or a :class:`~taichi_school.errors.UsageError` with ``strict``. Raises
-    UsageError when the window holds no record, or its fallback only one (the records
-    counted are those :func:`window_mask` selects with :data:`WINDOW_RTOL`: both ends
-    included).
+    When the run is shorter than the window, the last sixth of the recorded run,
+    [t_first + 5/6 (t_last - t_first), t_last], with a note saying so (docs/model.md
+    §6.9). The records counted are those :func:`window_mask` selects with
+    :data:`WINDOW_RTOL` (both ends included).
+
+    Parameters
+    ----------
+    t : array_like, shape (T,)
+        Record times [tau0].
+    window : tuple of float (start, end), optional
+        The requested window [tau0].
+    strict : bool, optional
+        Refuse the fallback to the last sixth.
+    label : str, optional
+        The run's name in messages.
+
+    Returns
+    -------
+    window : tuple of float (start, end)
+        The window used [tau0].
+    note : str or None
+        None when the run reaches the end of ``window``; else what the fallback did.
+
+    Raises
+    ------
+    UsageError
+        When the window ends before it starts, the run is shorter than it with
+        ``strict``, the window holds no record, or its fallback only one.
     """
     t = np.asarray(t, dtype=np.float64)
     a, b = (float(x) for x in window)
@@ -275,12 +380,27 @@ def window_means(after_msd: bool | None = None) -> list:
 def observable_window_means(t, obs: dict, window, R: int) -> tuple[dict, list]:
     """The window means of every :class:`~taichi_school.observables.WindowMean` of the table.
 
-    t: (T,) record times [tau0]; obs: observables.h5 series, name -> (T, R, ...); window:
-    (start, end) selecting the records averaged (see :func:`used_window_exact`); R: replicas.
-    Returns ({column: (R,) mean, and column + "_std": (R,) time standard deviation where the
-    WindowMean has ``std``}, [columns whose series obs lacks: NaN]). Each series is averaged
-    once (:func:`~taichi_school.analysis.window_mean` over the whole (T, R, ...) array) and
-    its component taken after.
+    Each series is averaged once (:func:`~taichi_school.analysis.window_mean` over the
+    whole (T, R, ...) array) and its component taken after.
+
+    Parameters
+    ----------
+    t : array_like, shape (T,)
+        Record times [tau0].
+    obs : dict of str to array_like, each shape (T, R, ...)
+        observables.h5 series by name.
+    window : tuple of float (start, end)
+        Selects the records averaged [tau0] (see :func:`used_window_exact`).
+    R : int
+        Replicas.
+
+    Returns
+    -------
+    means : dict of str to numpy.ndarray, each shape (R,)
+        column -> mean, and column + "_std" -> time standard deviation where the
+        WindowMean has ``std``; in the observable's units.
+    missing : list of str
+        Columns whose series ``obs`` lacks (their means are NaN).
     """
     out, missing, done = {}, [], {}
     for o, m in window_means():
@@ -346,8 +466,13 @@ def quantity_blocks() -> tuple[list[Quantity], list[Quantity], list[Quantity], l
 
 
 def quantities() -> list[Quantity]:
-    """Every averaged quantity, in column order (the JSON's ``units`` and ``descriptions``,
-    the group columns)."""
+    """Every averaged quantity, in column order.
+
+    Returns
+    -------
+    list of Quantity
+        In the order of the JSON's ``units`` and ``descriptions`` and of the group columns.
+    """
     return [q for block in quantity_blocks() for q in block]
 
 

@@ -45,7 +45,20 @@ def psi(b) -> np.ndarray:
     to the axis); Psi(b) ~ (2/3 + 2 ln 2b)/(3b) -> 0 as b -> infinity (a tall
     rod). Monotonically decreasing.
 
-    b: scalar or array, >= 0. Returns the same shape.
+    Parameters
+    ----------
+    b : float or array_like
+        h / (2a) [1], >= 0.
+
+    Returns
+    -------
+    numpy.ndarray
+        Psi(b) [1], the shape of ``b``.
+
+    Raises
+    ------
+    ValueError
+        When some b is negative or NaN.
     """
     b = np.asarray(b, dtype=np.float64)
     if np.any(b < 0) or np.any(np.isnan(b)):
@@ -63,7 +76,15 @@ def psi(b) -> np.ndarray:
 def swirl_weight(v_r, v_phi) -> np.ndarray:
     """Swirl weight w = |v_phi| / sqrt(v_r^2 + v_phi^2) in [0, 1] (0 where both vanish).
 
-    v_r, v_phi: radial and tangential speeds (any matching shapes, r_e/tau0).
+    Parameters
+    ----------
+    v_r, v_phi : array_like, broadcastable shapes (e.g. (N,) or (R, N))
+        Radial and tangential speeds [r_e/tau0].
+
+    Returns
+    -------
+    numpy.ndarray
+        w [1], the broadcast shape.
     """
     v_r = np.asarray(v_r, dtype=np.float64)
     v_phi = np.asarray(v_phi, dtype=np.float64)
@@ -78,9 +99,19 @@ def radial_tangential_velocities(c, v, axis) -> tuple[np.ndarray, np.ndarray]:
     e_phi = a x e_r: v_r = v_i . e_r, v_phi = v_i . e_phi (positive for a
     counter-clockwise turn about a). Agents on the axis (rho_i = 0) get 0.
 
-    c: cluster-relative positions (N, 3) or (R, N, 3) in r_e; v: same shape,
-    r_e/tau0; axis: (3,) or (R, 3), e.g. M (e_z if zero). Returns
-    (v_r, v_phi), each (N,) or (R, N), in r_e/tau0.
+    Parameters
+    ----------
+    c : array_like, shape (N, 3) or (R, N, 3)
+        Cluster-relative positions [r_e].
+    v : array_like, same shape as ``c``
+        Velocities [r_e/tau0].
+    axis : array_like, shape (3,) or (R, 3)
+        The vortex axis, e.g. M (e_z where it is zero); any length.
+
+    Returns
+    -------
+    v_r, v_phi : numpy.ndarray, shape (N,) or (R, N)
+        Radial and tangential components [r_e/tau0].
     """
     c, squeeze = batched(c, "c")
     v, _ = batched(v, "v")
@@ -96,7 +127,22 @@ def radial_tangential_velocities(c, v, axis) -> tuple[np.ndarray, np.ndarray]:
 
 
 def mean_swirl_weight(c, v, axis) -> np.ndarray:
-    """Agent average of w(v_r, v_phi) about the vortex axis: () or (R,), dimensionless."""
+    """Agent average of w(v_r, v_phi) about the vortex axis.
+
+    Parameters
+    ----------
+    c : array_like, shape (N, 3) or (R, N, 3)
+        Cluster-relative positions [r_e].
+    v : array_like, same shape as ``c``
+        Velocities [r_e/tau0].
+    axis : array_like, shape (3,) or (R, 3)
+        The vortex axis, e.g. M (e_z where it is zero).
+
+    Returns
+    -------
+    numpy.ndarray, shape () or (R,)
+        Mean swirl weight [1].
+    """
     v_r, v_phi = radial_tangential_velocities(c, v, axis)
     return swirl_weight(v_r, v_phi).mean(axis=-1)
 
@@ -104,8 +150,26 @@ def mean_swirl_weight(c, v, axis) -> np.ndarray:
 def predicted_M(w, S3_mean, Ro_mean) -> np.ndarray:
     """Rotating-cylinder prediction M = w Psi(h / 2a) with h = 2 mean(S_3), a = mean(R_o).
 
-    So b = h/(2a) = S3_mean / Ro_mean. w: mean swirl weight; S3_mean,
-    Ro_mean in r_e (Ro_mean > 0). Broadcasts; returns a dimensionless array.
+    So b = h/(2a) = S3_mean / Ro_mean.
+
+    Parameters
+    ----------
+    w : float or array_like
+        Mean swirl weight [1].
+    S3_mean : float or array_like
+        Mean S_3 [r_e].
+    Ro_mean : float or array_like
+        Mean R_o [r_e], > 0.
+
+    Returns
+    -------
+    numpy.ndarray
+        M [1], the broadcast shape of the three.
+
+    Raises
+    ------
+    ValueError
+        When some Ro_mean <= 0.
     """
     S3_mean = np.asarray(S3_mean, dtype=np.float64)
     Ro_mean = np.asarray(Ro_mean, dtype=np.float64)

@@ -15,10 +15,21 @@ __all__ = ["DensityMapAccumulator", "polar_frame"]
 
 
 def polar_frame(P) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Frame of the cross-section: (e_x^(P), e_y^(P), valid), each for (3,) or (R, 3) P.
+    """Frame of the cross-section of a polarized school.
 
-    e_x^(P) = (P_x, P_y, 0)/|(P_x, P_y)|, e_y^(P) = e_z x e_x^(P) = (-e_x,y, e_x,x, 0);
-    ``valid`` is False (and the axes 0) where P has no horizontal part.
+    e_x^(P) = (P_x, P_y, 0)/|(P_x, P_y)|, e_y^(P) = e_z x e_x^(P) = (-e_x,y, e_x,x, 0).
+
+    Parameters
+    ----------
+    P : array_like, shape (3,) or (R, 3)
+        Polar order [1].
+
+    Returns
+    -------
+    e_x, e_y : numpy.ndarray, shape (3,) or (R, 3)
+        Unit axes e_x^(P) and e_y^(P) [1]; 0 where ``valid`` is False.
+    valid : bool or numpy.ndarray of bool, shape () or (R,)
+        False where P has no horizontal part.
     """
     Pb, squeeze = batched_vectors(P, "P")
     horizontal = np.hypot(Pb[:, 0], Pb[:, 1])
@@ -34,17 +45,28 @@ def polar_frame(P) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 class DensityMapAccumulator:
     """Accumulates the cross-section histogram over snapshots (during a run or from a trajectory).
 
-    x_range, z_range: (low, high) of the grid in r_e (x_P and z relative to
-    r_G); bins: n or (n_x, n_z); r_e: slab thickness unit (the slab is
-    |y_P| < r_e/2). Bins are half-open [low, high) except the last, which
-    includes ``high``; agents outside the grid are not counted in the map
-    but are counted in ``n_selected``.
+    Bins are half-open [low, high) except the last, which includes ``high``; agents
+    outside the grid are not counted in the map but are counted in ``n_selected``.
 
     :meth:`add` takes one snapshot (or one per replica); the first call fixes
     whether counts are kept per replica, shape (R, n_x, n_z), or not,
     (n_x, n_z). Arrays are indexed [x_P bin, z bin] (transpose for imshow).
     A snapshot whose P has no horizontal part has no frame; it is skipped and
     counted in ``n_skipped``.
+
+    Parameters
+    ----------
+    x_range, z_range : tuple of float (low, high)
+        The grid [r_e] (x_P and z relative to r_G); increasing.
+    bins : int or tuple of int (n_x, n_z), optional
+        Bins per axis.
+    r_e : float, optional
+        Slab thickness unit [r_e] (the slab is |y_P| < r_e/2).
+
+    Raises
+    ------
+    ValueError
+        When a range is not increasing.
     """
 
     def __init__(self, x_range, z_range, bins=50, r_e: float = 1.0):
@@ -88,6 +110,7 @@ class DensityMapAccumulator:
 
     @property
     def shape(self) -> tuple[int, int]:
+        """(n_x, n_z), the bins of the grid."""
         return self.x_edges.size - 1, self.z_edges.size - 1
 
     @property
@@ -96,7 +119,21 @@ class DensityMapAccumulator:
         return float((self.x_edges[1] - self.x_edges[0]) * (self.z_edges[1] - self.z_edges[0]))
 
     def add(self, c, P) -> None:
-        """Add one snapshot: c (N, 3) or (R, N, 3) cluster-relative positions in r_e, P (3,) or (R, 3)."""
+        """Add one snapshot (or one per replica).
+
+        Parameters
+        ----------
+        c : array_like, shape (N, 3) or (R, N, 3)
+            Cluster-relative positions [r_e].
+        P : array_like, shape (3,) or (R, 3)
+            Polar order [1].
+
+        Raises
+        ------
+        ValueError
+            When the replicas of ``c`` and ``P`` differ or the shape does not match
+            earlier snapshots'.
+        """
         cb, squeeze = batched(c, "c")
         Pb, _ = batched_vectors(P, "P")
         R, N, _ = cb.shape
@@ -129,16 +166,28 @@ class DensityMapAccumulator:
         self._n_selected += selected.sum(axis=1)
 
     def result(self, normalization: str = "probability") -> np.ndarray:
-        """Time-averaged, normalised map f[x_P bin, z bin] ((n_x, n_z), or (R, n_x, n_z)).
+        """Time-averaged, normalised map f[x_P bin, z bin].
 
-        normalization:
-        - "probability" (default): f = counts / (sum(counts) dx dz), in
-          r_e^-2, so that sum f dx dz = 1 over the grid area (a probability
-          density of (x_P, z) for agents in the slab and on the grid);
-          0 everywhere if nothing was counted.
-        - "number_density": f = counts / (n_snapshots dx dz r_e), the mean
-          number of agents per unit volume (r_e^-3) in the slab, i.e. the
-          local number density of the school on the cross-section.
+        Parameters
+        ----------
+        normalization : {"probability", "number_density"}, optional
+            - "probability" (default): f = counts / (sum(counts) dx dz), in
+              r_e^-2, so that sum f dx dz = 1 over the grid area (a probability
+              density of (x_P, z) for agents in the slab and on the grid);
+              0 everywhere if nothing was counted.
+            - "number_density": f = counts / (n_snapshots dx dz r_e), the mean
+              number of agents per unit volume (r_e^-3) in the slab, i.e. the
+              local number density of the school on the cross-section.
+
+        Returns
+        -------
+        numpy.ndarray, shape (n_x, n_z) or (R, n_x, n_z)
+            f [r_e^-2] or [r_e^-3].
+
+        Raises
+        ------
+        ValueError
+            When no snapshot was added or ``normalization`` is unknown.
         """
         if self._counts is None:
             raise ValueError("no snapshot was added")
@@ -154,7 +203,18 @@ class DensityMapAccumulator:
         return f if self.batched else f[0]
 
     def state_dict(self) -> dict[str, np.ndarray]:
-        """Grid, counts and snapshot counters as arrays (for a checkpoint); see :meth:`from_state_dict`."""
+        """Grid, counts and snapshot counters as arrays (for a checkpoint).
+
+        Returns
+        -------
+        dict of str to numpy.ndarray
+            What :meth:`from_state_dict` takes.
+
+        Raises
+        ------
+        ValueError
+            When no snapshot was added.
+        """
         if self._counts is None:
             raise ValueError("no snapshot was added")
         return {"x_edges": self.x_edges, "z_edges": self.z_edges, "r_e": np.array(self.r_e),
@@ -163,7 +223,18 @@ class DensityMapAccumulator:
 
     @classmethod
     def from_state_dict(cls, state) -> "DensityMapAccumulator":
-        """Rebuild an accumulator from :meth:`state_dict`'s output."""
+        """Rebuild an accumulator from :meth:`state_dict`'s output.
+
+        Parameters
+        ----------
+        state : mapping of str to array_like
+            A :meth:`state_dict` (e.g. the arrays of an .npz checkpoint).
+
+        Returns
+        -------
+        DensityMapAccumulator
+            In the state it was saved in.
+        """
         x_edges, z_edges = np.asarray(state["x_edges"]), np.asarray(state["z_edges"])
         obj = cls((x_edges[0], x_edges[-1]), (z_edges[0], z_edges[-1]), (x_edges.size - 1, z_edges.size - 1),
                   float(state["r_e"]))

@@ -74,9 +74,23 @@ class MultipleTauCorrelator:
     width and vanishes at level 0, which is exact (it equals
     :func:`direct_msd` with every origin).
 
-    Parameters: dt_sample (tau0, time between calls to :meth:`add`);
-    n_agents N; n_per_level p (multiple of m, >= 2 m); levels (None: grow as
-    needed); block_factor m (>= 2).
+    Parameters
+    ----------
+    dt_sample : float
+        Time between calls to :meth:`add` [tau0].
+    n_agents : int
+        N, the agents per sample.
+    n_per_level : int, optional
+        p, values stored per level: a multiple of m, >= 2 m.
+    levels : int or None, optional
+        Number of levels; None grows them as needed.
+    block_factor : int, optional
+        m (>= 2), samples averaged into one value of the next level.
+
+    Raises
+    ------
+    ValueError
+        When a parameter is out of its range.
     """
 
     def __init__(self, dt_sample: float, n_agents: int, n_per_level: int = 16,
@@ -118,7 +132,18 @@ class MultipleTauCorrelator:
         return 1 if level == 0 else self.n_per_level // self.block_factor
 
     def add(self, c_z) -> None:
-        """Feed one sample c_z(t), shape (N,) or (R, N) in r_e, taken dt_sample after the previous one."""
+        """Feed one sample c_z(t), taken dt_sample after the previous one.
+
+        Parameters
+        ----------
+        c_z : array_like, shape (N,) or (R, N)
+            Cluster-relative heights [r_e]; the same shape at every call.
+
+        Raises
+        ------
+        ValueError
+            When the shape is not (N,) or (R, N), or differs from earlier samples'.
+        """
         x = np.asarray(c_z, dtype=np.float64)
         if self._shape is None:
             if x.ndim not in (1, 2) or x.shape[-1] != self.n_agents:
@@ -172,16 +197,33 @@ class MultipleTauCorrelator:
         return rows
 
     def lags(self) -> np.ndarray:
-        """Lags dt = j m^k dt_sample (tau0) that have data, increasing, (n_lags,)."""
+        """Lags dt = j m^k dt_sample that have data.
+
+        Returns
+        -------
+        numpy.ndarray, shape (n_lags,)
+            The lags, increasing [tau0].
+        """
         m = self.block_factor
         return np.array([j * m**k * self.dt_sample for k, j in self._table()], dtype=np.float64)
 
     def counts(self) -> np.ndarray:
-        """Number of (origin, lag) pairs behind each lag of :meth:`lags`, (n_lags,)."""
+        """Number of (origin, lag) pairs behind each lag of :meth:`lags`.
+
+        Returns
+        -------
+        numpy.ndarray of int64, shape (n_lags,)
+        """
         return np.array([self._count[k][j] for k, j in self._table()], dtype=np.int64)
 
     def msd(self) -> np.ndarray:
-        """Delta_z at :meth:`lags`, in r_e^2: (n_lags,) for (N,) samples, (R, n_lags) for (R, N)."""
+        """Delta_z at :meth:`lags`.
+
+        Returns
+        -------
+        numpy.ndarray, shape (n_lags,) or (R, n_lags)
+            Delta_z [r_e^2]: (n_lags,) for (N,) samples, (R, n_lags) for (R, N) samples.
+        """
         rows = self._table()
         if not rows:
             lead = () if self._shape is None else self._shape[:-1]
@@ -190,14 +232,24 @@ class MultipleTauCorrelator:
         return values
 
     def block_widths(self) -> np.ndarray:
-        """Block width n = m^k (in samples) behind each lag of :meth:`lags`, (n_lags,)."""
+        """Block width n = m^k behind each lag of :meth:`lags`.
+
+        Returns
+        -------
+        numpy.ndarray of int64, shape (n_lags,)
+            The widths [samples].
+        """
         return np.array([self.block_factor**k for k, _ in self._table()], dtype=np.int64)
 
     def diffusive_relative_bias(self) -> np.ndarray:
         """Relative bias of :meth:`msd` for diffusive motion, -(1 - 1/n^2)/(3 j), at each lag.
 
-        n = m^k is the block width in samples and j = lag / (n dt_sample);
-        zero at level 0. (n_lags,), dimensionless.
+        n = m^k is the block width in samples and j = lag / (n dt_sample).
+
+        Returns
+        -------
+        numpy.ndarray, shape (n_lags,)
+            The bias [1]; zero at level 0.
         """
         rows = self._table()
         n = np.array([self.block_factor**k for k, _ in rows], dtype=np.float64)
@@ -206,7 +258,13 @@ class MultipleTauCorrelator:
 
     # ---------------------------------------------------------------- checkpoints
     def state_dict(self) -> dict[str, np.ndarray]:
-        """Complete state as a flat dict of arrays (for an .npz checkpoint)."""
+        """Complete state as a flat dict of arrays (for an .npz checkpoint).
+
+        Returns
+        -------
+        dict of str to numpy.ndarray
+            What :meth:`from_state_dict` takes.
+        """
         state = {
             "config": np.array([self.dt_sample, self.n_agents, self.n_per_level,
                                 -1 if self.levels is None else self.levels, self.block_factor, self.n_samples],
@@ -221,7 +279,18 @@ class MultipleTauCorrelator:
 
     @classmethod
     def from_state_dict(cls, state) -> "MultipleTauCorrelator":
-        """Rebuild a correlator from :meth:`state_dict`'s output."""
+        """Rebuild a correlator from :meth:`state_dict`'s output.
+
+        Parameters
+        ----------
+        state : mapping of str to array_like
+            A :meth:`state_dict` (e.g. the arrays of an .npz checkpoint).
+
+        Returns
+        -------
+        MultipleTauCorrelator
+            In the state it was saved in.
+        """
         dt, n_agents, p, levels, m, n_samples = np.asarray(state["config"]).tolist()
         obj = cls(dt, int(n_agents), int(p), None if levels < 0 else int(levels), int(m))
         obj.n_samples = int(n_samples)
@@ -243,10 +312,25 @@ def direct_msd(c_z_series, lags, origins=None) -> np.ndarray:
     averaged over the origins t0 with t0 + lag inside the series (NaN where
     there is none).
 
-    c_z_series: (T, N) or (T, R, N), c_z in r_e at T equally spaced times;
-    lags, origins: integer sample offsets / sample indices (a lag dt in tau0
-    is round(dt / sample spacing)); origins=None uses every sample.
-    Returns (n_lags,) or (R, n_lags), in r_e^2.
+    Parameters
+    ----------
+    c_z_series : array_like, shape (T, N) or (T, R, N)
+        c_z [r_e] at T equally spaced times.
+    lags : array_like of int, shape (n_lags,)
+        Sample offsets (a lag dt in tau0 is round(dt / sample spacing)), >= 0.
+    origins : array_like of int, optional
+        Sample indices of the time origins; None uses every sample.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n_lags,) or (R, n_lags)
+        Delta_z [r_e^2].
+
+    Raises
+    ------
+    ValueError
+        When the series is not (T, N) or (T, R, N), or lags or origins are not
+        integers inside the series.
     """
     x = np.asarray(c_z_series, dtype=np.float64)
     if x.ndim not in (2, 3):
@@ -268,8 +352,19 @@ def direct_msd(c_z_series, lags, origins=None) -> np.ndarray:
 
 
 class PowerLawFit(NamedTuple):
-    """Fit of Delta = 2 D dt^gamma: D (r_e^2/tau0^gamma), gamma, their standard errors, points used
-    (``n_points``, int; the rest is NaN when it is below :data:`MIN_FIT_POINTS`)."""
+    """Fit of Delta = 2 D dt^gamma, arrays shaped like the MSD without its lag axis.
+
+    Parameters
+    ----------
+    D : numpy.ndarray
+        Diffusion coefficient [r_e^2/tau0^gamma].
+    gamma : numpy.ndarray
+        Exponent [1].
+    D_err, gamma_err : numpy.ndarray
+        Their standard errors.
+    n_points : numpy.ndarray of int
+        Points used; the other fields are NaN when it is below :data:`MIN_FIT_POINTS`.
+    """
 
     D: np.ndarray
     gamma: np.ndarray
@@ -292,8 +387,24 @@ def fit_power_law(lags, msd, fit_range=(5.0, 50.0)) -> PowerLawFit:
     their errors NaN) where fewer than :data:`MIN_FIT_POINTS` = 3 points remain;
     ``n_points`` always says how many there were.
 
-    lags: (n_lags,) in tau0; msd: (..., n_lags) in r_e^2. Returns a
-    :class:`PowerLawFit` of arrays shaped like msd without its last axis.
+    Parameters
+    ----------
+    lags : array_like, shape (n_lags,)
+        Lags [tau0].
+    msd : array_like, shape (..., n_lags)
+        Delta_z [r_e^2].
+    fit_range : tuple of float (low, high), optional
+        Lags fitted [tau0].
+
+    Returns
+    -------
+    PowerLawFit
+        Arrays shaped like ``msd`` without its last axis.
+
+    Raises
+    ------
+    ValueError
+        When ``msd`` and ``lags`` differ in length.
     """
     lags = np.asarray(lags, dtype=np.float64)
     y_all = np.asarray(msd, dtype=np.float64)

@@ -22,9 +22,26 @@ def mean_abs_theta(t, theta_z, window=None, axis: int = 0) -> tuple[np.ndarray, 
     <|Theta_z|> = (1/T_w) sum_{t_k in window} |Theta_z(t_k)| (dimensionless,
     in [0, 1/2]; compare with THETA_0). Samples are weighted equally.
 
-    t: (T,) in tau0; theta_z: time along ``axis`` (e.g. (T,) or (T, R));
-    window: (start, end) in tau0, None for every sample. Returns
-    (mean, std) with ``axis`` removed. The spread over runs is
-    :func:`taichi_school.analysis.ensemble_mean` of the returned means.
+    Parameters
+    ----------
+    t : array_like, shape (T,)
+        Record times [tau0].
+    theta_z : array_like
+        Theta_z [1] with time along ``axis``, e.g. shape (T,) or (T, R).
+    window : tuple of float (start, end) or None, optional
+        Averaging window [tau0]; None for every sample.
+    axis : int, optional
+        The time axis of ``theta_z``.
+
+    Returns
+    -------
+    mean, std : numpy.ndarray
+        Shape of ``theta_z`` with ``axis`` removed [1]. The spread over runs is
+        :func:`taichi_school.analysis.ensemble_mean` of the returned means.
+
+    Raises
+    ------
+    ValueError
+        When no sample lies in the window.
     """
     return window_mean(t, np.abs(np.asarray(theta_z, dtype=np.float64)), window, axis=axis)

@@ -46,8 +46,8 @@ CHUNK_STEPS = 64
 class Simulation(Diagnostics):
     """R replicas of N agents of Ito & Uchida's model, advanced by RK4 on Taichi.
 
-    Replica r uses entry r of every array of ``cfg.replica_parameters()`` (today N_u,
-    lambda, zeta), kept as :attr:`replica_parameters`. Lengths are in r_e, times in
+    Replica r uses entry r of every array of ``cfg.replica_parameters()`` (the control
+    parameters N_u, lambda, zeta), kept as :attr:`replica_parameters`. Lengths are in r_e, times in
     tau0; host arrays are NumPy, vectors (R, N, 3).
 
     Parameters
@@ -212,10 +212,19 @@ class Simulation(Diagnostics):
         return self.time_at(self.step_count)
 
     def time_at(self, step: int) -> float:
-        """The simulated time at step ``step``: t_origin + (step - step_origin) dt, in tau0.
+        """The simulated time at a step, computed from integer steps.
 
-        Computed from integer steps, so a resumed run reports exactly the times an
-        uninterrupted one does.
+        A resumed run so reports exactly the times an uninterrupted one does.
+
+        Parameters
+        ----------
+        step : int
+            A step count (:attr:`step_count`).
+
+        Returns
+        -------
+        float
+            t_origin + (step - step_origin) dt, in tau0.
         """
         return self._time_origin + (int(step) - self._step_origin) * self.dt
 

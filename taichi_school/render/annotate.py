@@ -29,7 +29,7 @@ UNICODE_SAMPLE = "\u03bb\u03b6\u1d64\u2091"
 # --------------------------------------------------------------------------- colours
 
 def heading_colour(v, saturation: float = DEFAULT_SATURATION) -> np.ndarray:
-    """RGB in [0, 1] (shape ``v.shape``) of headings ``v`` (``(..., 3)``) on the colour sphere.
+    """RGB of headings on the colour sphere.
 
     Hue from the horizontal direction atan2(v_y, v_x) (+x red, +y
     yellow-green, -x cyan, -y violet); lightness (1 + v_z/|v|)/2, so up is
@@ -37,6 +37,18 @@ def heading_colour(v, saturation: float = DEFAULT_SATURATION) -> np.ndarray:
     vanishes at the poles, which makes the map continuous on the whole
     sphere. Zero velocity gives mid grey (not NaN).
     Same formula as the kernel's ``heading_colour``.
+
+    Parameters
+    ----------
+    v : array_like, shape (..., 3)
+        Headings or velocities (any length, e.g. r_e/tau0).
+    saturation : float, optional
+        Chroma at the equator [1] (1 = full HSL saturation).
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 3)
+        RGB in [0, 1], the shape of ``v``.
     """
     v = np.asarray(v, dtype=np.float64)
     norm = np.sqrt(np.sum(v * v, axis=-1))
@@ -63,8 +75,27 @@ def heading_colour(v, saturation: float = DEFAULT_SATURATION) -> np.ndarray:
 def format_label(t=None, N_u=None, lam=None, zeta=None, N=None, extra: str | None = None) -> str:
     """A one-line label such as ``t = 100.0   N_u = 8   lambda = 0.5   zeta = 1``.
 
-    ``t``: time (tau0); ``N_u``, ``lam`` (lambda), ``zeta``, ``N``: the paper's
-    parameters; ``extra``: appended as it is (e.g. ``replica 1``); None parts are left out.
+    None parts are left out.
+
+    Parameters
+    ----------
+    t : float, optional
+        Time [tau0].
+    N_u : int, optional
+        Interaction capacity, the most neighbours an agent interacts with.
+    lam : float, optional
+        lambda, the switched strength of the "on" state [1].
+    zeta : float, optional
+        zeta, the strength of the gravity term [1].
+    N : int, optional
+        Number of agents.
+    extra : str, optional
+        Appended as it is (e.g. ``replica 1``).
+
+    Returns
+    -------
+    str
+        The parts joined by three spaces.
     """
     parts = []
     if t is not None:
@@ -206,13 +237,29 @@ def blend_patch(image: np.ndarray, patch, x: int, y: int) -> None:
 
 def colour_sphere(size: int, camera: Camera | None = None, axes: bool = True,
                   saturation: float = DEFAULT_SATURATION, oversample: int = 3):
-    """The colour-sphere legend seen from ``camera``'s direction: (rgb, alpha) uint8
-    patches of shapes (size, size, 3) and (size, size).
+    """The colour-sphere legend seen from ``camera``'s direction.
 
     Each point of the sphere is painted with the colour of the heading that
     points there (so the picture's arrows take the colour of the sphere point
-    they point to, as seen on screen); ``axes`` adds x, y, z axes with labels.
-    ``oversample`` k: k x k samples a pixel, box-filtered.
+    they point to, as seen on screen).
+
+    Parameters
+    ----------
+    size : int
+        Side of the patch [pixels].
+    camera : Camera, optional
+        The view direction; None is the default :class:`Camera`.
+    axes : bool, optional
+        Add x, y, z axes with labels.
+    saturation : float, optional
+        Chroma at the equator [1], as in :func:`heading_colour`.
+    oversample : int, optional
+        k: k x k samples a pixel, box-filtered.
+
+    Returns
+    -------
+    rgb : numpy.ndarray of uint8, shape (size, size, 3)
+    alpha : numpy.ndarray of uint8, shape (size, size)
     """
     from PIL import Image, ImageDraw
     camera = camera or Camera()

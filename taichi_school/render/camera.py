@@ -31,18 +31,35 @@ ZOOM_IN_RATE = 0.02
 class Camera:
     """Orbit camera around ``target`` (world +z is up; lengths in r_e, angles in degrees).
 
-    ``projection``: "perspective" or "orthographic"; ``azimuth``: degrees
-    around +z from +x to the eye; ``elevation``: degrees of the eye above the
-    xy plane; ``distance``: eye-target distance; ``fov``: vertical field of
-    view in degrees; ``target``: the (x, y, z) looked at; ``margin``: the
-    fitted frame's room to spare (1.06: 6 %). The defaults are the
-    ``default`` preset of :data:`~taichi_school.cameras.CAMERA_PRESETS`.
-    An orthographic camera shows a view of
-    half-height ``distance * tan(fov/2)``, so one set of numbers frames both
+    The defaults are the ``default`` preset of
+    :data:`~taichi_school.cameras.CAMERA_PRESETS`. An orthographic camera shows a view
+    of half-height ``distance * tan(fov/2)``, so one set of numbers frames both
     projections alike. ``target`` or ``distance`` left ``None`` are filled in
     by :meth:`auto_fit` (the renderer does that for every frame).
     Azimuth -90, elevation 0 looks along +y with +x to the right and +z up;
     elevation 90 looks down with +x right, +y up (for azimuth -90).
+
+    Parameters
+    ----------
+    projection : {"perspective", "orthographic"}, optional
+    azimuth : float, optional
+        Angle around +z from +x to the eye [degrees].
+    elevation : float, optional
+        Angle of the eye above the xy plane [degrees].
+    distance : float or None, optional
+        Eye-target distance [r_e].
+    fov : float, optional
+        Vertical field of view [degrees], inside
+        :data:`~taichi_school.cameras.FOV_RANGE`.
+    target : tuple of float (x, y, z) or None, optional
+        The point looked at [r_e].
+    margin : float, optional
+        The fitted frame's room to spare [1] (1.06: 6 %).
+
+    Raises
+    ------
+    ValueError
+        When ``projection`` or ``fov`` is out of range.
     """
     projection: str = "perspective"
     azimuth: float = CAMERA_PRESETS[DEFAULT_CAMERA]["azimuth"]
@@ -60,10 +77,17 @@ class Camera:
 
     @property
     def orthographic(self) -> bool:
+        """Whether the projection is orthographic."""
         return self.projection == "orthographic"
 
     def basis(self):
-        """(right, up, back): three (3,) unit vectors in world coordinates; the camera looks along -back."""
+        """The camera's axes in world coordinates; the camera looks along -back.
+
+        Returns
+        -------
+        right, up, back : numpy.ndarray, shape (3,)
+            Unit vectors [1].
+        """
         phi = math.radians(self.azimuth)
         theta = math.radians(self.elevation)
         back = np.array([math.cos(theta) * math.cos(phi), math.cos(theta) * math.sin(phi),
@@ -73,13 +97,30 @@ class Camera:
         return right, up, back
 
     def eye(self) -> np.ndarray:
-        """The (3,) world position of the eye: ``distance`` from ``target`` along back."""
+        """The world position of the eye: ``distance`` from ``target`` along back.
+
+        Returns
+        -------
+        numpy.ndarray, shape (3,)
+            The eye [r_e].
+
+        Raises
+        ------
+        ValueError
+            When ``target`` or ``distance`` is None (call :meth:`auto_fit` first).
+        """
         if self.target is None or self.distance is None:
             raise ValueError("camera has no target/distance yet; call auto_fit first")
         return np.asarray(self.target, dtype=np.float64) + self.distance * self.basis()[2]
 
     def view_matrix(self) -> np.ndarray:
-        """4x4 world -> camera matrix (x right, y up, z towards the viewer)."""
+        """World -> camera matrix (x right, y up, z towards the viewer).
+
+        Returns
+        -------
+        numpy.ndarray, shape (4, 4)
+            Acts on homogeneous world coordinates (x, y, z, 1) [r_e].
+        """
         right, up, back = self.basis()
         eye = self.eye()
         V = np.eye(4)
@@ -88,11 +129,29 @@ class Camera:
         return V
 
     def half_height(self) -> float:
-        """Half the height of the view (world units) at the target's depth."""
+        """Half the height of the view at the target's depth.
+
+        Returns
+        -------
+        float
+            distance * tan(fov/2) [r_e].
+        """
         return float(self.distance) * math.tan(math.radians(self.fov) / 2.0)
 
     def projection_matrix(self, aspect: float, near: float = 0.01, far: float = 1000.0) -> np.ndarray:
-        """OpenGL-style 4x4 projection (camera -> clip) for width/height ``aspect``."""
+        """OpenGL-style projection (camera -> clip).
+
+        Parameters
+        ----------
+        aspect : float
+            Picture width / height [1].
+        near, far : float, optional
+            Clip distances [r_e].
+
+        Returns
+        -------
+        numpy.ndarray, shape (4, 4)
+        """
         P = np.zeros((4, 4))
         if self.orthographic:
             half_height = self.half_height()
@@ -111,11 +170,22 @@ class Camera:
         return P
 
     def screen_matrix(self, width: int, height: int):
-        """(S, focal): rows of S map world (x, y, z, 1) to (px*w, py*w, depth, w) in pixels.
+        """World -> pixel matrix of a picture of ``width`` x ``height`` pixels.
 
         Pixel (0, 0) is the top-left corner; ``depth`` is the distance along
-        the view direction; ``w`` is 1 (orthographic) or the depth
-        (perspective); ``focal`` is pixels per world unit at w = 1.
+        the view direction; ``w`` is 1 (orthographic) or the depth (perspective).
+
+        Parameters
+        ----------
+        width, height : int
+            Picture size [pixels].
+
+        Returns
+        -------
+        S : numpy.ndarray, shape (4, 4)
+            Its rows map world (x, y, z, 1) to (px*w, py*w, depth, w) [pixels].
+        focal : float
+            Pixels per world unit at w = 1 [pixels/r_e].
         """
         V = self.view_matrix()
         cx, cy = width / 2.0, height / 2.0
@@ -139,9 +209,23 @@ class Camera:
     def auto_fit(self, points, aspect: float, pad: float = 0.0, force: bool = False) -> "Camera":
         """A copy with ``target``/``distance`` (those None, or all if ``force``) framing ``points``.
 
-        ``points``: (N, 3) world positions (non-finite rows are ignored);
-        ``aspect``: picture width / height. The frame holds every point with
-        ``pad`` world units to spare (the arrows' reach), times ``margin``.
+        The frame holds every point with ``pad`` to spare, times ``margin``.
+
+        Parameters
+        ----------
+        points : array_like, shape (N, 3)
+            World positions [r_e]; non-finite rows are ignored.
+        aspect : float
+            Picture width / height [1].
+        pad : float, optional
+            Room around each point [r_e] (the arrows' reach).
+        force : bool, optional
+            Fit both ``target`` and ``distance`` even when they are set.
+
+        Returns
+        -------
+        Camera
+            The fitted copy.
         """
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         if not np.isfinite(pts).all():
@@ -195,12 +279,17 @@ class Camera:
 class SteadyCamera:
     """A movie camera whose zoom is fitted once and then held, re-centred every frame.
 
-    ``camera``: the view (azimuth, elevation, projection, fov); with an explicit
-    ``distance`` that distance is used for every frame, else it is fitted to the
-    first frame and then kept, except that it grows at once when the cluster
-    would leave the picture and shrinks by at most :data:`ZOOM_IN_RATE` per
-    frame when the cluster needs less than :data:`ZOOM_IN_BELOW` of it.
-    ``distance`` (optional) restores a held zoom (a resumed run).
+    Parameters
+    ----------
+    camera : Camera, optional
+        The view (azimuth, elevation, projection, fov); with an explicit
+        ``distance`` that distance is used for every frame, else it is fitted to the
+        first frame and then kept, except that it grows at once when the cluster
+        would leave the picture and shrinks by at most :data:`ZOOM_IN_RATE` per
+        frame when the cluster needs less than :data:`ZOOM_IN_BELOW` of it.
+        None is the default :class:`Camera`.
+    distance : float, optional
+        A held zoom to restore (a resumed run) [r_e]; ignored when not finite.
     """
 
     def __init__(self, camera: Camera | None = None, distance: float | None = None):
@@ -210,9 +299,25 @@ class SteadyCamera:
             None if distance is None or not math.isfinite(distance) else float(distance))
 
     def frame(self, renderer, positions, L):
-        """(relative positions (N, 3), camera) for one frame of ``positions`` (N, 3) in
-        the periodic box of side ``L``: pass both to ``renderer.render`` with
-        ``L=None`` (the positions are already unwrapped and centred)."""
+        """The relative positions and camera of one movie frame.
+
+        Parameters
+        ----------
+        renderer : Renderer
+            The renderer that will draw the frame (its ``prepare`` fits the view).
+        positions : array_like, shape (N, 3)
+            Positions [r_e] in the periodic box.
+        L : float or None
+            Side of the periodic box [r_e]; None for no box.
+
+        Returns
+        -------
+        relative : numpy.ndarray, shape (N, 3)
+            Unwrapped, centred positions [r_e].
+        camera : Camera
+            The camera with the held distance. Pass both to ``renderer.render`` with
+            ``L=None``.
+        """
         free = replace(self.camera, distance=None)
         relative, fitted = renderer.prepare(positions, None, L, free)
         if not self.fixed:
@@ -227,10 +332,25 @@ class SteadyCamera:
 # --------------------------------------------------------------------------- parsing
 
 def parse_camera(spec, option: str = "--camera") -> Camera:
-    """A :class:`Camera` of a camera spec: ``--camera`` values (a string or a list of
-    them: presets, projections, ``KEY=VALUE`` items) or a ``render.camera`` mapping;
-    see :mod:`taichi_school.cameras`. None gives the default view. A bad spec raises
-    :class:`~taichi_school.errors.UsageError` naming ``option`` and the item."""
+    """A :class:`Camera` of a camera spec (see :mod:`taichi_school.cameras`).
+
+    Parameters
+    ----------
+    spec : str, list of str, mapping or None
+        ``--camera`` values (a string or a list of them: presets, projections,
+        ``KEY=VALUE`` items) or a ``render.camera`` mapping; None gives the default view.
+    option : str, optional
+        The option named in error messages.
+
+    Returns
+    -------
+    Camera
+
+    Raises
+    ------
+    UsageError
+        When the spec is bad; the message names ``option`` and the item.
+    """
     try:
         return Camera(**camera_settings(spec))
     except CameraSpecError as exc:
@@ -238,7 +358,25 @@ def parse_camera(spec, option: str = "--camera") -> Camera:
 
 
 def parse_size(text, option: str = "--size") -> tuple[int, int] | None:
-    """``"640x360"`` -> (640, 360); None stays None."""
+    """A picture size from text: ``"640x360"`` -> (640, 360).
+
+    Parameters
+    ----------
+    text : str or None
+        ``WIDTHxHEIGHT`` in pixels, each 16..16384; None stays None.
+    option : str, optional
+        The option named in error messages.
+
+    Returns
+    -------
+    tuple of int (width, height) or None
+        The size [pixels].
+
+    Raises
+    ------
+    UsageError
+        When ``text`` is not such a size.
+    """
     if text is None:
         return None
     w, sep, h = str(text).lower().partition("x")

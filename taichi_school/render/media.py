@@ -18,14 +18,27 @@ from ..runfolder import picture_names, time_text  # noqa: F401
 # --------------------------------------------------------------------------- files
 
 def write_png_atomic(path, image: np.ndarray, compress_level: int = 3) -> Path:
-    """Write ``image`` (H, W, 3 or 4 uint8) as a PNG at ``path`` atomically.
+    """Write ``image`` as a PNG at ``path`` atomically.
 
     The PNG goes to a temporary file in the same folder, is flushed and
     fsync'ed, then replaces ``path`` (``os.replace``, then the folder is
     fsync'ed), so a reader sees the old picture or the new one, never half of
-    one (:func:`taichi_school.files.atomic_write`). ``compress_level`` is
-    zlib's 0..9: 1 is several times faster than the default 6 and the files
-    are only somewhat larger (good for ``latest.png``, rewritten every frame).
+    one (:func:`taichi_school.files.atomic_write`).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The PNG file.
+    image : numpy.ndarray of uint8, shape (H, W, 3) or (H, W, 4)
+        RGB or RGBA pixels.
+    compress_level : int, optional
+        zlib's 0..9: 1 is several times faster than 6 and the files are only somewhat
+        larger (good for ``latest.png``, rewritten every frame).
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
     """
     from PIL import Image
 
@@ -38,8 +51,21 @@ def write_png_atomic(path, image: np.ndarray, compress_level: int = 3) -> Path:
 
 
 def next_movie_path(path) -> Path:
-    """``path`` if no entry has its name, else the first free ``stem.partK.suffix`` (K = 2,
-    3, ...); a symbolic link, even one to nothing, takes its name (it is never written through)."""
+    """A movie file name that no entry has yet.
+
+    A symbolic link, even one to nothing, takes its name (it is never written through).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The wanted name.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path`` if no entry has its name, else the first free ``stem.partK.suffix``
+        (K = 2, 3, ...).
+    """
     path = Path(path)
     if not os.path.lexists(path):
         return path
@@ -57,9 +83,26 @@ def _round_even(n: int) -> int:
 
 
 def check_movie_size(size, what: str = "movie size") -> tuple[int, int]:
-    """(width, height) of a movie, both even: H.264 in yuv420p stores colour at half
-    resolution, so it cannot encode an odd width or height. Raises
-    :class:`~taichi_school.errors.UsageError` naming ``what`` for an odd one."""
+    """The size of a movie, checked even: H.264 in yuv420p stores colour at half
+    resolution, so it cannot encode an odd width or height.
+
+    Parameters
+    ----------
+    size : tuple of int (width, height)
+        [pixels].
+    what : str, optional
+        What the size is, in the error message.
+
+    Returns
+    -------
+    tuple of int (width, height)
+        [pixels].
+
+    Raises
+    ------
+    UsageError
+        When the width or height is odd.
+    """
     w, h = (int(x) for x in size)
     if w % 2 or h % 2:
         raise UsageError(f"{what} {w}x{h}: a movie needs an even width and height (H.264, yuv420p); "
@@ -73,27 +116,48 @@ class MovieWriter:
     ``append(frame)`` copies the frame into the queue and returns at once
     unless ``queue_size`` frames are already waiting (then it blocks, so
     memory stays bounded); a writer thread hands the frames to imageio's
-    ffmpeg plugin. The movie is exactly ``size`` = (width, height) pixels, both
-    even (an odd one raises :class:`~taichi_school.errors.UsageError`, see
-    :func:`check_movie_size`); frames of another size are cropped or padded
-    (edge pixels repeated) to it. Without ``size`` the first frame fixes it,
-    padded by one edge row or column where it is odd (no padding to
-    macro-blocks: ffmpeg is told ``macro_block_size`` 2). ``quality`` is
-    imageio's 1..10 (10 best). ``close()`` always finalises the file (also on
+    ffmpeg plugin. Frames of another size than the movie's are cropped or padded
+    (edge pixels repeated) to it. ``close()`` always finalises the file (also on
     errors, at exit, and when used as a context manager); an error of the
-    writer thread is raised from the next ``append``/``close``. Any path
-    works, e.g. ``movie.part2.mp4`` for the second part of a resumed run (see
-    :func:`next_movie_path`). A ``path`` that is a symbolic link, a hard link or not a
-    regular file is refused (:class:`~taichi_school.files.LinkedFileError`), never
-    written through.
+    writer thread is raised from the next ``append``/``close``.
 
-    Sharing the CPU with a simulation: ffmpeg runs with ``threads`` encoder
-    threads (default 1) and x264 ``preset`` (default "veryfast": a third of
-    the CPU time of x264's default for files ~5 % larger), and the writer
-    thread and its ffmpeg process run ``nice`` steps below the caller's
-    priority (Linux, where niceness is per thread), so the encoder uses the
-    gaps between the simulation's parallel loops instead of stretching them.
-    ``None`` leaves ffmpeg's own choice.
+    Sharing the CPU with a simulation: ffmpeg runs with few encoder threads and a
+    fast x264 preset, and the writer thread and its ffmpeg process run ``nice``
+    steps below the caller's priority (Linux, where niceness is per thread), so the
+    encoder uses the gaps between the simulation's parallel loops instead of
+    stretching them.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The MP4 file. Any path works, e.g. ``movie.part2.mp4`` for the second part of a
+        resumed run (see :func:`next_movie_path`).
+    fps : float, optional
+        Frames per second of the movie.
+    quality : float or None, optional
+        imageio's 1..10 (10 best); None leaves ffmpeg's own choice.
+    size : tuple of int (width, height) or None, optional
+        The movie's size [pixels], both even (see :func:`check_movie_size`). None: the
+        first frame fixes it, padded by one edge row or column where it is odd (no
+        padding to macro-blocks: ffmpeg is told ``macro_block_size`` 2).
+    queue_size : int, optional
+        Frames that may wait in the queue.
+    codec : str, optional
+        ffmpeg's encoder.
+    preset : str or None, optional
+        x264 ``preset`` (for a codec with "264" in its name); None leaves ffmpeg's choice.
+    threads : int or None, optional
+        ffmpeg's encoder threads; None leaves ffmpeg's choice.
+    nice : int or None, optional
+        Niceness steps below the caller's priority; None or 0 leaves it.
+
+    Raises
+    ------
+    UsageError
+        When ``quality`` is outside 1..10 or ``size`` is odd.
+    LinkedFileError
+        When ``path`` is a symbolic link, a hard link or not a regular file (it is
+        never written through).
     """
 
     def __init__(self, path, fps: float = 30.0, quality: float | None = 7.0,
@@ -184,7 +248,18 @@ class MovieWriter:
         return np.array(frame, dtype=np.uint8, order="C", copy=True)
 
     def append(self, frame: np.ndarray) -> None:
-        """Queue one (H, W, 3) uint8 frame (blocks only while the queue is full)."""
+        """Queue one frame (blocks only while the queue is full).
+
+        Parameters
+        ----------
+        frame : numpy.ndarray of uint8, shape (H, W, 3), (H, W, 4) or (H, W)
+            RGB pixels (an alpha channel is dropped, grey is repeated).
+
+        Raises
+        ------
+        RuntimeError
+            When the movie is closed or the writer thread failed.
+        """
         if self._closed:
             raise RuntimeError(f"movie {self.path} is closed")
         if self._error is not None:
@@ -195,7 +270,13 @@ class MovieWriter:
     write = append
 
     def close(self) -> None:
-        """Finish the queued frames and finalise the MP4 (idempotent)."""
+        """Finish the queued frames and finalise the MP4 (idempotent).
+
+        Raises
+        ------
+        RuntimeError
+            When writing the movie failed.
+        """
         with self._lock:
             if self._closed:
                 return

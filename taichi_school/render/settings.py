@@ -171,8 +171,13 @@ class ArrowSettings:
                 object.__setattr__(self, f.name, float(value))
 
     def resolved(self) -> ArrowSettings:
-        """These settings with ``arrow_width`` and ``head_width`` set (from the length
-        where None)."""
+        """These settings with ``arrow_width`` and ``head_width`` set.
+
+        Returns
+        -------
+        ArrowSettings
+            A copy whose None widths are derived from ``arrow_length`` [r_e].
+        """
         length = self.arrow_length
         return replace(
             self, arrow_width=0.11 * length if self.arrow_width is None else self.arrow_width,

@@ -45,7 +45,18 @@ _SHOWN = 5
 
 
 def default_run_folder(cfg) -> Path:
-    """``renders/<config name>-<hash8>`` relative to the current directory."""
+    """The folder a run goes to when none is given.
+
+    Parameters
+    ----------
+    cfg : taichi_school.config.RunConfig
+        The run.
+
+    Returns
+    -------
+    pathlib.Path
+        ``renders/<config name>-<hash8>``, relative to the current directory.
+    """
     return Path("renders") / f"{cfg.name or 'config'}-{cfg.hash8()}"
 
 

@@ -1,80 +1,73 @@
 """The run loop behind ``taichi-school run``: one config, one folder, nothing lost.
 
-Writers on triggers (as in HOOMD-blue): every output is a
-:class:`~taichi_school.writers.base.Writer` with a trigger on the step number; the
-loop knows them only through that interface (the list comes from
-:func:`~taichi_school.writers.defaults.default_writers` or ``run(writers=...)``).
-The loop advances the simulation by whole chunks to the next step at which some
-trigger fires (or the end, or after about :data:`CHUNK_TARGET_S` seconds of stepping,
-so that signals and wall-clock checkpoints are served promptly), then calls the
-writers whose trigger fires there.
+Writers on triggers (as in HOOMD-blue): every output is a :class:`~taichi_school.writers.base.Writer`
+with a trigger on the step number; the loop knows them only through that interface (the list comes
+from :func:`~taichi_school.writers.defaults.default_writers` or ``run(writers=...)``). The loop
+advances the simulation by whole chunks to the next step at which some trigger fires (or the end,
+or after about :data:`CHUNK_TARGET_S` seconds of stepping, so that signals and wall-clock
+checkpoints are served promptly), then calls the writers whose trigger fires there.
 
 Order of operations of :meth:`_Run.execute` (as ``hoomd.Simulation.run``):
 
 At the start
-    0. The SIGINT/SIGTERM handlers (:mod:`.signals`) are installed, unless the command
-       line installed them already, before its imports (then a signal before step 1
-       stops the command at once: nothing written, no folder).
-    1. Folder (:mod:`.folder`): from here on a signal is recorded and served by a
-       clean stop (see "On a signal"). Create it, take its lock (a second process is
-       refused), decide from its run.json: a new run, a resume from
-       ``checkpoint.npz``, "already completed", or a refusal (:class:`RunError`,
-       nothing changed); ``--force`` removes the run's own files first.
-    2. Simulation: a new one from the config (step ``start``), or, on resume
-       (:mod:`.checkpoint`), the checkpoint is checked against the config, every
-       writer gets its stored state (``restore_state``) and the simulation continues
-       from the checkpoint's state (a replica not finite there is held, as in 9, and
-       recorded in run.json ``failed_replicas``); the record count of every writer is read.
+    0. The SIGINT/SIGTERM handlers (:mod:`.signals`) are installed, unless the command line
+       installed them already, before its imports (then a signal before step 1 stops the
+       command at once: nothing written, no folder).
+    1. Folder (:mod:`.folder`): from here on a signal is recorded and served by a clean stop
+       (see "On a signal"). Create it, take its lock (a second process is refused), decide from
+       its run.json: a new run, a resume from ``checkpoint.npz``, "already completed", or a
+       refusal (:class:`RunError`, nothing changed); ``--force`` removes the run's own files first.
+    2. Simulation: a new one from the config (step ``start``), or, on resume (:mod:`.checkpoint`),
+       the checkpoint is checked against the config, every writer gets its stored state
+       (``restore_state``) and the simulation continues from the checkpoint's state (a replica
+       not finite there is held, as in 9, and recorded in run.json ``failed_replicas``); the
+       record count of every writer is read.
     3. Every writer's trigger becomes ``trigger.anchored(start)`` (records at
        ``start + k * stride``, i.e. ``t = 0, every, 2 every, ...``).
-    4. run.json (:mod:`.meta`): the base record (new run) or the stored one, status
-       ``running``, the writers' ``output_paths()`` and a new session entry.
-    5. Every writer is opened (``open(ctx, resume_count)``: new files, or truncated to
-       the checkpoint's record counts); if one fails, those opened are closed.
+    4. run.json (:mod:`.meta`): the base record (new run) or the stored one, status ``running``,
+       the writers' ``output_paths()`` and a new session entry.
+    5. Every writer is opened (``open(ctx, resume_count)``: new files, or truncated to the
+       checkpoint's record counts); if one fails, those opened are closed.
     6. ``config.yaml`` and run.json are written.
 The loop
     7. The handlers go to their running phase; the progress bar or log starts.
-    8. A fresh start checks the initial state; the writers whose trigger fires at
-       ``start`` get it after the first step, before its check (|L_i| of that state is
-       known then; a run failing at step 1 keeps it), or at once when there is no step.
-    9. Per chunk: step to ``target = min(end, step + cap, every trigger's
-       next_after(step))`` (one step while a first record waits, also after a signal),
-       sync, get the state and check it (finite, speed <= :data:`SPEED_LIMIT` v0;
-       otherwise the run fails); call ``write`` of every writer whose trigger fires at
-       ``target``; update the progress; write a checkpoint when
-       ``output.checkpoint_every`` wall seconds passed (never at the end: that one follows). ``cap`` grows so a chunk
-       takes about :data:`CHUNK_TARGET_S` seconds.
+    8. A fresh start checks the initial state; the writers whose trigger fires at ``start`` get
+       it after the first step, before its check (|L_i| of that state is known then; a run
+       failing at step 1 keeps it), or at once when there is no step.
+    9. Per chunk: step to ``target = min(end, step + cap, every trigger's next_after(step))``
+       (one step while a first record waits, also after a signal), sync, get the state and
+       check it (finite, speed <= :data:`SPEED_LIMIT` v0; otherwise the run fails); call
+       ``write`` of every writer whose trigger fires at ``target``; update the progress; write
+       a checkpoint when ``output.checkpoint_every`` wall seconds passed (never at the end: that
+       one follows). ``cap`` grows so a chunk takes about :data:`CHUNK_TARGET_S` seconds.
    10. At the end or after a signal: ``flush`` every writer, then a checkpoint
        (``checkpoint_state`` of every writer; :mod:`.checkpoint`).
 On a signal
-    The first SIGINT or SIGTERM ends the loop after the current chunk (10 follows,
-    status ``interrupted``, exit 130 / 143, the command that resumes is printed). A
-    second one stops at once, without a new checkpoint (the last one is kept).
-    During the closing (11) signals are only reported. One that comes during the
-    start-up (1-6) lets it finish (Taichi's compile cannot be cut short) and the loop
-    stop after its first step, so a new run keeps its t = 0 record and a resume
-    gives the files of an uninterrupted run. A second one during 1-2 stops at once
-    (nothing was written yet: the folder a new run created is removed, the run
-    being resumed is left as it was), one during 3-6 as soon as the loop starts.
+    The first SIGINT or SIGTERM ends the loop after the current chunk (10 follows, status
+    ``interrupted``, exit 130 / 143, the command that resumes is printed). A second one stops
+    at once, without a new checkpoint (the last one is kept). During the closing (11) signals
+    are only reported. One that comes during the start-up (1-6) lets it finish (Taichi's
+    compile cannot be cut short) and the loop stop after its first step, so a new run keeps
+    its t = 0 record and a resume gives the files of an uninterrupted run. A second one during
+    1-2 stops at once (nothing was written yet: the folder a new run created is removed, the
+    run being resumed is left as it was), one during 3-6 as soon as the loop starts.
 At the end (always, also after a failure)
-   11. The progress closes; run.json gets the status (``completed``,
-       ``interrupted`` or ``failed`` with ``reason``), ``close(meta)`` of every
-       opened writer, run.json is written; the signal handlers are restored.
+   11. The progress closes; run.json gets the status (``completed``, ``interrupted`` or
+       ``failed`` with ``reason``), ``close(meta)`` of every opened writer, run.json is
+       written; the signal handlers are restored.
    12. A completed run prints the writers' ``summary()`` and the folder's files.
 
-``--resume`` truncates every file to the record counts stored in the checkpoint
-(records written after it by a run killed with SIGKILL are dropped, never
-duplicated); the files of a resumed run equal those of an uninterrupted one (bit for
-bit on the CPU in float64). Without a checkpoint it starts again from t = 0.
+``--resume`` truncates every file to the record counts stored in the checkpoint (records
+written after it by a run killed with SIGKILL are dropped, never duplicated); the files of a
+resumed run equal those of an uninterrupted one (bit for bit on the CPU in float64). Without a
+checkpoint it starts again from t = 0.
 """
 from __future__ import annotations
 
 import shlex
-import signal
 import sys
 import time
 import traceback
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -89,6 +82,7 @@ from .folder import FolderLock, remove_if_empty, default_run_folder, open_folder
 from .meta import base_meta, begin_session, final_summary, session_timing, update_meta
 from .progress import Progress
 from .sanity import SPEED_LIMIT, Blowup, check_replicas, check_state
+from .result import EXIT_COMPLETED, EXIT_FAILED, EXIT_SIGINT, EXIT_SIGTERM, EXIT_USAGE, RunResult
 from .signals import CLOSING, OPENING, RUNNING, STARTING, HardStop, StopSignals, signal_name
 
 __all__ = ["run", "RunResult", "check_state", "SPEED_LIMIT", "CHUNK_TARGET_S", "EXIT_COMPLETED",
@@ -96,23 +90,6 @@ __all__ = ["run", "RunResult", "check_state", "SPEED_LIMIT", "CHUNK_TARGET_S", "
 
 #: Longest stretch of stepping between two looks at signals and the wall clock.
 CHUNK_TARGET_S = 0.25
-
-EXIT_COMPLETED = 0
-EXIT_FAILED = 1
-EXIT_USAGE = 2
-EXIT_SIGINT = 128 + signal.SIGINT    # 130
-EXIT_SIGTERM = 128 + signal.SIGTERM  # 143
-
-
-@dataclass
-class RunResult:
-    """What :func:`run` did: ``status`` (completed, interrupted, failed), the
-    process ``exit_code`` (0, 130/143, 1), the run ``folder`` and a ``message``."""
-    status: str
-    exit_code: int
-    folder: Path
-    message: str = ""
-
 
 class _Run:
     """One invocation of a run in a folder; :meth:`execute` does it (see the module)."""
@@ -461,21 +438,42 @@ class _Run:
 def run(cfg, out=None, *, resume: bool = False, force: bool = False, writers=None,
         progress: str = "auto", resume_command: str | None = None,
         command: list[str] | None = None, log_result: bool = True, signals=None) -> RunResult:
-    """Run ``cfg`` (a :class:`~taichi_school.config.RunConfig`) into ``out``
-    (default :func:`default_run_folder`).
+    """Run a config into a run folder (the order of operations: see the module).
 
-    ``resume``: continue the run in ``out`` from its checkpoint; ``force``:
-    remove a previous run's files first. ``writers``: the list of
-    :class:`~taichi_school.writers.base.Writer` (default :func:`default_writers`;
-    e.g. ``default_writers(cfg, out) + [mine]``). ``progress``: "auto"
-    (a tqdm bar when stderr is a terminal, else log lines), "bar", "log" or
-    "none". ``resume_command`` is the command printed on interruption
-    (default ``taichi-school run <folder> --resume``). ``signals``: the
-    :class:`~taichi_school.run.signals.StopSignals` to use (the command line's, installed
-    before its imports; default: new ones, installed when the run starts).
+    Parameters
+    ----------
+    cfg : taichi_school.config.RunConfig
+        The run.
+    out : str or pathlib.Path, optional
+        The run folder (default :func:`default_run_folder`).
+    resume : bool, optional
+        Continue the run in ``out`` from its checkpoint.
+    force : bool, optional
+        Remove a previous run's files first.
+    writers : list of taichi_school.writers.base.Writer, optional
+        What the run writes (default :func:`default_writers`; e.g.
+        ``default_writers(cfg, out) + [mine]``).
+    progress : {"auto", "bar", "log", "none"}, optional
+        "auto": a tqdm bar when stderr is a terminal, else log lines.
+    resume_command : str, optional
+        The command printed on interruption (default ``taichi-school run <folder> --resume``).
+    command : list of str, optional
+        The command line that started the run, recorded in run.json and printed to start
+        it again after a stop during the start-up.
+    log_result : bool, optional
+        Print the result's message on stderr.
+    signals : taichi_school.run.signals.StopSignals, optional
+        The signal handlers to use (the command line's, installed before its imports;
+        default: new ones, installed when the run starts).
 
-    Returns a :class:`RunResult`; raises :class:`RunError` for a mistake in
-    how the run was asked for (nothing is changed then).
+    Returns
+    -------
+    RunResult
+
+    Raises
+    ------
+    RunError
+        A mistake in how the run was asked for (nothing is changed then).
     """
     if resume and force:
         raise RunError("--resume and --force exclude each other: --resume continues the run in the "

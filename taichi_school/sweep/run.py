@@ -23,7 +23,18 @@ __all__ = ["run_sweep", "cancel_sweep", "SweepResult", "default_sweep_folder", "
 
 
 def default_sweep_folder(spec) -> Path:
-    """``renders/sweeps/<name>`` relative to the current directory."""
+    """The default data space of a sweep.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+        The sweep (its ``name``).
+
+    Returns
+    -------
+    pathlib.Path
+        ``renders/sweeps/<name>``, relative to the current directory.
+    """
     return Path("renders") / "sweeps" / spec.name
 
 
@@ -31,7 +42,7 @@ def default_sweep_folder(spec) -> Path:
 class SweepResult:
     """What :func:`run_sweep` did.
 
-    Attributes
+    Parameters
     ----------
     plan : Plan
         The sweep's jobs in its data space.
@@ -52,8 +63,21 @@ class SweepResult:
 
 
 def dry_run_table(plan: Plan, rate: float | None = None) -> str:
-    """The jobs of ``plan`` with their agents, agent-steps and estimated wall time (at
-    ``rate``, else the mean rate of this sweep's jobs that ran, else the benchmark's)."""
+    """The ``--dry-run`` table: the jobs of ``plan``, their agents, agent-steps and state.
+
+    Parameters
+    ----------
+    plan : Plan
+        The sweep's jobs.
+    rate : float, optional
+        The rate of the time estimate [agent-steps/s]; None: the mean rate of this
+        sweep's jobs that ran, else the benchmark's.
+
+    Returns
+    -------
+    str
+        The table, with the total agent-steps and the estimated wall time.
+    """
     lines = [f"sweep {plan.spec.name}: {len(plan.jobs)} job(s) in {plan.folder}"]
     head = ["job", "state point", "samples", "agents", "agent-steps", "state"]
     rows = []
@@ -89,10 +113,24 @@ def _log(message: str) -> None:
 
 
 def jobs_to_hand_over(plan: Plan, executor, log=None) -> list:
-    """The jobs of ``plan`` to hand to ``executor``: neither completed nor running nor
-    corrupt (its run.json cannot be read: ``log`` says so, and the job is left as it is),
-    nor queued with it (its :meth:`~.executor.Executor.states` says ``active``), in plan
-    order."""
+    """The jobs of ``plan`` to hand to ``executor``.
+
+    Parameters
+    ----------
+    plan : Plan
+        The sweep's jobs.
+    executor : Executor
+        Asked which jobs it still has queued (:meth:`~.executor.Executor.states`).
+    log : callable, optional
+        ``log(message)`` for a corrupt job (default: ``taichi-school: ...`` on stderr).
+
+    Returns
+    -------
+    list
+        In plan order, the jobs neither completed nor running nor corrupt (its run.json
+        cannot be read: ``log`` says so, and the job is left as it is), nor queued with
+        the executor (its state ``active``).
+    """
     todo = []
     for j in plan.jobs:
         st = job_state(j.path, j.count, j.config.integrator.n_steps)
@@ -117,9 +155,9 @@ def run_sweep(file, out=None, *, executor: str = DEFAULT_EXECUTOR, dry_run: bool
         content as a mapping.
     out : str or Path, optional
         The data space (default: ``renders/sweeps/<name>`` in the current directory).
-    executor : str
+    executor : str, optional
         A registered executor's name (:func:`~.registry.executor_names`).
-    dry_run : bool
+    dry_run : bool, optional
         Only plan: the returned ``text`` is the table of jobs, agent-steps and the time
         estimate; nothing is written.
     scale : str, optional

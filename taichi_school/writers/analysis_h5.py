@@ -178,6 +178,18 @@ class OnlineAnalysisWriter(Writer):
     :class:`~taichi_school.errors.RunError` when the checkpoint holds no state of this
     writer or one for another record count, or the file is missing, cannot be opened
     or holds fewer swirl records.
+
+    Parameters
+    ----------
+    cfg : RunConfig
+        The run's config (its ``analysis`` section, the box, N, R).
+    folder : str or os.PathLike
+        The run folder.
+
+    Raises
+    ------
+    ValueError
+        When no online measurement is switched on.
     """
     name = "analysis"
     filename = ANALYSIS_H5
@@ -213,7 +225,13 @@ class OnlineAnalysisWriter(Writer):
         self.swirl_count = 0
 
     def checkpoint_state(self) -> dict:
-        """The whole state (for the run's checkpoint); also refreshes the results in the file."""
+        """The whole state (for the run's checkpoint); also refreshes the results in the file.
+
+        Returns
+        -------
+        dict of str to numpy.ndarray
+            The counts, the sample times [tau0] and the accumulators' state dicts.
+        """
         state = {"count": np.array(self.count, dtype=np.int64),
                  "swirl_count": np.array(self.swirl_count, dtype=np.int64),
                  "msd_times": self.msd_times.copy(), "density_times": self.density_times.copy()}
@@ -225,7 +243,12 @@ class OnlineAnalysisWriter(Writer):
         return state
 
     def restore_state(self, state: dict) -> None:
-        """Take the state stored by :meth:`checkpoint_state` (used by :meth:`open` on resume)."""
+        """Take the state stored by :meth:`checkpoint_state` (used by :meth:`open` on resume).
+
+        Parameters
+        ----------
+        state : dict of str to numpy.ndarray
+        """
         self._restored = dict(state)
 
     def _load_state(self, state: dict, resume_count: int) -> None:
@@ -268,6 +291,7 @@ class OnlineAnalysisWriter(Writer):
                 "what": "swirl records"}
 
     def open(self, ctx, resume_count):
+        """Create ``analysis.h5``, or reopen it for a resume (RunError when it cannot be)."""
         if resume_count:
             self._load_state(self._restored or {}, int(resume_count))
             swirl = bool(self.strides["swirl"])
@@ -385,6 +409,7 @@ class OnlineAnalysisWriter(Writer):
             g.attrs["dims"] = "replica, x_P bin, z bin"
 
     def write(self, snap):
+        """Feed the measurements due at ``snap``'s step; OutputError when a swirl record fails."""
         t0 = time.perf_counter()
         k = snap.step - self.trigger.phase
         due = {key: bool(s) and k % s == 0 for key, s in self.strides.items()}
@@ -420,6 +445,7 @@ class OnlineAnalysisWriter(Writer):
         self.seconds += time.perf_counter() - t0
 
     def flush(self):
+        """Rewrite the results and put the file on disk."""
         if self._out is not None:
             self._commit(results=True)
 
@@ -442,8 +468,20 @@ class OnlineAnalysisWriter(Writer):
 
 
 def online_analysis_writer(cfg, folder):
-    """The :class:`OnlineAnalysisWriter` of ``cfg``, or None when its analysis section is off
-    (one of :data:`taichi_school.writers.defaults.DEFAULT_WRITERS`)."""
+    """The online-analysis writer of a run (one of
+    :data:`taichi_school.writers.defaults.DEFAULT_WRITERS`).
+
+    Parameters
+    ----------
+    cfg : RunConfig
+    folder : str or os.PathLike
+        The run folder.
+
+    Returns
+    -------
+    OnlineAnalysisWriter or None
+        None when the config's analysis section is off.
+    """
     analysis = getattr(cfg, "analysis", None)
     if analysis is None or not analysis.enabled:
         return None

@@ -31,9 +31,34 @@ class Trigger:
         raise NotImplementedError
 
     def next_after(self, step: int) -> int:  # pragma: no cover - interface
+        """The first step > ``step`` at which the trigger fires.
+
+        Parameters
+        ----------
+        step : int
+            A step number.
+
+        Returns
+        -------
+        int
+            That step, or :data:`NEVER` when the trigger never fires again.
+        """
         raise NotImplementedError
 
     def anchored(self, start_step: int) -> "Trigger":
+        """The trigger a run starting at step ``start_step`` uses.
+
+        Parameters
+        ----------
+        start_step : int
+            The run's first step.
+
+        Returns
+        -------
+        Trigger
+            The same, except that rules relative to the run's start are moved to it
+            (this default: ``self``).
+        """
         return self
 
     def __or__(self, other: "Trigger") -> "Or":
@@ -43,8 +68,21 @@ class Trigger:
 @dataclass(frozen=True)
 class Periodic(Trigger):
     """Fires at steps ``phase + k * period`` (k = 0, 1, ...), like HOOMD's
-    ``hoomd.trigger.Periodic``. Phase 0 means "from the run's first step":
-    :meth:`anchored` moves it there (records at ``t = 0, every, 2 every, ...``)."""
+    ``hoomd.trigger.Periodic``.
+
+    Parameters
+    ----------
+    period : int
+        Steps between firings, >= 1.
+    phase : int, optional
+        The first step it fires at. Phase 0 means "from the run's first step":
+        :meth:`anchored` moves it there (records at ``t = 0, every, 2 every, ...``).
+
+    Raises
+    ------
+    ValueError
+        When ``period`` < 1.
+    """
     period: int
     phase: int = 0
 
@@ -62,12 +100,19 @@ class Periodic(Trigger):
         return step + self.period - (step - self.phase) % self.period
 
     def anchored(self, start_step: int) -> "Periodic":
+        """This trigger with phase 0 moved to ``start_step`` (any other phase kept)."""
         return Periodic(self.period, int(start_step)) if self.phase == 0 else self
 
 
 @dataclass(frozen=True, init=False)
 class AtSteps(Trigger):
-    """Fires at the listed (absolute) steps."""
+    """Fires at the listed (absolute) steps.
+
+    Parameters
+    ----------
+    steps : iterable of int, optional
+        The steps; duplicates are dropped and the rest sorted.
+    """
     steps: tuple
 
     def __init__(self, steps=()):
@@ -84,7 +129,15 @@ class AtSteps(Trigger):
 
 @dataclass(frozen=True)
 class After(Trigger):
-    """Fires where ``trigger`` fires, from step ``step`` on (``step`` included)."""
+    """Fires where ``trigger`` fires, from step ``step`` on (``step`` included).
+
+    Parameters
+    ----------
+    step : int
+        The first step it may fire at.
+    trigger : Trigger
+        The rule from there on.
+    """
     step: int
     trigger: Trigger
 
@@ -95,12 +148,19 @@ class After(Trigger):
         return self.trigger.next_after(max(step, self.step - 1))
 
     def anchored(self, start_step: int) -> "After":
+        """The same ``step`` with ``trigger`` anchored at ``start_step``."""
         return After(self.step, self.trigger.anchored(start_step))
 
 
 @dataclass(frozen=True, init=False)
 class Or(Trigger):
-    """Fires where any of ``triggers`` fires."""
+    """Fires where any of ``triggers`` fires.
+
+    Parameters
+    ----------
+    *triggers : Trigger
+        The rules; none: never fires.
+    """
     triggers: tuple
 
     def __init__(self, *triggers: Trigger):
@@ -113,6 +173,7 @@ class Or(Trigger):
         return min((t.next_after(step) for t in self.triggers), default=NEVER)
 
     def anchored(self, start_step: int) -> "Or":
+        """Every one of ``triggers`` anchored at ``start_step``."""
         return Or(*(t.anchored(start_step) for t in self.triggers))
 
 
@@ -120,9 +181,20 @@ class Or(Trigger):
 
 @dataclass
 class RunContext:
-    """What :meth:`Writer.open` is handed: the config, the run folder, the
-    :class:`~taichi_school.engine.simulation.Simulation` and ``meta`` (run.json as a
-    dict, which the writer may extend; it is written after every writer opened)."""
+    """What :meth:`Writer.open` is handed.
+
+    Parameters
+    ----------
+    cfg : RunConfig
+        The run's config.
+    folder : pathlib.Path
+        The run folder.
+    sim : Simulation
+        The :class:`~taichi_school.engine.simulation.Simulation`.
+    meta : dict
+        run.json as a dict, which the writer may extend; it is written after every
+        writer opened.
+    """
     cfg: object
     folder: Path
     sim: object
@@ -133,13 +205,24 @@ class RunContext:
 class Snapshot:
     """The state at one step, handed to every writer whose trigger fires there.
 
-    ``state`` is :meth:`Simulation.state` (NumPy arrays, (R, N, ...));
-    ``time`` is the simulated time (``t = t_origin + (step - step_origin) dt``,
-    from integer steps, so a resumed run records the same values).
-    ``state["neighbour_count"]`` is |L_i| at the start of the step that led
-    here (for the first record: of the initial state itself). ``cache`` lets
-    writers share work done on this snapshot (the observables writer leaves
-    its values in ``cache["observables"]``).
+    Parameters
+    ----------
+    step : int
+        The step number.
+    time : float
+        The simulated time [tau0], ``t = t_origin + (step - step_origin) dt``, from
+        integer steps, so a resumed run records the same values.
+    state : dict of str to numpy.ndarray
+        :meth:`Simulation.state`, arrays of shape (R, N, ...) (positions in r_e,
+        velocities in r_e/tau0). ``state["neighbour_count"]`` is |L_i| at the start of
+        the step that led here (for the first record: of the initial state itself).
+    cfg : RunConfig
+        The run's config.
+    sim : Simulation
+        The simulation.
+    cache : dict, optional
+        Lets writers share work done on this snapshot (the observables writer leaves
+        its values in ``cache["observables"]``).
     """
     step: int
     time: float
@@ -205,6 +288,11 @@ class Writer:
 
         def counter_writer(cfg, folder):
             return Counter(folder)
+
+    Parameters
+    ----------
+    trigger : Trigger
+        When :meth:`write` is called.
     """
     name = "writer"
 
@@ -215,9 +303,16 @@ class Writer:
 
     # ------------------------------------------------------------ lifecycle
     def prepare(self, ctx: RunContext, resume_count: int | None) -> None:
-        """Every check that can refuse :meth:`open` (``resume_count`` as there), done
-        for all writers before any writer opens, so that a refused resume or extension
-        leaves every file as it was: it reads, never writes.
+        """Every check that can refuse :meth:`open`, done for all writers before any
+        writer opens, so that a refused resume or extension leaves every file as it
+        was: it reads, never writes.
+
+        Parameters
+        ----------
+        ctx : RunContext
+            The run.
+        resume_count : int or None
+            As for :meth:`open`.
 
         Raises
         ------
@@ -226,54 +321,135 @@ class Writer:
         """
 
     def open(self, ctx: RunContext, resume_count: int | None) -> None:  # pragma: no cover
+        """Create the writer's files, or continue them for a resume.
+
+        Parameters
+        ----------
+        ctx : RunContext
+            The run.
+        resume_count : int or None
+            None starts new files; an int keeps exactly that many records (truncating
+            the rest).
+
+        Raises
+        ------
+        RunError
+            When fewer than ``resume_count`` records exist.
+        """
         raise NotImplementedError
 
     def write(self, snap: Snapshot) -> None:  # pragma: no cover - interface
+        """Write one record of ``snap``, increment ``count`` and add the wall time to
+        ``seconds``.
+
+        Parameters
+        ----------
+        snap : Snapshot
+            The state at a step where the trigger fires.
+        """
         raise NotImplementedError
 
     def flush(self) -> None:
+        """Push what is written to disk (before the last checkpoint; default: nothing)."""
         pass
 
     def close(self, meta: dict | None = None) -> None:
+        """Finish the files (also after a failure; default: nothing).
+
+        Parameters
+        ----------
+        meta : dict, optional
+            The final run.json dict.
+        """
         pass
 
     # ------------------------------------------------------------ checkpoints
     def checkpoint_state(self) -> dict:
-        """Arrays a resume needs besides ``count`` (default: none)."""
+        """Arrays a resume needs besides ``count``.
+
+        Returns
+        -------
+        dict of str to numpy.ndarray
+            Stored in the checkpoint as ``state_<name>__<key>`` (default: empty).
+        """
         return {}
 
     def restore_state(self, state: dict) -> None:
-        """Take the arrays of :meth:`checkpoint_state` back (before :meth:`open`)."""
+        """Take the arrays of :meth:`checkpoint_state` back (before :meth:`open`).
+
+        Parameters
+        ----------
+        state : dict of str to numpy.ndarray
+            What :meth:`checkpoint_state` returned; empty when the checkpoint holds none.
+        """
 
     # ------------------------------------------------------------ reporting
     def output_paths(self) -> list[Path]:
-        """The files this writer writes in this session (run.json ``files.<name>``)."""
+        """The files this writer writes in this session.
+
+        Returns
+        -------
+        list of pathlib.Path
+            run.json's ``files.<name>`` (default: none).
+        """
         return []
 
     def planned_paths(self) -> list[Path]:
         """Every file this writer may create, rewrite or replace in this session
         (temporary files with fixed names included), known before :meth:`open`: the
         run refuses to start when one is a symbolic link or not a regular file.
-        Default: :meth:`output_paths`."""
+
+        Returns
+        -------
+        list of pathlib.Path
+            Default: :meth:`output_paths`.
+        """
         return self.output_paths()
 
     def appended_paths(self) -> list[Path]:
         """Those of :meth:`planned_paths` written in place (appended to, truncated)
         rather than replaced by a rename: the run refuses also a hard link there.
-        Default: :meth:`output_paths`."""
+
+        Returns
+        -------
+        list of pathlib.Path
+            Default: :meth:`output_paths`.
+        """
         return self.output_paths()
 
     def session_timing(self) -> dict:
-        """Seconds of this session to add to run.json ``timing`` (default: none)."""
+        """Seconds of this session to add to run.json ``timing``.
+
+        Returns
+        -------
+        dict of str to float
+            Key of ``timing`` -> seconds [s] (default: empty).
+        """
         return {}
 
     def summary(self) -> list[str]:
-        """Lines for the user at the end of a completed run (default: none)."""
+        """Lines for the user at the end of a completed run.
+
+        Returns
+        -------
+        list of str
+            Default: none.
+        """
         return []
 
 
 def check_names(writers) -> None:
-    """Raise ValueError unless the writers' names are unique (they key the checkpoint)."""
+    """Check that the writers' names are unique (they key the checkpoint).
+
+    Parameters
+    ----------
+    writers : iterable of Writer
+
+    Raises
+    ------
+    ValueError
+        When two writers share a name.
+    """
     names = [w.name for w in writers]
     if len(set(names)) != len(names):
         raise ValueError(f"writer names must be unique, got {names}")

@@ -28,8 +28,27 @@ DEFAULT_WRITERS = (
 
 
 def default_writers(cfg, folder, factories=DEFAULT_WRITERS) -> list[Writer]:
-    """The writers the ``factories`` (default :data:`DEFAULT_WRITERS`) make for ``cfg``
-    in ``folder``, in order, without the None ones; their names must be unique."""
+    """The writers the ``factories`` make for ``cfg`` in ``folder``.
+
+    Parameters
+    ----------
+    cfg : RunConfig
+        The run's config.
+    folder : str or os.PathLike
+        The run folder.
+    factories : sequence of callable, optional
+        ``f(cfg, folder) -> Writer | None``; default :data:`DEFAULT_WRITERS`.
+
+    Returns
+    -------
+    list of Writer
+        In order, without the None ones.
+
+    Raises
+    ------
+    ValueError
+        When two writers share a name.
+    """
     folder = Path(folder)
     writers = [w for w in (factory(cfg, folder) for factory in factories) if w is not None]
     check_names(writers)

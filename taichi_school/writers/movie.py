@@ -103,7 +103,20 @@ def _log(message: str) -> None:
 class MovieFrames(Writer):
     """The run loop's ``movie`` writer: movie frames, ``latest.png`` and snapshots
     (see the module docstring for the files). ``count`` is the number of movie
-    frames (per replica) written so far by the whole run."""
+    frames (per replica) written so far by the whole run.
+
+    Parameters
+    ----------
+    cfg : RunConfig
+        The run's config (its ``render`` section, the box, the replicas drawn).
+    folder : str or os.PathLike
+        The run folder.
+
+    Raises
+    ------
+    UsageError
+        When ``render.camera`` is not a valid camera spec.
+    """
 
     name = "movie"
 
@@ -140,7 +153,14 @@ class MovieFrames(Writer):
 
     # ------------------------------------------------------------ checkpoints
     def checkpoint_state(self) -> dict:
-        """Frames written and the held zoom of every drawn replica (the resume keeps it)."""
+        """Frames written and the held zoom of every drawn replica (the resume keeps it).
+
+        Returns
+        -------
+        dict of str to numpy.ndarray
+            "count", "replicas" and "distance" (the held camera distances [r_e], NaN
+            where none is held yet).
+        """
         self._update_parts()
         dist = [np.nan if self.cameras[r].distance is None else self.cameras[r].distance
                 for r in self.replicas]
@@ -149,6 +169,12 @@ class MovieFrames(Writer):
                 "distance": np.asarray(dist, dtype=np.float64)}
 
     def restore_state(self, state: dict) -> None:
+        """Take the arrays of :meth:`checkpoint_state` back (used by :meth:`open`).
+
+        Parameters
+        ----------
+        state : dict of str to numpy.ndarray
+        """
         self._restored = dict(state)
 
     # ------------------------------------------------------------ files
@@ -172,7 +198,12 @@ class MovieFrames(Writer):
 
     def planned_paths(self):
         """Every picture this session may write: the movie (a resume's next part is a
-        name no file has), ``latest.png``, the snapshots and the final still."""
+        name no file has), ``latest.png``, the snapshots and the final still.
+
+        Returns
+        -------
+        list of pathlib.Path
+        """
         paths = []
         for r in self.replicas:
             names = self.names[r]
@@ -183,11 +214,23 @@ class MovieFrames(Writer):
         return paths
 
     def appended_paths(self):
-        """None: the pictures are replaced by a rename and a movie part is a new file."""
+        """None: the pictures are replaced by a rename and a movie part is a new file.
+
+        Returns
+        -------
+        list of pathlib.Path
+            Empty.
+        """
         return []
 
     def prepare(self, ctx, resume_count):
-        """Refuse the run when a movie is asked for and there is no ffmpeg to encode it."""
+        """Refuse the run when a movie is asked for and there is no ffmpeg to encode it.
+
+        Raises
+        ------
+        RunError
+            When ``render.every`` is set and no ffmpeg is found.
+        """
         if self.stride:
             try:
                 import imageio_ffmpeg
@@ -197,6 +240,7 @@ class MovieFrames(Writer):
                                "install imageio-ffmpeg, or set render.every to null") from None
 
     def open(self, ctx, resume_count):
+        """Make the renderer and open this session's movie parts (new parts on a resume)."""
         from ..render.renderer import Renderer
         self.prepare(ctx, resume_count)
         meta = ctx.meta
@@ -323,6 +367,7 @@ class MovieFrames(Writer):
         self.timing["png_s"] += time.perf_counter() - t0
 
     def write(self, snap) -> None:
+        """Draw the movie frame and the stills due at ``snap``'s step."""
         t_start = time.perf_counter()
         st = snap.state
         is_frame = self.frame_trigger is not None and self.frame_trigger(snap.step)
@@ -367,11 +412,24 @@ class MovieFrames(Writer):
         self.seconds += time.perf_counter() - t_start
 
     def flush(self) -> None:
+        """Write the pending ``latest.png`` and the movie parts' entries."""
         if self._latest:
             self._write_latest()
         self._update_parts()
 
     def close(self, meta=None) -> None:
+        """Finalise the movies, remove empty parts and close the renderer.
+
+        Parameters
+        ----------
+        meta : dict, optional
+            The final run.json dict; its ``movie`` entry is updated.
+
+        Raises
+        ------
+        RuntimeError
+            When ``latest.png`` or a movie could not be finished (after closing all).
+        """
         errors = []
         try:
             if self._latest:
@@ -406,8 +464,20 @@ class MovieFrames(Writer):
 
 
 def movie_writer(cfg, folder):
-    """The :class:`MovieFrames` writer of ``cfg``, or None when nothing is to be drawn
-    (``render.every`` and ``render.snapshot_times`` unset)."""
+    """The movie writer of a run.
+
+    Parameters
+    ----------
+    cfg : RunConfig
+    folder : str or os.PathLike
+        The run folder.
+
+    Returns
+    -------
+    MovieFrames or None
+        None when nothing is to be drawn (``render.every`` and ``render.snapshot_times``
+        unset).
+    """
     render = getattr(cfg, "render", None)
     if render is None or (render.every is None and not render.snapshot_times):
         return None

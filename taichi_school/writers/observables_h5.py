@@ -59,9 +59,22 @@ DIMENSIONS = {
 
 
 def blank_held_replicas(values: dict, held) -> dict:
-    """``values`` (name -> (R, ...) arrays) with the entries of the replicas ``held``
-    ((R,) bool: failed and held where they were, see ``Simulation.hold_replicas``)
-    blanked: NaN for a float observable, -1 for an integer one (``n_clusters``)."""
+    """Observables with the entries of the held replicas blanked.
+
+    Parameters
+    ----------
+    values : dict of str to numpy.ndarray, each shape (R, ...)
+        Observables by name.
+    held : array_like of bool, shape (R,), or None
+        The replicas that failed and are held where they were (see
+        ``Simulation.hold_replicas``); None: none.
+
+    Returns
+    -------
+    dict of str to numpy.ndarray
+        ``values`` (copies where changed) with the held replicas' entries NaN for a
+        float observable, -1 for an integer one (``n_clusters``).
+    """
     if held is None or not np.any(held):
         return values
     held = np.asarray(held, dtype=bool)
@@ -135,6 +148,13 @@ class ObservablesWriter(Writer):
     Resume: the file is reopened and every dataset cut back to the checkpoint's record
     count; :class:`~taichi_school.errors.RunError` when the file is missing, cannot be
     opened or holds fewer records.
+
+    Parameters
+    ----------
+    cfg : RunConfig
+        The run's config (``output.observe_every``, the box, ``cluster_link_distance``).
+    folder : str or os.PathLike
+        The run folder.
     """
     name = "observables"
     filename = OBSERVABLES_H5
@@ -156,11 +176,40 @@ class ObservablesWriter(Writer):
 
     def prepare(self, ctx, resume_count):
         """On a resume: check, reading only, that the file holds the checkpoint's records
-        in every time series (:func:`~taichi_school.writers.h5.check_h5_for_resume`)."""
+        in every time series (:func:`~taichi_school.writers.h5.check_h5_for_resume`).
+
+        Parameters
+        ----------
+        ctx : RunContext
+            The run.
+        resume_count : int or None
+            The checkpoint's record count; None or 0 checks nothing.
+
+        Raises
+        ------
+        RunError
+            When the file is missing, cannot be opened or holds fewer records.
+        """
         if resume_count:
             check_h5_for_resume(self.path, resume_count, series=self._series)
 
     def open(self, ctx, resume_count):
+        """Create ``observables.h5``, or reopen it cut back to ``resume_count`` records.
+
+        Parameters
+        ----------
+        ctx : RunContext
+            The run (its config and run.json go into the root attributes).
+        resume_count : int or None
+            None or 0: a new file; else the records to keep.
+
+        Raises
+        ------
+        RunError
+            When the file to resume is missing, cannot be opened or holds fewer records.
+        OutputError
+            When the file cannot be written.
+        """
         if resume_count:
             out = reopen_h5_for_resume(self.path, resume_count, series=self._series)
             f = out.h5
@@ -242,6 +291,18 @@ class ObservablesWriter(Writer):
         f.attrs["coordinates"] = " ".join(["step"] + str(f.attrs["coordinates"]).split())
 
     def write(self, snap):
+        """Compute the observables of ``snap`` and append them as one record.
+
+        Parameters
+        ----------
+        snap : Snapshot
+            The state; its ``cache["observables"]`` receives the values.
+
+        Raises
+        ------
+        OutputError
+            When the record cannot be written (the file keeps the records before).
+        """
         from ..observables import observe
         t0 = time.perf_counter()
         st = snap.state
@@ -267,18 +328,42 @@ class ObservablesWriter(Writer):
         self.seconds += time.perf_counter() - t0
 
     def flush(self):
+        """Put the records written so far on disk."""
         if self._out is not None:
             self._out.commit(self._kept())
 
     def output_paths(self):
+        """``[observables.h5]``.
+
+        Returns
+        -------
+        list of pathlib.Path
+        """
         return [self.path]
 
     def session_timing(self):
-        """``observing_s``: the part of ``seconds`` spent computing the observables."""
+        """The part of ``seconds`` spent computing the observables.
+
+        Returns
+        -------
+        dict
+            ``{"observing_s": seconds}`` [s].
+        """
         return {"observing_s": self.observe_seconds}
 
     def summary(self, max_replicas: int = 4) -> list[str]:
-        """The last recorded observables of the first ``max_replicas`` replicas."""
+        """The last recorded observables of the first replicas.
+
+        Parameters
+        ----------
+        max_replicas : int, optional
+            How many replicas.
+
+        Returns
+        -------
+        list of str
+            One line per replica; none when the file cannot be read.
+        """
         lines = []
         try:
             with open_h5(self.path, "r") as h5:
@@ -295,7 +380,13 @@ class ObservablesWriter(Writer):
 
     def close(self, meta=None):
         """Write run.json into the root's ``run`` attribute and close the file; after a
-        failed write only close it (HDF5, then the file), writing nothing more."""
+        failed write only close it (HDF5, then the file), writing nothing more.
+
+        Parameters
+        ----------
+        meta : dict, optional
+            The final run.json dict; None leaves the attribute as it is.
+        """
         out, self._out, self._file = self._out, None, None
         if out is None:
             return
@@ -307,5 +398,17 @@ class ObservablesWriter(Writer):
 
 
 def observables_writer(cfg, folder) -> ObservablesWriter:
-    """The :class:`ObservablesWriter` of every run."""
+    """The :class:`ObservablesWriter` of every run.
+
+    Parameters
+    ----------
+    cfg : RunConfig
+        The run's config.
+    folder : str or os.PathLike
+        The run folder.
+
+    Returns
+    -------
+    ObservablesWriter
+    """
     return ObservablesWriter(cfg, folder)

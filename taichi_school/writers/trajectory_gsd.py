@@ -32,12 +32,21 @@ BODY_LENGTH = 2.0 / 3.0
 def heading_quaternions(velocities) -> np.ndarray:
     """Unit quaternions q = (w, x, y, z) that rotate e_x onto each heading h = v/|v|.
 
-    velocities: (N, 3) [r_e/tau0]. Returns (N, 4) float64: the rotation by the angle
-    between e_x and h about e_x x h, q = (1 + h_x, 0, -h_z, h_y) / sqrt(2 (1 + h_x)),
-    with 1 + h_x computed as (h_y^2 + h_z^2)/(1 - h_x) where h_x < 0 (no cancellation
-    near -e_x). A heading exactly along -e_x gives (0, 0, 0, 1) (a half turn about
-    e_z); an agent with v = 0 (no heading) the identity (1, 0, 0, 0). The rotated axis
-    is R(q) e_x = (1 - 2 (y^2 + z^2), 2 (x y + w z), 2 (x z - w y)) = h.
+    The rotation by the angle between e_x and h about e_x x h,
+    q = (1 + h_x, 0, -h_z, h_y) / sqrt(2 (1 + h_x)), with 1 + h_x computed as
+    (h_y^2 + h_z^2)/(1 - h_x) where h_x < 0 (no cancellation near -e_x). The rotated
+    axis is R(q) e_x = (1 - 2 (y^2 + z^2), 2 (x y + w z), 2 (x z - w y)) = h.
+
+    Parameters
+    ----------
+    velocities : array_like, shape (N, 3)
+        [r_e/tau0].
+
+    Returns
+    -------
+    numpy.ndarray of float64, shape (N, 4)
+        q [1]. A heading exactly along -e_x gives (0, 0, 0, 1) (a half turn about e_z);
+        an agent with v = 0 (no heading) the identity (1, 0, 0, 0).
     """
     v = np.asarray(velocities, dtype=np.float64).reshape(-1, 3)
     speed = np.linalg.norm(v, axis=1)
@@ -57,12 +66,28 @@ def heading_quaternions(velocities) -> np.ndarray:
 
 def truncate_gsd(path, n_frames: int) -> int:
     """Keep the first ``n_frames`` frames of a GSD file (rewritten atomically,
-    chunk by chunk, when it holds more). Returns the frames it held before.
+    chunk by chunk, when it holds more).
 
     The copy goes to ``<name>.truncate.tmp`` (:func:`_truncate_tmp`), created anew (one
     a killed truncation left is removed first), never through a link; the rename then
-    replaces ``path``. Raises :class:`~taichi_school.files.LinkedFileError` when
-    ``path`` or the temporary name is a link or not a regular file.
+    replaces ``path``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The GSD file.
+    n_frames : int
+        The frames to keep.
+
+    Returns
+    -------
+    int
+        The frames it held before.
+
+    Raises
+    ------
+    LinkedFileError
+        When ``path`` or the temporary name is a link or not a regular file.
     """
     import gsd.fl
     path = Path(path)
@@ -227,6 +252,13 @@ class TrajectoryWriter(Writer):
     :class:`~taichi_school.errors.OutputError` naming the file, the OS error and the
     frames it keeps (also when GSD itself reports a failed write), and nothing more
     is written to the files.
+
+    Parameters
+    ----------
+    cfg : RunConfig
+        The run's config (``output.trajectory_every``, the box, ``model.r_e``, R).
+    folder : str or os.PathLike
+        The run folder.
     """
     name = "trajectory"
 
@@ -266,6 +298,11 @@ class TrajectoryWriter(Writer):
                 self._check_for_resume(path, resume_count)
 
     def open(self, ctx, resume_count):
+        """Create the files, or cut them back to ``resume_count`` frames and append.
+
+        Raises :class:`~taichi_school.errors.RunError` when a file to resume cannot be,
+        :class:`~taichi_school.errors.OutputError` when a new one cannot be made.
+        """
         import gsd.hoomd
         ignore_sigxfsz()
         self.error = None
@@ -297,9 +334,18 @@ class TrajectoryWriter(Writer):
     ORDER = ("P", "M", "P_abs", "M_abs")
 
     def order(self, snap) -> dict[str, np.ndarray]:
-        """P (R, 3), M (R, 3), P_abs (R,), M_abs (R,) of ``snap``: the observables
-        writer's, when it recorded this snapshot, else computed as it does (from the same
-        positions and velocities)."""
+        """The order parameters of ``snap``: the observables writer's, when it recorded
+        this snapshot, else computed as it does (from the same positions and velocities).
+
+        Parameters
+        ----------
+        snap : Snapshot
+
+        Returns
+        -------
+        dict of str to numpy.ndarray
+            "P", "M" (R, 3) and "P_abs", "M_abs" (R,) [1].
+        """
         cached = snap.cache.get("observables") if isinstance(snap.cache, dict) else None
         if cached is not None and all(k in cached for k in self.ORDER):
             return {k: np.asarray(cached[k], dtype=np.float64) for k in self.ORDER}
@@ -311,8 +357,20 @@ class TrajectoryWriter(Writer):
                 "M_abs": np.linalg.norm(M, axis=-1)}
 
     def frame(self, snap, r: int, order=None):
-        """The gsd.hoomd.Frame of replica ``r`` of ``snap``; ``order`` is :meth:`order`'s
-        result (computed when None)."""
+        """The gsd.hoomd.Frame of replica ``r`` of ``snap``.
+
+        Parameters
+        ----------
+        snap : Snapshot
+        r : int
+            The replica.
+        order : dict, optional
+            :meth:`order`'s result (computed when None).
+
+        Returns
+        -------
+        gsd.hoomd.Frame
+        """
         import gsd.hoomd
         order = self.order(snap) if order is None else order
         st = snap.state
@@ -347,6 +405,7 @@ class TrajectoryWriter(Writer):
         return frame
 
     def write(self, snap):
+        """Append one frame of ``snap`` to each file; OutputError when one cannot take it."""
         t0 = time.perf_counter()
         if self.error is not None:  # a write failed: nothing more goes to the files
             raise self.error
@@ -412,7 +471,19 @@ class TrajectoryWriter(Writer):
 
 
 def trajectory_writer(cfg, folder):
-    """The :class:`TrajectoryWriter` of ``cfg``, or None when ``output.trajectory_every`` is null."""
+    """The trajectory writer of a run.
+
+    Parameters
+    ----------
+    cfg : RunConfig
+    folder : str or os.PathLike
+        The run folder.
+
+    Returns
+    -------
+    TrajectoryWriter or None
+        None when ``output.trajectory_every`` is null.
+    """
     if cfg.trajectory_stride is None:
         return None
     return TrajectoryWriter(cfg, folder)
