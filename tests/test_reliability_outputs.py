@@ -23,7 +23,7 @@ import taichi_school as ts  # noqa: E402
 from taichi_school import run as run_mod  # noqa: E402
 from taichi_school.analysis import export as export_mod  # noqa: E402
 from taichi_school.cli.app import main  # noqa: E402
-from taichi_school.config import load as config_load  # noqa: E402
+from taichi_school.config import yamlfile as config_yaml  # noqa: E402
 from taichi_school.errors import ConfigError, RunError  # noqa: E402
 from conftest import tiny_config  # noqa: E402
 
@@ -190,7 +190,7 @@ def test_a_file_that_is_not_a_yaml_config_is_named_not_echoed(tmp_path, monkeypa
     broken = tmp_path / "broken.yaml"
     broken.write_text(f"a: b: {secret}\n")
     # PyYAML's own parser (no libyaml) quotes the offending line in its message
-    monkeypatch.setattr(config_load, "_parse_yaml", lambda text: __import__("yaml").safe_load(text))
+    monkeypatch.setattr(config_yaml, "_parse_yaml", lambda text: __import__("yaml").safe_load(text))
     with pytest.raises(ConfigError) as info:
         ts.load_config(str(broken))
     assert "not valid YAML" in str(info.value) and "line 1" in str(info.value)
