@@ -182,7 +182,7 @@ def test_a_cancelled_job_counts_failed_and_the_next_sweep_resumes_it(slurm, tmp_
     wait_slurm([doc["slurm"]["job_id"]], poll_s=2.0)
     row = sweep_status(tmp_path / "cluster")[0]
     assert row.counts["failed"] == 1, row
-    assert row.failures[0][1].startswith("SLURM job ended CANCELLED: ")
+    assert row.failures[0][-1].startswith("SLURM job ended CANCELLED: ")
     assert cancel_sweep(tmp_path / "cluster", "slurm") == []  # nothing queued is left to cancel
     p = _cli("status", "cluster", cwd=tmp_path)
     assert p.returncode == 1 and "SLURM job ended CANCELLED" in p.stdout
